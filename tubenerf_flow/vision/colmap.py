@@ -1,0 +1,459 @@
+"""Camera poses and intrinsics from the demonstration images by COLMAP (pycolmap 4.x).
+
+The paper's Section V-A (ii): "the extrinsic and intrinsic parameters of the camera are
+estimated from the dataset using structure-from-motion (COLMAP, RADTAN camera model)".
+RADTAN is COLMAP's ``OPENCV`` model (k1, k2, p1, p2), the model of
+:class:`tubenerf_flow.camera.Camera`.
+
+Pipeline: CPU SIFT extraction into one shared camera (with the intrinsics prior when one is
+known), sequential matching (images ordered by frame index), incremental mapping with
+``multiple_models`` on, and the largest model kept (pycolmap may return an empty dict or a
+small junk model first). Matching is multi-threaded and not bit-deterministic: with a
+fixed thread count and seed, reruns agree within tolerance, not to the byte.
+
+Conventions: COLMAP puts pixel centres at +0.5 (the centre of the top-left pixel is
+(0.5, 0.5)), as :class:`Camera` does, so intrinsics copy across unchanged. COLMAP's
+``cam_from_world`` maps world points to an OpenCV camera; we return its inverse, the
+camera-to-world pose ``T_WC`` (4, 4), in COLMAP's arbitrary world frame and scale (see
+:mod:`tubenerf_flow.vision.align` for the Sim(3) into the robot's frame).
+
+Outputs written under ``workdir``::
+
+    images/000000.png ...      the input frames, named by frame index
+    database.db                COLMAP database (features, matches)
+    sparse/0/cameras.bin images.bin points3D.bin   the kept model (opens in the COLMAP GUI)
+    colmap.json                intrinsics, poses keyed by frame index, metrics, timings
+    points3d.npz               sparse points: xyz (P, 3) float64, rgb (P, 3) uint8, error_px (P,)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+import pycolmap
+
+from tubenerf_flow.camera import Camera
+
+RESULT_JSON = "colmap.json"
+POINTS_NPZ = "points3d.npz"
+SPARSE_DIR = "sparse/0"
+IMAGES_DIR = "images"
+DATABASE = "database.db"
+
+SUPPORTED_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
+"""COLMAP camera models that are special cases of OPENCV, so they convert to a :class:`Camera`."""
+
+ImageInput = np.ndarray | str | os.PathLike
+
+
+class ColmapInputError(ValueError):
+    """The inputs cannot be reconstructed as given (bad images, prior, or options)."""
+
+
+class ColmapError(RuntimeError):
+    """COLMAP ran but registered too few frames (or none).
+
+    ``registered`` and ``total`` are frame counts; ``causes`` lists likely causes, each
+    with what to try, diagnosed from the feature and match counts in the database.
+    """
+
+    def __init__(self, registered: int, total: int, causes: Sequence[str]):
+        self.registered, self.total, self.causes = registered, total, tuple(causes)
+        lines = [f"COLMAP registered {registered} of {total} frames."]
+        lines += [f"  - {c}" for c in self.causes]
+        super().__init__("\n".join(lines))
+
+
+@dataclass(frozen=True)
+class ColmapOptions:
+    """How COLMAP extracts, matches and maps."""
+
+    camera_model: str = "OPENCV"
+    """COLMAP camera model shared by all frames: one of SUPPORTED_MODELS (OPENCV = RADTAN)."""
+    max_num_features: int = 4096
+    """SIFT keypoints kept per image."""
+    sequential_overlap: int = 10
+    """Each frame is matched with this many following frames."""
+    quadratic_overlap: bool = True
+    """Also match frames at offsets 2^k beyond the overlap (helps bridge weak stretches)."""
+    loop_detection: bool = False
+    """Also match visually similar distant frames; needs ``vocab_tree_path``."""
+    vocab_tree_path: str | None = None
+    """A COLMAP vocabulary-tree file (e.g. vocab_tree_flickr100K_words32K.bin) for loop
+    detection; it is never downloaded."""
+    min_num_matches: int = 15
+    """Verified matches for a frame pair to count in mapping."""
+    refine_focal_length: bool = True
+    """Refine fx, fy in bundle adjustment (else keep the prior)."""
+    refine_principal_point: bool = False
+    """Refine cx, cy in bundle adjustment (ill-conditioned on short sequences)."""
+    refine_distortion: bool = True
+    """Refine the distortion parameters in bundle adjustment."""
+    min_registered_ratio: float = 0.9
+    """Fewer registered frames than this fraction of the input raises :class:`ColmapError`."""
+    num_threads: int = 2
+    """Threads for extraction, matching and mapping (fixed, so reruns agree)."""
+    seed: int = 0
+    """Seed of COLMAP's random number generators (RANSAC, mapping)."""
+    keep_database: bool = True
+    """Keep ``database.db`` in the workdir (for the COLMAP GUI); False deletes it."""
+
+    def __post_init__(self) -> None:
+        if self.camera_model not in SUPPORTED_MODELS:
+            raise ValueError(f"ColmapOptions.camera_model must be one of {SUPPORTED_MODELS}, "
+                             f"got {self.camera_model!r}")
+        if self.max_num_features < 64:
+            raise ValueError(f"ColmapOptions.max_num_features must be >= 64, got {self.max_num_features!r}")
+        if self.sequential_overlap < 1:
+            raise ValueError(f"ColmapOptions.sequential_overlap must be >= 1, got {self.sequential_overlap!r}")
+        if self.loop_detection and not self.vocab_tree_path:
+            raise ValueError("ColmapOptions.loop_detection=True needs vocab_tree_path: a COLMAP "
+                             "vocabulary-tree file (e.g. vocab_tree_flickr100K_words32K.bin from "
+                             "colmap.github.io), which is never downloaded here; set "
+                             "vocab_tree_path to a local copy or turn loop_detection off")
+        if self.min_num_matches < 5:
+            raise ValueError(f"ColmapOptions.min_num_matches must be >= 5, got {self.min_num_matches!r}")
+        if not 0.0 < self.min_registered_ratio <= 1.0:
+            raise ValueError(f"ColmapOptions.min_registered_ratio must be in (0, 1], "
+                             f"got {self.min_registered_ratio!r}")
+        if self.num_threads < 1:
+            raise ValueError(f"ColmapOptions.num_threads must be >= 1, got {self.num_threads!r}")
+
+
+@dataclass(frozen=True)
+class ColmapResult:
+    """The kept COLMAP model, in COLMAP's world frame (arbitrary origin, rotation, scale)."""
+
+    camera: Camera
+    """Estimated intrinsics and distortion (OPENCV convention, pixel centres at +0.5)."""
+    T_wc: dict[int, np.ndarray]
+    """Camera-to-world pose (4, 4), OpenCV camera axes, per registered input frame index."""
+    total: int
+    """Number of input frames."""
+    reprojection_px: float
+    """Mean reprojection error over all observations of the kept model, px."""
+    points_xyz: np.ndarray
+    """Sparse points (P, 3), COLMAP world frame."""
+    points_rgb: np.ndarray
+    """Their colours (P, 3) uint8."""
+    timings_s: dict[str, float]
+    """Seconds spent in ``extraction``, ``matching`` and ``mapping``."""
+    model_sizes: tuple[int, ...] = ()
+    """Registered frames of every model COLMAP returned (the largest is kept)."""
+    workdir: Path | None = None
+    """Where the sparse model, JSON and point file were written."""
+    colmap_params: tuple[float, ...] = field(default=())
+    """The raw COLMAP camera parameters of ``options.camera_model``."""
+
+    @property
+    def registered(self) -> list[int]:
+        """Registered input frame indices, sorted."""
+        return sorted(self.T_wc)
+
+    def poses_array(self) -> tuple[np.ndarray, np.ndarray]:
+        """(indices (R,), T_wc (R, 4, 4)) of the registered frames in index order."""
+        idx = np.array(self.registered, dtype=int)
+        return idx, np.stack([self.T_wc[i] for i in idx]) if len(idx) else np.zeros((0, 4, 4))
+
+    def to_json(self) -> dict:
+        return {
+            "camera": self.camera.to_json(),
+            "colmap_camera": {"params": list(self.colmap_params)},
+            "frames": {str(i): {"T_wc": self.T_wc[i].tolist()} for i in self.registered},
+            "registered": self.registered,
+            "total": self.total,
+            "reprojection_px": self.reprojection_px,
+            "num_points": int(len(self.points_xyz)),
+            "model_sizes": list(self.model_sizes),
+            "timings_s": dict(self.timings_s),
+            "sparse_dir": SPARSE_DIR,
+            "points_file": POINTS_NPZ,
+        }
+
+
+def load_result(workdir: str | os.PathLike) -> ColmapResult:
+    """Read back what :func:`reconstruct` wrote to ``workdir``."""
+    workdir = Path(workdir)
+    d = json.loads((workdir / RESULT_JSON).read_text())
+    pts = np.load(workdir / d["points_file"])
+    return ColmapResult(
+        camera=Camera.from_json(d["camera"]),
+        T_wc={int(k): np.array(v["T_wc"]) for k, v in d["frames"].items()},
+        total=int(d["total"]), reprojection_px=float(d["reprojection_px"]),
+        points_xyz=pts["xyz"], points_rgb=pts["rgb"], timings_s=d["timings_s"],
+        model_sizes=tuple(d["model_sizes"]), workdir=workdir,
+        colmap_params=tuple(d["colmap_camera"]["params"]),
+    )
+
+
+# --- intrinsics conversion ---------------------------------------------------------------------
+def colmap_params_from_camera(camera: Camera, model: str) -> list[float]:
+    """COLMAP parameters of ``model`` nearest to a :class:`Camera` (same pixel convention)."""
+    f = 0.5 * (camera.fx + camera.fy)
+    k1, k2, p1, p2 = camera.dist
+    return {
+        "SIMPLE_PINHOLE": [f, camera.cx, camera.cy],
+        "PINHOLE": [camera.fx, camera.fy, camera.cx, camera.cy],
+        "SIMPLE_RADIAL": [f, camera.cx, camera.cy, k1],
+        "RADIAL": [f, camera.cx, camera.cy, k1, k2],
+        "OPENCV": [camera.fx, camera.fy, camera.cx, camera.cy, k1, k2, p1, p2],
+    }[model]
+
+
+def camera_from_colmap(model: str, params: Sequence[float], width: int, height: int) -> Camera:
+    """A :class:`Camera` from COLMAP parameters; every supported model is a special case of OPENCV."""
+    q = [float(v) for v in params]
+    if model == "SIMPLE_PINHOLE":
+        fx = fy = q[0]; cx, cy = q[1:3]; dist = (0.0, 0.0, 0.0, 0.0)
+    elif model == "PINHOLE":
+        fx, fy, cx, cy = q; dist = (0.0, 0.0, 0.0, 0.0)
+    elif model == "SIMPLE_RADIAL":
+        fx = fy = q[0]; cx, cy = q[1:3]; dist = (q[3], 0.0, 0.0, 0.0)
+    elif model == "RADIAL":
+        fx = fy = q[0]; cx, cy = q[1:3]; dist = (q[3], q[4], 0.0, 0.0)
+    elif model == "OPENCV":
+        fx, fy, cx, cy = q[:4]; dist = (q[4], q[5], q[6], q[7])
+    else:
+        raise ColmapInputError(f"camera model {model!r} is not one of {SUPPORTED_MODELS}")
+    return Camera(int(width), int(height), fx, fy, cx, cy, dist)
+
+
+# --- the pipeline ------------------------------------------------------------------------------
+def _stage_images(images: Sequence[ImageInput], image_dir: Path) -> tuple[list[str], tuple[int, int]]:
+    """Write/copy the frames as images/{index:06d}.png; return names and (width, height)."""
+    if len(images) < 2:
+        raise ColmapInputError(f"COLMAP needs at least 2 images, got {len(images)}")
+    if image_dir.exists():
+        shutil.rmtree(image_dir)
+    image_dir.mkdir(parents=True)
+    names, sizes = [], set()
+    for i, img in enumerate(images):
+        if isinstance(img, np.ndarray):
+            if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+                raise ColmapInputError(f"image {i} must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+            name = f"{i:06d}.png"
+            cv2.imwrite(str(image_dir / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            sizes.add((img.shape[1], img.shape[0]))
+        else:
+            src = Path(img)
+            probe = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
+            if probe is None:
+                raise ColmapInputError(f"image {i} ({src}) is missing or not a readable image file")
+            name = f"{i:06d}{src.suffix.lower()}"
+            shutil.copyfile(src, image_dir / name)
+            sizes.add((probe.shape[1], probe.shape[0]))
+        names.append(name)
+    if len(sizes) != 1:
+        raise ColmapInputError(f"all frames must share one resolution for one camera, got sizes {sorted(sizes)}")
+    return names, sizes.pop()
+
+
+def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
+             prior: Camera | None, options: ColmapOptions) -> None:
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = options.camera_model
+    if prior is not None:
+        if (prior.width, prior.height) != size:
+            raise ColmapInputError(f"prior camera is {prior.width}x{prior.height} but the images are "
+                                   f"{size[0]}x{size[1]}; pass prior.scaled({size[0]}, {size[1]})")
+        # Setting camera_params marks the camera has_prior_focal_length in COLMAP.
+        reader.camera_params = ",".join(repr(v) for v in colmap_params_from_camera(prior, options.camera_model))
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = options.num_threads
+    extraction.use_gpu = False
+    extraction.sift.max_num_features = options.max_num_features
+    pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=extraction,
+                              device=pycolmap.Device.cpu)
+
+
+def _match(db: Path, options: ColmapOptions) -> None:
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = options.num_threads
+    matching.use_gpu = False
+    pairing = pycolmap.SequentialPairingOptions()
+    pairing.overlap = options.sequential_overlap
+    pairing.quadratic_overlap = options.quadratic_overlap
+    pairing.num_threads = options.num_threads
+    pairing.loop_detection = options.loop_detection
+    if options.loop_detection:
+        vocab = Path(str(options.vocab_tree_path))
+        if not vocab.is_file():
+            raise ColmapInputError(f"vocab_tree_path {vocab} is not a file: loop detection needs a local "
+                                   "COLMAP vocabulary tree (it is never downloaded); fix the path or "
+                                   "set loop_detection=False")
+        pairing.vocab_tree_path = str(vocab)
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = options.seed
+    pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing,
+                              verification_options=verification, device=pycolmap.Device.cpu)
+
+
+def _map(db: Path, image_dir: Path, out_dir: Path, options: ColmapOptions) -> dict[int, pycolmap.Reconstruction]:
+    pipe = pycolmap.IncrementalPipelineOptions()
+    pipe.multiple_models = True
+    pipe.min_num_matches = options.min_num_matches
+    pipe.num_threads = options.num_threads
+    pipe.random_seed = options.seed
+    pipe.mapper.random_seed = options.seed
+    pipe.mapper.num_threads = options.num_threads
+    pipe.triangulation.random_seed = options.seed
+    pipe.ba_refine_focal_length = options.refine_focal_length
+    pipe.ba_refine_principal_point = options.refine_principal_point
+    pipe.ba_refine_extra_params = options.refine_distortion
+    pipe.mapper.abs_pose_refine_focal_length = options.refine_focal_length
+    pipe.mapper.abs_pose_refine_extra_params = options.refine_distortion
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return pycolmap.incremental_mapping(db, image_dir, out_dir, options=pipe)
+
+
+def _diagnose(db_path: Path, names: list[str], registered: int) -> list[str]:
+    """Likely causes of a failed reconstruction, from keypoint and inlier counts."""
+    db = pycolmap.Database.open(db_path)
+    try:
+        images = {im.image_id: im.name for im in db.read_all_images()}
+        kps = np.array([db.num_keypoints_for_image(i) for i in images]) if images else np.zeros(1)
+        pair_ids, inliers = db.read_two_view_geometry_num_inliers()
+        order = {n: k for k, n in enumerate(sorted(names))}
+        consecutive: dict[int, int] = {}
+        for pid, n_in in zip(pair_ids, inliers):
+            a, b = pycolmap.pair_id_to_image_pair(pid)
+            ka, kb = order.get(images.get(a, ""), -9), order.get(images.get(b, ""), -9)
+            if abs(ka - kb) == 1:
+                consecutive[min(ka, kb)] = int(n_in)
+    finally:
+        db.close()
+    n_pairs = max(len(names) - 1, 1)
+    cons = np.array([consecutive.get(k, 0) for k in range(n_pairs)])
+    weak = int(np.sum(cons < 30))
+    causes = []
+    if float(np.median(kps)) < 300:
+        causes.append(f"too little texture: median {np.median(kps):.0f} SIFT keypoints per frame "
+                      "(COLMAP wants hundreds); add texture to the scene or raise the resolution")
+    if weak:
+        causes.append(f"too little overlap between consecutive frames: {weak} of {n_pairs} consecutive "
+                      f"pairs have < 30 verified matches (median {np.median(cons):.0f}); record "
+                      "frames closer together, move slower, or raise sequential_overlap")
+    causes.append("motion blur or exposure changes also starve matching: use shorter exposure or "
+                  "drop blurred frames")
+    if registered:
+        causes.append("if only the frame ratio is short, lower ColmapOptions.min_registered_ratio")
+    return causes
+
+
+def _largest(models: dict[int, pycolmap.Reconstruction]) -> pycolmap.Reconstruction | None:
+    if not models:
+        return None
+    return max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
+
+
+def reconstruct(images: Sequence[ImageInput], workdir: str | os.PathLike, prior: Camera | None = None,
+                options: ColmapOptions = ColmapOptions()) -> ColmapResult:
+    """Run COLMAP on ordered frames and keep the largest model (paper Sec. V-A (ii)).
+
+    Args:
+        images: frames in temporal order, each (H, W, 3) uint8 RGB or an image file path.
+        workdir: output folder (created; its ``images/``, ``sparse/`` and database are replaced).
+        prior: known intrinsics at the images' resolution, used as COLMAP's initial camera
+            (``has_prior_focal_length``); None starts from focal = 1.2 max(W, H).
+        options: see :class:`ColmapOptions`.
+
+    Raises:
+        ColmapInputError: unreadable images, mixed sizes, a prior of another resolution.
+        ColmapError: no model, or fewer than ``min_registered_ratio`` of the frames registered.
+    """
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 3  # COLMAP's own failures come back as ColmapError instead
+    try:
+        return _reconstruct(images, Path(workdir), prior, options)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
+def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | None,
+                 options: ColmapOptions) -> ColmapResult:
+    pycolmap.set_random_seed(options.seed)
+    workdir.mkdir(parents=True, exist_ok=True)
+    image_dir, db, mapper_dir = workdir / IMAGES_DIR, workdir / DATABASE, workdir / "_mapper"
+    for stale in (db, mapper_dir, workdir / "sparse"):
+        if stale.is_dir():
+            shutil.rmtree(stale)
+        elif stale.exists():
+            stale.unlink()
+    names, (width, height) = _stage_images(images, image_dir)
+    index_of = {name: i for i, name in enumerate(names)}
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    _extract(db, image_dir, names, (width, height), prior, options)
+    timings["extraction"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _match(db, options)
+    timings["matching"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    models = _map(db, image_dir, mapper_dir, options)
+    timings["mapping"] = time.perf_counter() - t0
+
+    rec = _largest(models)
+    shutil.rmtree(mapper_dir, ignore_errors=True)
+    n_reg = rec.num_reg_images() if rec is not None else 0
+    if rec is None or n_reg < options.min_registered_ratio * len(names):
+        causes = _diagnose(db, names, n_reg)
+        if not options.keep_database:
+            db.unlink(missing_ok=True)
+        raise ColmapError(n_reg, len(names), causes)
+
+    result = _result_from_model(rec, index_of, len(names), timings,
+                                tuple(sorted((m.num_reg_images() for m in models.values()), reverse=True)),
+                                options.camera_model, workdir)
+    sparse = workdir / SPARSE_DIR
+    sparse.mkdir(parents=True)
+    rec.write_binary(sparse)
+    np.savez(workdir / POINTS_NPZ, xyz=result.points_xyz, rgb=result.points_rgb,
+             error_px=np.array([p.error for p in rec.points3D.values()], dtype=float))
+    _write_json_atomic(workdir / RESULT_JSON, result.to_json())
+    if not options.keep_database:
+        db.unlink(missing_ok=True)
+    return result
+
+
+def _result_from_model(rec: pycolmap.Reconstruction, index_of: dict[str, int], total: int,
+                       timings: dict[str, float], model_sizes: tuple[int, ...], model: str,
+                       workdir: Path) -> ColmapResult:
+    cams = list(rec.cameras.values())
+    if len(cams) != 1:
+        raise ColmapError(rec.num_reg_images(), total, [f"expected one shared camera, the model has {len(cams)}"])
+    cam = cams[0]
+    T_wc = {}
+    for image in rec.images.values():
+        if image.has_pose:
+            T_wc[index_of[image.name]] = np.linalg.inv(_rigid_to_4x4(image.cam_from_world()))
+    pts = list(rec.points3D.values())
+    xyz = np.array([p.xyz for p in pts], dtype=float).reshape(-1, 3)
+    rgb = np.array([p.color for p in pts], dtype=np.uint8).reshape(-1, 3)
+    return ColmapResult(
+        camera=camera_from_colmap(model, cam.params, cam.width, cam.height), T_wc=T_wc, total=total,
+        reprojection_px=float(rec.compute_mean_reprojection_error()), points_xyz=xyz, points_rgb=rgb,
+        timings_s=timings, model_sizes=model_sizes, workdir=workdir,
+        colmap_params=tuple(float(v) for v in cam.params))
+
+
+def _rigid_to_4x4(rigid: pycolmap.Rigid3d) -> np.ndarray:
+    """cam_from_world as a (4, 4) matrix (Rigid3d.matrix() is (3, 4))."""
+    m = np.eye(4)
+    m[:3, :4] = np.asarray(rigid.matrix())
+    return m
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
