@@ -1,0 +1,366 @@
+"""The training set on disk (``tubenerf-trainset/1``): written by ``randomize``, read by ``train``.
+
+A training set is a folder::
+
+    index.json          written last (a folder without it is incomplete)
+    shard-00000.npz     uncompressed numpy archives, ``shard_size`` samples each (the last may be short)
+    shard-00001.npz
+    ...
+
+``index.json``::
+
+    {"format": "tubenerf-trainset/1", "n": 30000, "image_hw": [96, 128], "horizon": 31,
+     "shards": [{"file": "shard-00000.npz", "n": 1000}, ...], "meta": {...}}
+
+``meta`` is free-form JSON from the writer (profile, camera, method); readers ignore it.
+Each shard holds these arrays, one row per sample (n rows):
+
+=========  ==============  =====================================================================
+name       dtype, shape    meaning
+=========  ==============  =====================================================================
+images     uint8 (n,H,W,3) RGB camera image I_t (after image-space randomization)
+o_other    float32 (n,6)   [p_z^m, v_x^m, v_y^m, v_z^m, roll^m, pitch^m] (m, m/s, rad)
+x_des      float32 (n,N+1,8) reference X_des_t = x_des_{0|t} .. x_des_{N|t} (frames.STATE_NAMES)
+u          float32 (n,3)   action label [roll_cmd_rad, pitch_cmd_rad, thrust_ms2]
+x          float32 (n,8)   auxiliary-head label: x_hat_t for real samples, x^+ for synthetic ones
+source     uint8 (n,)      0 demonstration, 1 real view selected from the tube, 2 synthetic (NeRF)
+step       int32 (n,)      demonstration time step t the sample belongs to
+demo       int32 (n,)      which demonstration (0, 1, ... as DAgger / BC collect more)
+=========  ==============  =====================================================================
+
+:class:`ShardDataset` streams it: at most ``shards_in_memory`` (default 2) shards are resident,
+shard order and the order inside each group of shards are shuffled per epoch from
+``(seed, epoch)``, and the validation split holds out every ``val_every``-th demonstration
+step (``step % val_every == 0``), so all augmented samples of a held-out step -- which share
+its image content -- are held out together.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator, Literal
+
+import numpy as np
+import torch
+from torch.utils.data import IterableDataset, get_worker_info
+
+from tubenerf_flow.frames import NU, NX, O_OTHER_IDX
+
+FORMAT = "tubenerf-trainset/1"
+SOURCE_DEMO, SOURCE_REAL, SOURCE_SYNTHETIC = 0, 1, 2
+SPLITS = ("train", "val", "all")
+
+
+class TrainsetFormatError(ValueError):
+    """A training-set folder or a batch handed to :class:`ShardWriter` breaks ``tubenerf-trainset/1``."""
+
+
+def _fields(image_hw: tuple[int, int], horizon: int) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    h, w = image_hw
+    return {
+        "images": (np.dtype(np.uint8), (h, w, 3)),
+        "o_other": (np.dtype(np.float32), (len(O_OTHER_IDX),)),
+        "x_des": (np.dtype(np.float32), (horizon, NX)),
+        "u": (np.dtype(np.float32), (NU,)),
+        "x": (np.dtype(np.float32), (NX,)),
+        "source": (np.dtype(np.uint8), ()),
+        "step": (np.dtype(np.int32), ()),
+        "demo": (np.dtype(np.int32), ()),
+    }
+
+
+FIELDS = tuple(_fields((1, 1), 1))
+
+
+def _atomic_write_bytes(path: Path, write: Callable) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class ShardWriter:
+    """Append samples in batches; a shard is written each time ``shard_size`` samples are buffered;
+    :meth:`close` writes the last short shard and then ``index.json``.
+
+    Usable as a context manager (``close`` on success; on an exception nothing is indexed).
+    """
+
+    def __init__(self, folder: str | Path, shard_size: int, image_hw: tuple[int, int], horizon: int,
+                 meta: dict | None = None):
+        if shard_size < 1:
+            raise TrainsetFormatError(f"shard_size={shard_size!r}: must be >= 1 (1000 is a good size)")
+        if horizon < 1:
+            raise TrainsetFormatError(f"horizon={horizon!r}: must be N+1 >= 1")
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if (self.folder / "index.json").exists():
+            raise TrainsetFormatError(f"{self.folder}: already holds a training set (index.json); use a new folder")
+        self.shard_size, self.image_hw, self.horizon = int(shard_size), tuple(int(v) for v in image_hw), int(horizon)
+        self.meta = dict(meta or {})
+        self._spec = _fields(self.image_hw, self.horizon)
+        self._buf: dict[str, list[np.ndarray]] = {k: [] for k in self._spec}
+        self._buffered = 0
+        self._shards: list[dict] = []
+        self._closed = False
+
+    @property
+    def n(self) -> int:
+        """Samples added so far."""
+        return sum(s["n"] for s in self._shards) + self._buffered
+
+    def add(self, images: np.ndarray, o_other: np.ndarray, x_des: np.ndarray, u: np.ndarray, x: np.ndarray,
+            source: np.ndarray | int, step: np.ndarray | int, demo: np.ndarray | int) -> None:
+        """Add a batch of b samples: images (b,H,W,3) uint8, o_other (b,6), x_des (b,N+1,8), u (b,3),
+        x (b,8); source, step, demo (b,) or scalars broadcast to the batch."""
+        if self._closed:
+            raise TrainsetFormatError(f"{self.folder}: writer already closed; open a new ShardWriter")
+        images = np.asarray(images)
+        if images.dtype != np.uint8:
+            raise TrainsetFormatError(f"images dtype {images.dtype}: convert to uint8 RGB (0..255) first")
+        b = images.shape[0] if images.ndim == 4 else -1
+        arrays = {"images": images, "o_other": o_other, "x_des": x_des, "u": u, "x": x,
+                  "source": source, "step": step, "demo": demo}
+        batch: dict[str, np.ndarray] = {}
+        for name, (dtype, shape) in self._spec.items():
+            a = np.asarray(arrays[name])
+            if a.ndim == 0 and shape == ():
+                a = np.full((b,), a)
+            if a.shape != (b, *shape):
+                raise TrainsetFormatError(f"{name} shape {a.shape}: expected {(b, *shape)} (b = batch size)")
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                raise TrainsetFormatError(f"{name}: contains NaN or inf; check the stage that produced it")
+            if name == "source" and not np.isin(a, (SOURCE_DEMO, SOURCE_REAL, SOURCE_SYNTHETIC)).all():
+                raise TrainsetFormatError(f"source values {np.unique(a).tolist()}: use 0 demo, 1 real, 2 synthetic")
+            batch[name] = a.astype(dtype, copy=False)
+        start = 0
+        while start < b:
+            take = min(b - start, self.shard_size - self._buffered)
+            for name in self._spec:
+                self._buf[name].append(batch[name][start:start + take])
+            self._buffered += take
+            start += take
+            if self._buffered == self.shard_size:
+                self._flush()
+
+    def _flush(self) -> None:
+        if self._buffered == 0:
+            return
+        arrays = {k: np.concatenate(v) for k, v in self._buf.items()}
+        name = f"shard-{len(self._shards):05d}.npz"
+        _atomic_write_bytes(self.folder / name, lambda f: np.savez(f, **arrays))
+        self._shards.append({"file": name, "n": int(self._buffered)})
+        self._buf = {k: [] for k in self._spec}
+        self._buffered = 0
+
+    def close(self) -> Path:
+        """Write the remaining samples and ``index.json`` (last, atomically); returns the index path."""
+        if self._closed:
+            return self.folder / "index.json"
+        self._flush()
+        if not self._shards:
+            raise TrainsetFormatError(f"{self.folder}: no samples were added; a training set needs at least one")
+        index = {"format": FORMAT, "n": self.n, "image_hw": list(self.image_hw), "horizon": self.horizon,
+                 "shards": self._shards, "meta": self.meta}
+        path = self.folder / "index.json"
+        _atomic_write_bytes(path, lambda f: f.write(json.dumps(index, indent=1).encode()))
+        self._closed = True
+        return path
+
+    def __enter__(self) -> "ShardWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+
+
+@dataclass(frozen=True)
+class TrainsetIndex:
+    """The parsed ``index.json`` of a training-set folder."""
+
+    folder: Path
+    n: int
+    image_hw: tuple[int, int]
+    horizon: int
+    shards: tuple[tuple[str, int], ...]
+    """(file name, samples) per shard."""
+    meta: dict
+
+
+def read_index(folder: str | Path) -> TrainsetIndex:
+    """Parse and check ``folder/index.json``; raises :class:`TrainsetFormatError` naming the problem."""
+    folder = Path(folder)
+    path = folder / "index.json"
+    if not path.is_file():
+        raise TrainsetFormatError(f"{path}: missing; the folder is not a finished training set (rerun randomize)")
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise TrainsetFormatError(f"{path}: not valid JSON ({e}); rerun randomize") from e
+    if d.get("format") != FORMAT:
+        raise TrainsetFormatError(f"{path}: format {d.get('format')!r}, expected {FORMAT!r}")
+    try:
+        shards = tuple((str(s["file"]), int(s["n"])) for s in d["shards"])
+        idx = TrainsetIndex(folder, int(d["n"]), tuple(int(v) for v in d["image_hw"]), int(d["horizon"]),
+                            shards, dict(d.get("meta", {})))
+    except (KeyError, TypeError, ValueError) as e:
+        raise TrainsetFormatError(f"{path}: missing or malformed key ({e!r}); rerun randomize") from e
+    if sum(n for _, n in shards) != idx.n or idx.n < 1:
+        raise TrainsetFormatError(f"{path}: n={idx.n} but shards hold {sum(n for _, n in shards)}")
+    for f, _ in shards:
+        if not (folder / f).is_file():
+            raise TrainsetFormatError(f"{folder / f}: listed in index.json but missing")
+    return idx
+
+
+def load_shard(folder: str | Path, file: str, index: TrainsetIndex | None = None) -> dict[str, np.ndarray]:
+    """All arrays of one shard, fully read into memory (see the module table)."""
+    path = Path(folder) / file
+    with np.load(path, allow_pickle=False) as z:
+        missing = set(FIELDS) - set(z.files)
+        if missing:
+            raise TrainsetFormatError(f"{path}: missing arrays {sorted(missing)}")
+        arrays = {k: z[k] for k in FIELDS}
+    if index is not None:
+        spec = _fields(index.image_hw, index.horizon)
+        for k, (dtype, shape) in spec.items():
+            a = arrays[k]
+            if a.dtype != dtype or a.shape[1:] != shape:
+                raise TrainsetFormatError(f"{path}: {k} is {a.dtype}{a.shape}, expected {dtype} (n, *{shape})")
+    return arrays
+
+
+def split_mask(step: np.ndarray, split: str, val_every: int) -> np.ndarray:
+    """Rows of a shard in ``split``: validation is every ``val_every``-th demonstration step
+    (``step % val_every == 0``); ``val_every = 0`` puts everything in train."""
+    if split == "all":
+        return np.ones(step.shape, dtype=bool)
+    val = (step % val_every == 0) if val_every > 0 else np.zeros(step.shape, dtype=bool)
+    return val if split == "val" else ~val
+
+
+Batch = dict[str, np.ndarray]
+
+
+class ShardDataset(IterableDataset):
+    """Stream a ``tubenerf-trainset/1`` folder, holding at most ``shards_in_memory`` shards at once.
+
+    Iterating yields single samples (dicts of numpy arrays, keys of the module table); use
+    :meth:`batches` for fast batched numpy reads (what ``train`` uses). Call :meth:`set_epoch`
+    before each epoch: the order depends only on ``(seed, epoch)``. Under a multi-worker
+    ``DataLoader`` each worker streams a disjoint subset of the shards.
+    """
+
+    def __init__(self, folder: str | Path, split: Literal["train", "val", "all"] = "train", val_every: int = 10,
+                 seed: int = 0, shuffle: bool = True, shards_in_memory: int = 2,
+                 load_fn: Callable[[Path, str], Batch] | None = None):
+        if split not in SPLITS:
+            raise TrainsetFormatError(f"split={split!r}: use one of {SPLITS}")
+        if val_every < 0:
+            raise TrainsetFormatError(f"val_every={val_every!r}: must be >= 0 (0: no validation split)")
+        if shards_in_memory < 1:
+            raise TrainsetFormatError(f"shards_in_memory={shards_in_memory!r}: must be >= 1")
+        self.index = read_index(folder)
+        self.split, self.val_every, self.seed = split, int(val_every), int(seed)
+        self.shuffle, self.shards_in_memory = bool(shuffle), int(shards_in_memory)
+        self.epoch = 0
+        self._load_fn = load_fn
+        self.peak_resident_shards = 0
+        """Largest number of shards this process held at once while iterating (instrumentation)."""
+        self._counts: int | None = None
+
+    @property
+    def image_hw(self) -> tuple[int, int]:
+        return self.index.image_hw
+
+    @property
+    def horizon(self) -> int:
+        return self.index.horizon
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        """Samples in this split (reads only the ``step`` arrays, once)."""
+        if self._counts is None:
+            total = 0
+            for f, _ in self.index.shards:
+                with np.load(self.index.folder / f, allow_pickle=False) as z:
+                    total += int(split_mask(z["step"], self.split, self.val_every).sum())
+            self._counts = total
+        return self._counts
+
+    def _load(self, file: str) -> Batch:
+        if self._load_fn is not None:
+            return self._load_fn(self.index.folder, file)
+        return load_shard(self.index.folder, file, self.index)
+
+    def _shard_order(self) -> list[int]:
+        order = np.arange(len(self.index.shards))
+        rng = np.random.default_rng([self.seed, self.epoch])
+        if self.shuffle:
+            order = rng.permutation(order)
+        info = get_worker_info()
+        if info is not None:
+            order = order[info.id::info.num_workers]
+        return [int(i) for i in order]
+
+    def _groups(self) -> Iterator[tuple[list[Batch], np.ndarray, np.ndarray]]:
+        """Per group of resident shards: (shards, shard id per row, row per row), rows in yield order."""
+        order = self._shard_order()
+        rng = np.random.default_rng([self.seed, self.epoch, 1])
+        resident = 0
+        for g in range(0, len(order), self.shards_in_memory):
+            shards: list[Batch] = []
+            for i in order[g:g + self.shards_in_memory]:
+                shards.append(self._load(self.index.shards[i][0]))
+                resident += 1
+                self.peak_resident_shards = max(self.peak_resident_shards, resident)
+            rows = [np.flatnonzero(split_mask(s["step"], self.split, self.val_every)) for s in shards]
+            sid_all = np.concatenate([np.full(len(r), j) for j, r in enumerate(rows)])
+            rows_all = np.concatenate(rows)
+            if self.shuffle:
+                p = rng.permutation(len(rows_all))
+                sid_all, rows_all = sid_all[p], rows_all[p]
+            yield shards, sid_all, rows_all
+            resident -= len(shards)
+            shards.clear()  # the consumer holds the same list: release the arrays before the next load
+
+    def __iter__(self) -> Iterator[Batch]:
+        for shards, sid, rows in self._groups():
+            for j, r in zip(sid.tolist(), rows.tolist()):
+                yield {k: shards[j][k][r].copy() for k in FIELDS}  # a copy, not a view pinning the shard
+
+    def batches(self, batch_size: int, drop_last: bool = False) -> Iterator[Batch]:
+        """Batches (dicts of numpy arrays with a leading batch axis) in the epoch's order.
+
+        Batches never straddle a group of resident shards, so the last batch of each group may be
+        short; ``drop_last`` drops those short ones.
+        """
+        if batch_size < 1:
+            raise TrainsetFormatError(f"batch_size={batch_size!r}: must be >= 1")
+        for shards, sid, rows in self._groups():
+            for b in range(0, len(rows), batch_size):
+                s, r = sid[b:b + batch_size], rows[b:b + batch_size]
+                if drop_last and len(r) < batch_size:
+                    continue
+                parts = [(j, r[s == j]) for j in range(len(shards)) if np.any(s == j)]
+                yield {k: np.concatenate([shards[j][k][rr] for j, rr in parts]) for k in FIELDS}
+
+
+def to_torch(batch: Batch, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    """A numpy batch as tensors on ``device`` (images stay uint8 (B,H,W,3); the rest float32/int)."""
+    non_blocking = torch.device(device).type == "cuda"
+    out = {}
+    for k, v in batch.items():
+        t = torch.from_numpy(np.ascontiguousarray(v))
+        if non_blocking:
+            t = t.pin_memory()
+        out[k] = t.to(device, non_blocking=non_blocking)
+    return out

@@ -1,0 +1,283 @@
+"""Behaviour cloning of the student on a ``tubenerf-trainset/1`` folder (BC, and each DAgger /
+Tube-NeRF update, which continues from the previous policy's weights).
+
+Loss (Section VI, "Student policy": the output is augmented with the state estimate)::
+
+    L = MSE(u_n, u_n*) + lambda * MSE(x_hat_n, x_n*)
+
+on targets normalized with the training-set statistics (:class:`~tubenerf_flow.policy.net.NormStats`),
+where x* is x_hat for real samples and x^+ for synthetic ones. Defaults follow the paper's
+footnote in Section VI-A: Adam, learning rate 1e-3, batch 32, 50 epochs, stop when the
+validation loss has not decreased for 7 epochs.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # Agg canvas directly: no pyplot state
+from matplotlib.figure import Figure
+from torch.nn import functional as F
+
+from tubenerf_flow.policy.dataset import ShardDataset, TrainsetFormatError, to_torch
+from tubenerf_flow.policy.net import NormStats, PolicyConfigError, Student, StudentConfig, images_to_tensor
+
+ProgressFn = Callable[[int, int, float, float], None]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimization settings of one BC / DAgger update."""
+
+    lr: float = 1e-3
+    """Adam learning rate (paper: 0.001)."""
+    batch_size: int = 32
+    """Samples per optimizer step (paper: 32)."""
+    max_epochs: int = 50
+    """Upper bound on epochs (paper: 50)."""
+    patience: int = 7
+    """Stop when the validation loss has not improved for this many epochs (paper: 7); 0 disables."""
+    min_delta: float = 0.0
+    """An epoch counts as an improvement when it lowers the best validation loss by more than this."""
+    aux_weight: float = 1.0
+    """lambda: weight of the auxiliary state head's MSE in the loss."""
+    weight_decay: float = 0.0
+    """Adam L2 weight decay."""
+    val_every: int = 10
+    """Hold out every k-th demonstration step for validation (0: none; early stopping then uses
+    the training loss)."""
+    seed: int = 0
+    """Seeds weight init, dropout and the shuffle; CPU runs with the same seed are identical."""
+    restore_best: bool = True
+    """Return the weights of the epoch with the lowest validation loss, not the last epoch's."""
+    refit_normalization: bool = False
+    """When continuing from a state dict, refit the input/output statistics on this training set
+    (default keeps the previous policy's, which its weights were trained with)."""
+
+    def __post_init__(self) -> None:
+        if not self.lr > 0:
+            raise PolicyConfigError(f"TrainConfig.lr={self.lr!r}: must be > 0")
+        if self.batch_size < 2:
+            raise PolicyConfigError(f"TrainConfig.batch_size={self.batch_size!r}: must be >= 2 (BatchNorm)")
+        if self.max_epochs < 1:
+            raise PolicyConfigError(f"TrainConfig.max_epochs={self.max_epochs!r}: must be >= 1")
+        if self.patience < 0:
+            raise PolicyConfigError(f"TrainConfig.patience={self.patience!r}: must be >= 0 (0 disables)")
+        if self.min_delta < 0 or self.aux_weight < 0 or self.weight_decay < 0:
+            raise PolicyConfigError(
+                f"TrainConfig min_delta={self.min_delta!r}, aux_weight={self.aux_weight!r}, "
+                f"weight_decay={self.weight_decay!r}: must all be >= 0")
+        if self.val_every < 0 or self.val_every == 1:
+            raise PolicyConfigError(
+                f"TrainConfig.val_every={self.val_every!r}: use 0 (no validation) or k >= 2 (every k-th step held out)")
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_student` returns."""
+
+    model: Student
+    """The trained student, in eval mode, on the training device."""
+    train_loss: list[float]
+    """Mean training loss per epoch (train mode, as optimized)."""
+    val_loss: list[float]
+    """Validation loss per epoch (eval mode); NaN per epoch when there is no validation split."""
+    epochs_run: int
+    best_epoch: int
+    """0-based epoch whose weights are returned (with ``restore_best``)."""
+    stopped_early: bool
+    seconds: float
+    n_train: int
+    n_val: int
+    images_per_s: float
+    """Training throughput: training samples processed per second of optimization."""
+    norm: dict = field(default_factory=dict)
+    """The normalization statistics the model uses, as JSON."""
+
+
+def fit_norm_stats(dataset: ShardDataset) -> NormStats:
+    """Mean and standard deviation of every input and label over ``dataset`` (one streaming pass).
+
+    Image statistics are per RGB channel over pixel values / 255, computed exactly from 256-bin
+    histograms; the rest in float64 sums.
+    """
+    hist = np.zeros((3, 256), dtype=np.int64)
+    sums: dict[str, list[np.ndarray]] = {}
+    n = 0
+    ordered = ShardDataset(dataset.index.folder, dataset.split, dataset.val_every, shuffle=False)
+    for b in ordered.batches(4096):
+        for c in range(3):
+            hist[c] += np.bincount(b["images"][..., c].ravel(), minlength=256)
+        for k in ("x_des", "o_other", "u", "x"):
+            v = b[k].astype(np.float64)
+            s = sums.setdefault(k, [np.zeros(v.shape[1:]), np.zeros(v.shape[1:])])
+            s[0] += v.sum(0)
+            s[1] += (v * v).sum(0)
+        n += len(b["u"])
+    if n == 0:
+        raise TrainsetFormatError(f"{dataset.index.folder}: split {dataset.split!r} is empty; lower val_every")
+    levels = np.arange(256) / 255.0
+    px = hist.sum(1, keepdims=True)
+    img_mean = (hist * levels).sum(1) / px[:, 0]
+    img_var = (hist * levels**2).sum(1) / px[:, 0] - img_mean**2
+    out: dict[str, np.ndarray] = {"image_mean": img_mean, "image_std": np.sqrt(np.maximum(img_var, 0.0))}
+    for k, (s1, s2) in sums.items():
+        mean = s1 / n
+        out[f"{k}_mean"], out[f"{k}_std"] = mean, np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    return NormStats(n=n, **out)
+
+
+def _inputs(model: Student, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    img = images_to_tensor(batch["images"])
+    hw = model.config.image_hw
+    if tuple(img.shape[2:]) != hw:
+        img = F.interpolate(img, size=hw, mode="area")  # cv2.INTER_AREA for integer factors
+    return img, batch["x_des"], batch["o_other"]
+
+
+def _loss(model: Student, batch: dict[str, torch.Tensor], aux_weight: float) -> torch.Tensor:
+    u_n, x_n = model.forward_normalized(*_inputs(model, batch))
+    u_t, x_t = model.normalize_targets(batch["u"], batch["x"])
+    return F.mse_loss(u_n, u_t) + aux_weight * F.mse_loss(x_n, x_t)
+
+
+@torch.no_grad()
+def evaluate_loss(model: Student, dataset: ShardDataset, aux_weight: float = 1.0, batch_size: int = 256,
+                  device: str | torch.device = "cpu") -> float:
+    """Sample-weighted mean loss of ``model`` (eval mode) over ``dataset``; NaN if it is empty."""
+    was_training = model.training
+    model.eval()
+    total, n = 0.0, 0
+    for b in dataset.batches(batch_size):
+        bt = to_torch(b, device)
+        total += float(_loss(model, bt, aux_weight)) * len(b["u"])
+        n += len(b["u"])
+    model.train(was_training)
+    return total / n if n else float("nan")
+
+
+def _train_epoch(model: Student, opt: torch.optim.Optimizer, dataset: ShardDataset, cfg: TrainConfig,
+                 device: str | torch.device) -> tuple[float, int]:
+    model.train()
+    total, n = 0.0, 0
+    for b in dataset.batches(cfg.batch_size):
+        if len(b["u"]) < 2:  # a lone sample gives BatchNorm no batch statistics
+            continue
+        bt = to_torch(b, device)
+        loss = _loss(model, bt, cfg.aux_weight)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += float(loss.detach()) * len(b["u"])
+        n += len(b["u"])
+    return total / max(n, 1), n
+
+
+def _rng_devices(device: torch.device) -> list:
+    return [device.index or 0] if device.type == "cuda" else []
+
+
+def train_student(folder: str | Path, student: StudentConfig, cfg: TrainConfig = TrainConfig(),
+                  device: str | torch.device = "cpu", init_state: dict[str, torch.Tensor] | None = None,
+                  progress: ProgressFn | None = None) -> TrainResult:
+    """Train (or, with ``init_state``, continue training) a student on the training set in ``folder``.
+
+    ``init_state``: a state dict of a previous :class:`Student` with the same ``student`` config
+    (DAgger / Tube-NeRF update the previous policy). ``progress(epoch, total, train_loss,
+    val_loss)`` is called after each epoch (1-based epoch). The caller's global torch RNG is
+    left untouched (training runs inside ``torch.random.fork_rng``). The thread count is the
+    caller's (``torch.set_num_threads``).
+    """
+    device = torch.device(device)
+    train_ds = ShardDataset(folder, "train", cfg.val_every, seed=cfg.seed)
+    val_ds = ShardDataset(folder, "val", cfg.val_every, seed=cfg.seed, shuffle=False)
+    if train_ds.horizon != student.horizon_points:
+        raise PolicyConfigError(f"{folder}: training set has horizon {train_ds.horizon} points but "
+                                f"StudentConfig.horizon_points={student.horizon_points}; make them equal")
+    n_train, n_val = len(train_ds), (len(val_ds) if cfg.val_every else 0)
+    if n_train < 2:
+        raise TrainsetFormatError(f"{folder}: {n_train} training samples after the split; need >= 2")
+    with torch.random.fork_rng(devices=_rng_devices(device)):
+        torch.manual_seed(cfg.seed)
+        model = Student(student)
+        if init_state is not None:
+            missing, unexpected = model.load_state_dict(init_state, strict=False)
+            if missing or unexpected:
+                raise PolicyConfigError(f"init_state does not fit StudentConfig {student.to_json()}: missing "
+                                        f"{missing[:5]}, unexpected {unexpected[:5]}; pass the previous policy's config")
+        if init_state is None or cfg.refit_normalization or not bool(model.norm_fitted):
+            model.set_normalization(fit_norm_stats(train_ds))
+        model.to(device)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        return _fit(model, opt, train_ds, val_ds if n_val else None, cfg, device, progress)
+
+
+def _fit(model: Student, opt: torch.optim.Optimizer, train_ds: ShardDataset, val_ds: ShardDataset | None,
+         cfg: TrainConfig, device: torch.device, progress: ProgressFn | None) -> TrainResult:
+    """The epoch loop with early stopping on the validation (or, without one, training) loss."""
+    train_curve, val_curve = [], []
+    best, best_epoch, best_state, since_best = float("inf"), 0, None, 0
+    t0, opt_s, seen = time.perf_counter(), 0.0, 0
+    stopped_early = False
+    for epoch in range(cfg.max_epochs):
+        train_ds.set_epoch(epoch)
+        t_ep = time.perf_counter()
+        tr, n = _train_epoch(model, opt, train_ds, cfg, device)
+        opt_s, seen = opt_s + time.perf_counter() - t_ep, seen + n
+        va = evaluate_loss(model, val_ds, cfg.aux_weight, device=device) if val_ds is not None else float("nan")
+        train_curve.append(tr)
+        val_curve.append(va)
+        if progress is not None:
+            progress(epoch + 1, cfg.max_epochs, tr, va)
+        score = va if val_ds is not None else tr
+        if score < best - cfg.min_delta:
+            best, best_epoch, since_best = score, epoch, 0
+            if cfg.restore_best:
+                best_state = copy.deepcopy(model.state_dict())
+        else:
+            since_best += 1
+            if cfg.patience and since_best >= cfg.patience:
+                stopped_early = True
+                break
+    if cfg.restore_best and best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    return TrainResult(model=model, train_loss=train_curve, val_loss=val_curve, epochs_run=len(train_curve),
+                       best_epoch=best_epoch if cfg.restore_best else len(train_curve) - 1,
+                       stopped_early=stopped_early, seconds=time.perf_counter() - t0, n_train=len(train_ds),
+                       n_val=len(val_ds) if val_ds is not None else 0,
+                       images_per_s=seen / opt_s if opt_s > 0 else 0.0, norm=_norm_json(model))
+
+
+def _norm_json(model: Student) -> dict:
+    return {k: v.detach().cpu().reshape(-1).tolist() for k, v in model.state_dict().items()
+            if k.endswith("_mean") or k.endswith("_std")}
+
+
+def plot_curves(result: TrainResult, path: str | Path, title: str = "student training") -> Path:
+    """Write a PNG of the per-epoch training and validation losses (log scale), best epoch marked."""
+    fig = Figure(figsize=(6, 3.6), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    epochs = np.arange(1, result.epochs_run + 1)
+    ax.plot(epochs, result.train_loss, label="train", marker=".")
+    if np.any(np.isfinite(result.val_loss)):
+        ax.plot(epochs, result.val_loss, label="validation", marker=".")
+    ax.axvline(result.best_epoch + 1, color="0.5", ls="--", lw=1, label=f"best (epoch {result.best_epoch + 1})")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE(u) + λ MSE(x), normalized")
+    ax.set_title(f"{title}: {result.epochs_run} epochs, {result.seconds:.1f} s"
+                 + (" (early stop)" if result.stopped_early else ""))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    return path
