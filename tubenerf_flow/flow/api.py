@@ -18,7 +18,6 @@ Parameter names other than ``ctx`` and ``params`` are the upstream stages it rea
 from __future__ import annotations
 
 import json
-import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
@@ -72,7 +71,8 @@ class Context:
     executor: Any = None
     metrics: dict = field(default_factory=dict)
     emit: Callable[[dict], None] = lambda event: None
-    log: logging.Logger = field(default_factory=lambda: logging.getLogger("tubenerf_flow.stage"))
+    log: Any = None
+    """A logging.Logger whose records go to the stage log."""
     rerun: Any = None
 
     def progress(self, it: Iterable | None = None, total: int | None = None, desc: str = "") -> Iterator:
@@ -98,3 +98,11 @@ def _jsonable(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+class InputFile(str):
+    """A Params field type naming an external input file (e.g. a user's MCAP).
+
+    The engine hashes the file into the stage key, remembered by (inode, size, mtime);
+    an empty string means "no file".
+    """

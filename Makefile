@@ -1,0 +1,31 @@
+# Two commands do everything on a fresh machine: `make train` and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.setup-stamp
+
+.PHONY: setup train evaluate test bench clean-venv
+
+setup: $(STAMP)
+
+# Idempotent: reinstalls only when the pins or the project metadata change.
+$(STAMP): requirements.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+train: setup
+	$(VENV)/bin/tubenerf-flow run train
+
+evaluate: setup
+	$(VENV)/bin/tubenerf-flow run evaluate
+
+test: setup
+	$(PY) -m pytest -q tests
+
+bench: setup
+	$(PY) benchmarks/engine.py
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,75 @@
+"""Crash safety, concurrency and corruption, with real processes and real signals."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import time
+from pathlib import Path
+
+ALL = set("abcdefghi")
+
+
+def test_sigkill_at_random_moments_leaves_a_consistent_store(toy):
+    rng = random.Random(7)
+    slow = ["-s", "d.sleep_s=0.3", "-s", "g.sleep_s=0.3"]
+    for _ in range(20):
+        p = toy.popen("run", "i", "--json", *slow)
+        time.sleep(rng.uniform(0.05, 1.2))
+        os.killpg(p.pid, signal.SIGKILL)  # the runner and its stage process, mid-flight
+        p.wait()
+        v = toy.cli("verify")
+        assert v.rc == 0, v.stdout
+    r = toy.cli("run", "i", "--json", *slow)
+    assert r.rc == 0, r.stderr
+    assert toy.output("i", *slow).startswith("i+h+f+e+d+b+a")
+    assert toy.cli("run", "i", "--json", *slow).ran() == set()
+
+
+def test_two_concurrent_runs_build_each_artifact_once(toy):
+    slow = ["-s", "b.sleep_s=0.5", "-s", "e.sleep_s=0.5"]
+    p1 = toy.popen("run", "i", "--json", *slow)
+    p2 = toy.popen("run", "i", "--json", *slow)
+    outs = [p.communicate(timeout=120) for p in (p1, p2)]
+    assert p1.returncode == 0 and p2.returncode == 0, outs
+    ran = [json.loads(line)["stage"] for out, _ in outs for line in out.splitlines()
+           if json.loads(line)["status"] == "ran"]
+    assert sorted(ran) == sorted(ALL)  # each stage built exactly once across both runs
+
+
+def test_a_dead_lock_holder_does_not_block(toy):
+    p = toy.popen("run", "a", "--json", "-s", "a.sleep_s=5")
+    time.sleep(1.0)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    t0 = time.time()
+    r = toy.cli("run", "a", "--json", "-s", "a.sleep_s=5")
+    assert r.rc == 0 and time.time() - t0 < 30
+
+
+def test_corrupted_output_is_caught_by_verify_and_rebuilt_by_run(toy):
+    toy.cli("run", "i", "--json")
+    m = json.loads(toy.cli("show", "e", "--json").stdout)
+    f = Path(m["output_path"]) / "out.txt"
+    f.chmod(0o644)
+    f.write_text("garbage")
+    v = toy.cli("verify")
+    assert v.rc == 1 and "corrupted: e" in v.stdout and "1 corrupted" in v.stdout
+    st = toy.cli("status", "--json").events
+    assert {e["stage"]: e["state"] for e in st}["e"] == "stale"
+    r = toy.cli("run", "i", "--json")
+    assert r.ran() == {"e"}  # same bytes again: early cutoff spares f..i
+    assert toy.cli("verify").rc == 0
+    assert toy.output("e").startswith("e+d")
+
+
+def test_interrupt_leaves_store_consistent(toy):
+    p = toy.popen("run", "i", "--json", "-s", "c.sleep_s=3")
+    time.sleep(1.0)
+    os.killpg(p.pid, signal.SIGINT)
+    p.communicate(timeout=30)
+    assert p.returncode in (130, 1)
+    assert toy.cli("verify").rc == 0
+    assert toy.cli("run", "i", "--json").rc == 0

@@ -1,0 +1,2 @@
+def combine(*parts: str) -> str:
+    return "+".join(parts)

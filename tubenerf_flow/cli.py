@@ -1,0 +1,328 @@
+"""``tubenerf-flow``: run, inspect and maintain the Tube-NeRF pipeline.
+
+Exit codes: 0 success, 1 a stage failed (its message and log path are printed),
+2 bad input (config, data files, usage), 130 interrupted (the store stays consistent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+EPILOG = """examples:
+  tubenerf-flow run train                      build everything up to a trained policy (quick profile)
+  tubenerf-flow run evaluate -s train.method=bc,tn100-bc   a sweep: two variants, shared upstream
+  tubenerf-flow status train --profile tiny    what would rerun, and why
+  tubenerf-flow show nerf --json               the manifest of the current nerf artifact
+  tubenerf-flow view demo nerf                 a Rerun recording of those artifacts
+"""
+
+
+class UsageError(Exception):
+    pass
+
+
+def _selection(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("selection (the same for every verb)")
+    g.add_argument("--profile", help="profile from pipeline.toml: tiny, quick (default) or paper")
+    g.add_argument("-s", "--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE",
+                   help="override a parameter; a comma list makes a sweep (repeatable)")
+    g.add_argument("--store", help="store folder (default: $TUBENERF_STORE or artifacts/ in the project)")
+    g.add_argument("--project", help="project root holding pipeline.toml and stages/ (default: found from cwd)")
+    g.add_argument("--device", default=None, help="torch device for stages that use one: cpu (default) or cuda")
+    g.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="tubenerf-flow", description=__doc__.split("\n")[0],
+                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="verb", metavar="VERB")
+    p = sub.add_parser("run", help="build targets and what they need")
+    p.add_argument("targets", nargs="+", metavar="TARGET")
+    p.add_argument("-j", "--jobs", type=int, default=1, help="stages run in parallel (default 1)")
+    p.add_argument("--force", action="append", default=[], metavar="STAGE", help="rebuild this stage even if fresh")
+    p.add_argument("--dry-run", action="store_true", help="say what would run and why; build nothing")
+    p.add_argument("--json", action="store_true", help="one JSON object per line per stage event")
+    p.add_argument("--executor", choices=["local", "serial", "ray"], help="fan-out executor (default from pipeline.toml)")
+    p.add_argument("--rerun", nargs="?", const="rerun+http://127.0.0.1:9876/proxy", metavar="ADDR",
+                   help="stream running stages to a listening Rerun viewer (localhost)")
+    _selection(p)
+    p = sub.add_parser("status", help="fresh, stale or missing per stage, with reasons")
+    p.add_argument("targets", nargs="*", metavar="TARGET")
+    p.add_argument("--json", action="store_true")
+    _selection(p)
+    p = sub.add_parser("show", help="the manifest of a stage's current artifact")
+    p.add_argument("stage")
+    p.add_argument("--json", action="store_true")
+    _selection(p)
+    p = sub.add_parser("dag", help="the stage graph")
+    p.add_argument("--dot", action="store_true", help="Graphviz dot output")
+    _selection(p)
+    p = sub.add_parser("verify", help="rehash every stored artifact and name the corrupted ones")
+    _selection(p)
+    p = sub.add_parser("gc", help="remove what no current artifact of any profile needs")
+    p.add_argument("--keep-last", type=int, default=1, metavar="N", help="also keep the last N builds per stage and profile")
+    _selection(p)
+    p = sub.add_parser("params", help="every stage parameter with its default and docstring")
+    p.add_argument("--markdown", action="store_true")
+    _selection(p)
+    return ap
+
+
+def find_root(arg: str | None) -> Path:
+    if arg:
+        root = Path(arg).resolve()
+        if not (root / "stages").is_dir():
+            raise UsageError(f"--project {arg}: no stages/ folder there")
+        return root
+    here = Path.cwd().resolve()
+    for d in (here, *here.parents):
+        if (d / "pipeline.toml").is_file() and (d / "stages").is_dir():
+            return d
+    pkg_root = Path(__file__).resolve().parent.parent
+    if (pkg_root / "stages").is_dir():
+        return pkg_root
+    raise UsageError("no pipeline.toml with a stages/ folder here or above; cd into the project or pass --project")
+
+
+def open_pipeline(args):
+    from tubenerf_flow.flow.config import load_config
+    from tubenerf_flow.flow.graph import discover
+    from tubenerf_flow.flow.runner import Pipeline
+    from tubenerf_flow.flow.store import LocalStore
+
+    root = find_root(args.project)
+    config = load_config(root / "pipeline.toml")
+    store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").resolve()
+    executor = dict(config.section("executor")) or {"kind": "local"}
+    if getattr(args, "executor", None):
+        executor["kind"] = args.executor
+    device = args.device or os.environ.get("TUBENERF_DEVICE") or "cpu"
+    pipe = Pipeline(root, discover(root), config, LocalStore(store_dir), device=device, executor=executor)
+    profile = args.profile or config.default_profile
+    return pipe, profile
+
+
+def cmd_run(args) -> int:
+    from tubenerf_flow.flow.runner import Event
+
+    pipe, profile = open_pipeline(args)
+    force = set(args.force)
+    order = pipe.plan(args.targets, profile, args.overrides, force)
+    if args.dry_run:
+        for n in order:
+            row = {"stage": n.stage, "state": n.state, "reasons": n.reasons, "key": n.key}
+            if args.json:
+                print(json.dumps(row))
+            else:
+                verb = "cached" if n.state == "fresh" else "would run"
+                print(f"{n.stage:<10} {verb:<10} {'; '.join(n.reasons)}")
+        pipe.save_caches()
+        return 0
+    todo = [n for n in order if n.state != "fresh"]
+    ui = _make_ui(args.json, todo)
+
+    def report(ev: Event) -> None:
+        ui.stage_done(ev)
+
+    for n in order:
+        if n.state == "fresh":
+            report(Event(n.stage, "cached", n.key, 0.0))
+    if not todo:
+        pipe.save_caches()
+        return 0
+    try:
+        with ui:
+            events = pipe.execute(order, jobs=args.jobs, force=force, report=report, on_progress=ui.progress,
+                                  rerun_addr=args.rerun)
+    except KeyboardInterrupt:
+        print("interrupted: finished stages are stored, nothing half-written is visible; rerun to resume",
+              file=sys.stderr)
+        return 130
+    failed = [e for e in events if e.status == "failed"]
+    if failed:
+        e = failed[0]
+        print(f"error: stage {e.stage} failed: {e.message}\n  log: {e.log_path}", file=sys.stderr)
+        return 2 if e.bad_input else 1
+    return 0
+
+
+class _PlainUI:
+    def __init__(self, as_json: bool):
+        self.as_json = as_json
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def stage_done(self, ev) -> None:
+        if self.as_json:
+            print(json.dumps({"stage": ev.stage, "status": ev.status, "key": ev.key, "seconds": round(ev.seconds, 3)}),
+                  flush=True)
+        else:
+            mark = {"cached": "·", "ran": "✓", "failed": "✗"}[ev.status]
+            print(f"{mark} {ev.stage:<10} {ev.status:<7} {ev.seconds:7.1f} s", file=sys.stderr, flush=True)
+
+    def progress(self, event: dict) -> None:
+        pass
+
+
+class _RichUI(_PlainUI):
+    """Progress bars for the stage list and each stage's inner loop."""
+
+    def __init__(self, todo):
+        super().__init__(False)
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), transient=False)
+        self.stages = self.bar.add_task("stages", total=len(todo))
+        self.inner: dict = {}
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.bar.__exit__(*exc)
+
+    def stage_done(self, ev) -> None:
+        if ev.status != "cached" or ev.seconds > 0:
+            self.bar.advance(self.stages)
+        mark = {"cached": "[dim]·[/]", "ran": "[green]✓[/]", "failed": "[red]✗[/]"}[ev.status]
+        self.bar.console.print(f"{mark} {ev.stage:<10} {ev.status:<7} {ev.seconds:7.1f} s")
+        for k in [k for k in self.inner if k[0] == ev.stage]:
+            self.bar.remove_task(self.inner.pop(k))
+
+    def progress(self, event: dict) -> None:
+        if event.get("event") != "task":
+            return
+        k = (event["stage"], event.get("desc", ""))
+        if k not in self.inner:
+            self.inner[k] = self.bar.add_task(f"  {event['stage']}: {event.get('desc', '')}", total=event.get("total"))
+        self.bar.update(self.inner[k], completed=event.get("done", 0), total=event.get("total"))
+
+
+def _make_ui(as_json: bool, todo):
+    if as_json or not sys.stderr.isatty():
+        return _PlainUI(as_json)
+    return _RichUI(todo)
+
+
+def cmd_status(args) -> int:
+    pipe, profile = open_pipeline(args)
+    targets = args.targets or list(pipe.specs)
+    order = pipe.plan(targets, profile, args.overrides)
+    for n in order:
+        if args.json:
+            print(json.dumps({"stage": n.stage, "state": n.state, "reasons": n.reasons, "key": n.key}))
+        else:
+            print(f"{n.stage:<10} {n.state:<8} {'; '.join(n.reasons)}")
+    pipe.save_caches()
+    return 0
+
+
+def cmd_show(args) -> int:
+    pipe, profile = open_pipeline(args)
+    order = pipe.plan([args.stage], profile, args.overrides)
+    nodes = [n for n in order if n.stage == args.stage]
+    for n in nodes:
+        m = n.manifest or pipe._last_manifest(n)
+        if m is None:
+            raise UsageError(f"{args.stage} has not been built for this selection; run: tubenerf-flow run {args.stage}"
+                             + (f" --profile {profile}" if args.profile else ""))
+        m = dict(m, state=n.state, reasons=n.reasons)
+        if args.json:
+            print(json.dumps(m))
+        else:
+            print(f"{m['stage']}  {n.state}  key {m['key'][:16]}  {m['seconds']} s\n  output {m['output_path']}\n"
+                  f"  log    {m['log_path']}\n  params {json.dumps(m['params'])}\n  metrics {json.dumps(m['metrics'])}")
+    return 0
+
+
+def cmd_dag(args) -> int:
+    pipe, _ = open_pipeline(args)
+    if args.dot:
+        print("digraph tubenerf {\n  rankdir=LR;")
+        for s in pipe.specs.values():
+            for i in s.inputs:
+                print(f'  "{i}" -> "{s.name}"{" [style=dashed]" if i in s.optional else ""};')
+        print("}")
+    else:
+        for s in pipe.specs.values():
+            print(f"{s.name:<10} <- {', '.join(s.inputs) or '-':<28} {s.doc}")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    pipe, _ = open_pipeline(args)
+    bad = pipe.store.verify()
+    total = sum(1 for _ in pipe.store.manifests())
+    for m in bad:
+        print(f"corrupted: {m['stage']} key {m['key'][:16]} at {m['output_path']} (run will rebuild it)")
+    print(f"verified {total} artifacts: {len(bad)} corrupted")
+    return 1 if bad else 0
+
+
+def cmd_gc(args) -> int:
+    pipe, _ = open_pipeline(args)
+    keep: set[tuple[str, str]] = set()
+    for profile in pipe.config.profiles or [pipe.config.default_profile]:
+        for n in pipe.plan(list(pipe.specs), profile, []):
+            if n.key:
+                keep.add((n.stage, n.key))
+    for _, stage, keys in pipe.store.refs():
+        keep.update((stage, k) for k in keys[: args.keep_last])
+    freed, removed = pipe.store.gc(keep)
+    print(f"freed {freed / 1e6:.1f} MB ({removed} entries); kept {len(keep)} artifacts")
+    return 0
+
+
+def cmd_params(args) -> int:
+    pipe, _ = open_pipeline(args)
+    from tubenerf_flow.flow.config import _type_name
+    from tubenerf_flow.flow.graph import field_docs
+
+    for s in pipe.specs.values():
+        docs = field_docs(s)
+        if args.markdown:
+            print(f"\n### `{s.name}` — {s.doc}\n\n| key | type | default | meaning |\n|---|---|---|---|")
+        else:
+            print(f"\n{s.name}: {s.doc}")
+        for f in s.fields:
+            doc = " ".join(docs[f.name].split())
+            if args.markdown:
+                print(f"| `{s.name}.{f.name}` | {_type_name(f.type)} | `{f.default!r}` | {doc} |")
+            else:
+                print(f"  {s.name}.{f.name} = {f.default!r}  ({_type_name(f.type)})  {doc}")
+    return 0
+
+
+VERBS = {"run": cmd_run, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
+         "gc": cmd_gc, "params": cmd_params}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.verb:
+        build_parser().print_help()
+        return 2
+    from tubenerf_flow.flow.config import ConfigError
+    from tubenerf_flow.flow.graph import GraphError
+
+    try:
+        return VERBS[args.verb](args)
+    except (ConfigError, GraphError, UsageError) as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""``pipeline.toml``: profiles of stage parameters, presets, and ``-s stage.key=value``.
+
+Precedence, lowest first: the ``Params`` defaults, ``[profiles.<name>.<stage>]``, then
+``-s`` overrides. A preset (``[presets."train.method".tn100-bc]``) is a bundle of other
+keys that a value switches on; explicit ``-s`` keys win over it. A comma list in ``-s``
+(``-s train.method=bc,tn100-bc``) is a sweep: one variant per value (cartesian product
+over several swept keys); variants share every artifact whose key they have in common.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import tomllib
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tubenerf_flow.flow.graph import FieldInfo, StageSpec
+
+
+class ConfigError(Exception):
+    """Bad configuration: names the file or flag, the key, the value and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    label: str                      # "" for a run without a sweep, else "train.method=bc"
+    params: dict[str, Any]          # stage name -> Params instance
+    raw: dict[str, dict[str, Any]]  # stage name -> {key: value} as configured
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    path: Path
+    data: dict
+
+    @property
+    def profiles(self) -> list[str]:
+        return sorted(self.data.get("profiles", {}))
+
+    @property
+    def default_profile(self) -> str:
+        return self.data.get("default_profile", "quick")
+
+    def section(self, name: str) -> dict:
+        return self.data.get(name, {})
+
+
+def load_config(path: Path) -> PipelineConfig:
+    if not path.is_file():
+        return PipelineConfig(path, {})
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path.name}: not valid TOML ({e}); fix the line it names") from None
+    known = {"default_profile", "profiles", "presets", "executor"}
+    for k in data:
+        if k not in known:
+            raise ConfigError(f"{path.name}: unknown top-level key `{k}`{_nearest(k, known)}; allowed: {', '.join(sorted(known))}")
+    return PipelineConfig(path, data)
+
+
+def _nearest(word: str, choices) -> str:
+    import difflib
+
+    m = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean `{m[0]}`?)" if m else ""
+
+
+def _type_name(t: Any) -> str:
+    origin = typing.get_origin(t)
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(t))
+    if origin is tuple:
+        return f"a list of {_type_name(typing.get_args(t)[0])}"
+    return getattr(t, "__name__", str(t))
+
+
+def coerce(value: Any, t: Any, where: str) -> Any:
+    """Check (TOML values) or parse (``-s`` strings) ``value`` as type ``t``."""
+    origin = typing.get_origin(t)
+    if origin is typing.Union:
+        args = [a for a in typing.get_args(t) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "")):
+            return None
+        return coerce(value, args[0], where)
+    if origin is typing.Literal:
+        allowed = typing.get_args(t)
+        if value not in allowed:
+            raise ConfigError(f"{where} = {value!r}: allowed values are {', '.join(map(str, allowed))}{_nearest(str(value), map(str, allowed))}")
+        return value
+    if origin is tuple:
+        inner = typing.get_args(t)[0]
+        if isinstance(value, str):
+            s = value.strip()
+            if not (s.startswith("[") and s.endswith("]")):
+                raise ConfigError(f"{where} = {value!r}: expected a list like [1, 2]")
+            parts = [p for p in s[1:-1].split(",") if p.strip()]
+            value = [p.strip().strip("\"'") for p in parts]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} = {value!r}: expected {_type_name(t)}")
+        return tuple(coerce(v, inner, where) for v in value)
+    try:
+        if t is bool:
+            if isinstance(value, bool):
+                return value
+            if isinstance(value, str) and value.lower() in ("true", "1", "yes", "on", "false", "0", "no", "off"):
+                return value.lower() in ("true", "1", "yes", "on")
+            raise ValueError
+        if t is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError
+            return int(value)
+        if t is float:
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)
+        if isinstance(t, type) and issubclass(t, str):
+            if not isinstance(value, str):
+                raise ValueError
+            return t(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where} = {value!r}: expected {_type_name(t)}") from None
+    raise ConfigError(f"{where}: unsupported parameter type {t}")
+
+
+def _split_top(s: str) -> list[str]:
+    """Split on commas outside brackets: ``a,[1,2],b`` -> ['a', '[1,2]', 'b']."""
+    parts, depth, cur = [], 0, ""
+    for ch in s:
+        depth += ch == "["
+        depth -= ch == "]"
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    parts.append(cur)
+    return [p.strip() for p in parts]
+
+
+def parse_overrides(items: list[str]) -> list[tuple[str, str, list[str]]]:
+    """``-s stage.key=v1,v2`` -> [(stage, key, [v1, v2])]."""
+    out = []
+    for item in items:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise ConfigError(f"-s {item!r}: expected stage.key=value, e.g. -s render.n_samples=50")
+        lhs, rhs = item.split("=", 1)
+        stage, key = lhs.strip().split(".", 1)
+        out.append((stage, key, _split_top(rhs)))
+    return out
+
+
+class Resolver:
+    """Turns a profile plus overrides into checked ``Params`` for every stage."""
+
+    def __init__(self, specs: dict[str, StageSpec], config: PipelineConfig):
+        self.specs, self.config = specs, config
+
+    def _field(self, stage: str, key: str, where: str) -> FieldInfo:
+        if stage not in self.specs:
+            raise ConfigError(f"{where}: unknown stage `{stage}`{_nearest(stage, self.specs)}; stages: {', '.join(self.specs)}")
+        fields = {f.name: f for f in self.specs[stage].fields}
+        if key not in fields:
+            allowed = ", ".join(fields) or "(this stage has no parameters)"
+            raise ConfigError(f"{where}: unknown key `{stage}.{key}`{_nearest(key, fields)}; keys of {stage}: {allowed}")
+        return fields[key]
+
+    def profile_values(self, profile: str) -> dict[str, dict[str, Any]]:
+        profiles = self.config.section("profiles")
+        if profiles and profile not in profiles:
+            raise ConfigError(f"--profile {profile!r}: no [profiles.{profile}] in {self.config.path.name}; profiles: {', '.join(sorted(profiles))}{_nearest(profile, profiles)}")
+        values: dict[str, dict[str, Any]] = {}
+        for stage, table in profiles.get(profile, {}).items():
+            where_t = f"{self.config.path.name} [profiles.{profile}.{stage}]"
+            if not isinstance(table, dict):
+                raise ConfigError(f"{where_t}: expected a table of keys, got {table!r}")
+            for key, val in table.items():
+                f = self._field(stage, key, where_t)
+                values.setdefault(stage, {})[key] = coerce(val, f.type, f"{where_t} {key}")
+        return values
+
+    def _presets(self, values: dict[str, dict[str, Any]], explicit: set[tuple[str, str]]) -> None:
+        for selector, options in self.config.section("presets").items():
+            stage, key = selector.split(".", 1)
+            f = self._field(stage, key, f"{self.config.path.name} [presets.\"{selector}\"]")
+            current = values.get(stage, {}).get(key, f.default)
+            bundle = options.get(str(current))
+            if bundle is None:
+                continue
+            for target, table in bundle.items():
+                for k, v in table.items():
+                    where = f"{self.config.path.name} [presets.\"{selector}\".{current}.{target}]"
+                    tf = self._field(target, k, where)
+                    if (target, k) not in explicit:
+                        values.setdefault(target, {})[k] = coerce(v, tf.type, f"{where} {k}")
+
+    def variants(self, profile: str, overrides: list[str]) -> list[Variant]:
+        base = self.profile_values(profile)
+        parsed = parse_overrides(overrides)
+        axes = []
+        for stage, key, vals in parsed:
+            f = self._field(stage, key, f"-s {stage}.{key}")
+            axes.append([(stage, key, coerce(v, f.type, f"-s {stage}.{key}")) for v in vals])
+        swept = [a for a in axes if len(a) > 1]
+        out = []
+        for combo in itertools.product(*axes) if axes else [()]:
+            values = {s: dict(kv) for s, kv in base.items()}
+            for stage, key, v in combo:
+                values.setdefault(stage, {})[key] = v
+            self._presets(values, {(s, k) for s, k, _ in combo})
+            label = " ".join(f"{s}.{k}={v}" for (s, k, v) in combo if any(a[0][:2] == (s, k) for a in swept))
+            out.append(Variant(label, self._instantiate(values), values))
+        return out
+
+    def _instantiate(self, values: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        params = {}
+        for name, spec in self.specs.items():
+            kv = values.get(name, {})
+            try:
+                params[name] = spec.params_cls(**kv)
+            except (ValueError, TypeError) as e:
+                keys = ", ".join(f"{name}.{k}={v!r}" for k, v in kv.items()) or "defaults"
+                raise ConfigError(f"{name} ({keys}): {e}") from None
+        return params
+
+
+def params_dict(p: Any) -> dict[str, Any]:
+    """A Params instance as plain JSON-able values (tuples become lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(p).items()}

@@ -1,0 +1,169 @@
+"""Stages by convention: ``stages/<name>.py`` under the project root is one stage.
+
+A stage module declares ``Params`` (a frozen dataclass, one docstring per field), a typed
+``run(ctx, params, <upstream>...)`` whose parameter names are the upstream stages it
+reads, optionally ``VERSIONS`` (libraries whose version changes results),
+``USES_DEVICE = True`` (its results depend on ``--device``) and
+``inputs(params) -> list[str]`` (the subset of its upstream that these params need).
+Importing a stage module must stay cheap: heavy imports belong inside ``run``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import inspect
+import sys
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from tubenerf_flow.flow.api import Artifact
+
+
+class GraphError(Exception):
+    """The stage graph is malformed (a bad stage module, a cycle, an unknown stage)."""
+
+
+@dataclass(frozen=True)
+class FieldInfo:
+    name: str
+    type: Any
+    default: Any
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    name: str
+    file: Path
+    doc: str
+    params_cls: type
+    fields: tuple[FieldInfo, ...]
+    run: Callable
+    inputs: tuple[str, ...]
+    optional: frozenset[str]
+    versions: tuple[str, ...]
+    uses_device: bool
+    select_inputs: Callable[[Any], list[str]] | None
+
+    def used_inputs(self, params: Any) -> tuple[str, ...]:
+        if self.select_inputs is None:
+            return self.inputs
+        chosen = set(self.select_inputs(params))
+        bad = chosen - set(self.inputs)
+        if bad:
+            raise GraphError(f"stages/{self.name}.py: inputs() names {sorted(bad)}, not parameters of run()")
+        return tuple(i for i in self.inputs if i in chosen)
+
+
+def field_docs(spec: "StageSpec") -> dict[str, str]:
+    """Docstrings written under each Params field (``x: int = 1`` then a string literal).
+
+    Read from the source only when asked (``params`` verb, tests): a no-op run never parses.
+    """
+    import ast
+
+    tree = ast.parse(spec.file.read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Params")
+    body = cls.body
+    docs: dict[str, str] = {}
+    for prev, node in zip(body, body[1:]):
+        if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name)
+                and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+                and isinstance(node.value.value, str)):
+            docs[prev.target.id] = inspect.cleandoc(node.value.value)
+    missing = [f.name for f in spec.fields if f.name not in docs]
+    if missing:
+        raise GraphError(f"stages/{spec.name}.py: Params.{missing[0]} needs a docstring on the line after it")
+    return docs
+
+
+def load_stage(name: str, file: Path) -> StageSpec:
+    modname = f"stages.{name}"
+    mod = sys.modules.get(modname)
+    if mod is None or getattr(mod, "__file__", None) != str(file):
+        spec = importlib.util.spec_from_file_location(modname, file)
+        assert spec and spec.loader
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[modname] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except Exception as e:
+            del sys.modules[modname]
+            raise GraphError(f"stages/{name}.py failed to import: {type(e).__name__}: {e}") from e
+    where = f"stages/{name}.py"
+    params_cls = getattr(mod, "Params", None)
+    if params_cls is None or not dataclasses.is_dataclass(params_cls):
+        raise GraphError(f"{where}: define `@dataclass(frozen=True) class Params` (it may be empty)")
+    if not params_cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
+        raise GraphError(f"{where}: Params must be frozen: use @dataclass(frozen=True)")
+    run = getattr(mod, "run", None)
+    if not callable(run):
+        raise GraphError(f"{where}: define `def run(ctx: Context, params: Params, <upstream>: Artifact, ...)`")
+    hints = typing.get_type_hints(run)
+    sig = inspect.signature(run)
+    names = list(sig.parameters)
+    if names[:2] != ["ctx", "params"]:
+        raise GraphError(f"{where}: run() must start with (ctx, params, ...), got ({', '.join(names)})")
+    inputs, optional = [], set()
+    for pname in names[2:]:
+        hint = hints.get(pname)
+        if hint is None:
+            raise GraphError(f"{where}: run() parameter `{pname}` needs a type hint: `{pname}: Artifact`")
+        args = typing.get_args(hint)
+        if hint is not Artifact and not (Artifact in args and type(None) in args):
+            raise GraphError(f"{where}: run() parameter `{pname}` must be `Artifact` or `Artifact | None`")
+        inputs.append(pname)
+        if type(None) in args:
+            optional.add(pname)
+    ftypes = typing.get_type_hints(params_cls)
+    fields = []
+    for f in dataclasses.fields(params_cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        fields.append(FieldInfo(f.name, ftypes[f.name], default))
+    return StageSpec(
+        name=name, file=file, doc=inspect.cleandoc(mod.__doc__ or name).split("\n\n")[0],
+        params_cls=params_cls, fields=tuple(fields), run=run, inputs=tuple(inputs),
+        optional=frozenset(optional), versions=tuple(getattr(mod, "VERSIONS", ())),
+        uses_device=bool(getattr(mod, "USES_DEVICE", False)),
+        select_inputs=getattr(mod, "inputs", None),
+    )
+
+
+def discover(root: Path) -> dict[str, StageSpec]:
+    """Every ``stages/<name>.py`` under ``root``, checked, with its upstream known to exist."""
+    folder = root / "stages"
+    if not folder.is_dir():
+        raise GraphError(f"no stages/ folder under {root}")
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    specs = {f.stem: load_stage(f.stem, f) for f in sorted(folder.glob("*.py")) if not f.stem.startswith("_")}
+    for s in specs.values():
+        for i in s.inputs:
+            if i not in specs:
+                raise GraphError(f"stages/{s.name}.py: run() reads `{i}`, but there is no stages/{i}.py")
+    order = topo_order(specs, list(specs))
+    return {n: specs[n] for n in order}
+
+
+def topo_order(specs: dict[str, StageSpec], targets: list[str], used=None) -> list[str]:
+    """Targets and their upstream, dependencies first. ``used(name)`` gives the inputs in use."""
+    used = used or (lambda n: specs[n].inputs)
+    order: list[str] = []
+    state: dict[str, int] = {}
+
+    def visit(n: str, path: list[str]) -> None:
+        if state.get(n) == 2:
+            return
+        if state.get(n) == 1:
+            raise GraphError(f"cycle in the stage graph: {' -> '.join(path + [n])}")
+        state[n] = 1
+        for i in used(n):
+            visit(i, path + [n])
+        state[n] = 2
+        order.append(n)
+
+    for t in targets:
+        visit(t, [])
+    return order

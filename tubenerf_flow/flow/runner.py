@@ -1,0 +1,373 @@
+"""Plan (keys, freshness and the reasons for it) and execute the stage graph.
+
+Key = hash of (stage name, code digest, params, upstream *output* digests, library
+versions, device where it matters, external input files). Keying on upstream output
+digests gives early cutoff. A no-op rerun reads only manifests and file stats.
+Cache policy lives here alone; executors only submit work and report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from tubenerf_flow.flow.api import InputFile
+from tubenerf_flow.flow.codedeps import CodeIndex
+from tubenerf_flow.flow.config import ConfigError, PipelineConfig, Resolver, Variant, params_dict
+from tubenerf_flow.flow.graph import StageSpec, topo_order
+from tubenerf_flow.flow.hashing import hash_struct
+from tubenerf_flow.flow.store import FileDigests, LocalStore, _read_json, atomic_write_json
+
+KEY_FORMAT = "tubenerf-key/1"
+
+
+@dataclass
+class Node:
+    """One stage of one variant (deduplicated across variants that share it)."""
+
+    stage: str
+    spec: StageSpec
+    params: Any
+    inputs: dict[str, "Node"]
+    parts: dict
+    plan_id: str
+    scopes: list[str] = field(default_factory=list)
+    key: str | None = None
+    manifest: dict | None = None
+    state: str = "missing"
+    reasons: list[str] = field(default_factory=list)
+
+    def compute_key(self) -> str | None:
+        digests = {}
+        for name, up in self.inputs.items():
+            if up.manifest is None:
+                return None
+            digests[name] = up.manifest["output_digest"]
+        self.parts["inputs"] = digests
+        self.key = hash_struct([KEY_FORMAT, self.parts])
+        return self.key
+
+
+@dataclass
+class Event:
+    stage: str
+    status: str  # cached | ran | failed
+    key: str | None
+    seconds: float
+    message: str = ""
+    log_path: str = ""
+    bad_input: bool = False
+    metrics: dict = field(default_factory=dict)
+
+
+class StageFailed(Exception):
+    def __init__(self, event: Event):
+        super().__init__(event.message)
+        self.event = event
+
+
+def _versions(names: set[str], cache: dict) -> dict[str, str]:
+    """Installed versions of the named distributions, cached per environment."""
+    out = {}
+    for n in sorted(names):
+        if n not in cache:
+            from importlib import metadata
+
+            try:
+                cache[n] = metadata.version(n)
+            except metadata.PackageNotFoundError:
+                cache[n] = "absent"
+        out[n] = cache[n]
+    return out
+
+
+class Pipeline:
+    """A project (root with ``stages/`` and ``pipeline.toml``) bound to a store."""
+
+    def __init__(self, root: Path, specs: dict[str, StageSpec], config: PipelineConfig, store: LocalStore,
+                 device: str = "cpu", executor: dict | None = None):
+        self.root, self.specs, self.config, self.store = root, specs, config, store
+        self.device = device
+        self.executor = executor or {"kind": "local"}
+        self.cache_path = store.root / "cache" / "code.json"
+        cache = _read_json(self.cache_path) or {}
+        env_sig = [sys.prefix, _site_mtime()]
+        self._versions_cache = cache.get("versions", {}) if cache.get("env") == env_sig else {}
+        self._env_sig = env_sig
+        self.code = CodeIndex(root, cache.get("files", {}))
+        self._files = FileDigests(store.root)
+
+    def save_caches(self) -> None:
+        if self.code.dirty or self._versions_dirty:
+            atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,
+                                                "versions": self._versions_cache})
+
+    _versions_dirty = False
+
+    # --- planning -------------------------------------------------------------------------
+    def plan(self, targets: list[str], profile: str, overrides: list[str], force: set[str] = frozenset()) -> list[Node]:
+        unknown = [t for t in targets + sorted(force) if t not in self.specs]
+        if unknown:
+            from tubenerf_flow.flow.config import _nearest
+
+            t = unknown[0]
+            raise ConfigError(f"unknown stage `{t}`{_nearest(t, self.specs)}; stages: {', '.join(self.specs)}")
+        variants = Resolver(self.specs, self.config).variants(profile, overrides)
+        nodes: dict[str, Node] = {}
+        order: list[Node] = []
+        n_versions = len(self._versions_cache)
+        for v in variants:
+            scope = profile + (f"~{hash_struct(v.label)[:10]}" if v.label else "")
+            self._plan_variant(v, targets, scope, nodes, order)
+        self._versions_dirty = len(self._versions_cache) != n_versions
+        for node in order:
+            self._freshness(node, force)
+        return order
+
+    def _plan_variant(self, v: Variant, targets, scope, nodes, order) -> None:
+        used = lambda n: self.specs[n].used_inputs(v.params[n])  # noqa: E731
+        local: dict[str, Node] = {}
+        for name in topo_order(self.specs, targets, used):
+            spec, params = self.specs[name], v.params[name]
+            pdict = params_dict(params)
+            parts = {
+                "stage": name,
+                "code": self.code.digest(spec.file),
+                "params": pdict,
+                "versions": _versions(set(spec.versions), self._versions_cache),
+            }
+            if spec.uses_device:
+                parts["device"] = self.device
+            files = self._input_files(spec, params)
+            if files:
+                parts["files"] = files
+            ups = {i: local[i] for i in used(name)}
+            plan_id = hash_struct(["plan", parts, {i: u.plan_id for i, u in ups.items()}])
+            node = nodes.get(plan_id)
+            if node is None:
+                node = nodes[plan_id] = Node(name, spec, params, ups, parts, plan_id)
+                order.append(node)
+            if scope not in node.scopes:
+                node.scopes.append(scope)
+            local[name] = node
+
+    def _input_files(self, spec: StageSpec, params) -> dict[str, str]:
+        out = {}
+        for f in spec.fields:
+            if f.type is InputFile or (isinstance(f.type, type) and issubclass(f.type, InputFile)):
+                value = getattr(params, f.name)
+                if not value:
+                    continue
+                path = Path(value).expanduser()
+                if not path.is_absolute():
+                    path = (Path.cwd() / path)
+                if not path.is_file():
+                    raise ConfigError(f"{spec.name}.{f.name} = {value!r}: no such file; give the path of an existing file")
+                out[f.name] = self._files.digest(path)
+        return out
+
+    def _freshness(self, node: Node, force: set[str]) -> None:
+        key = node.compute_key()
+        if key is not None:
+            m = self.store.manifest(node.stage, key)
+            if m is not None and node.stage not in force:
+                if self.store.intact(self.store.object_path(m["output_digest"]), m.get("files")):
+                    node.manifest, node.state, node.reasons = m, "fresh", []
+                    return
+                node.state, node.reasons = "stale", ["output corrupted or missing: will rebuild"]
+                return
+        last = self._last_manifest(node)
+        node.state = "stale" if last is not None else "missing"
+        node.reasons = self._diff(node, last) if last is not None else ["never built"]
+        if node.stage in force:
+            node.reasons.insert(0, "forced")
+
+    def _last_manifest(self, node: Node) -> dict | None:
+        for scope in node.scopes:
+            for k in self.store.ref(scope, node.stage):
+                m = self.store.manifest(node.stage, k)
+                if m is not None:
+                    return m
+        return None
+
+    def _diff(self, node: Node, last: dict) -> list[str]:
+        old, new = last["parts"], node.parts
+        reasons = []
+        for k in sorted(set(old["params"]) | set(new["params"])):
+            a, b = old["params"].get(k, "∅"), new["params"].get(k, "∅")
+            if a != b:
+                reasons.append(f"params.{node.stage}.{k} {_short(a)}→{_short(b)}")
+        for f in sorted(set(old["code"]) | set(new["code"])):
+            if old["code"].get(f) != new["code"].get(f):
+                reasons.append(f"code {f}")
+        for name, up in node.inputs.items():
+            if up.manifest is None:
+                reasons.append(f"input {name} ({up.state})")
+            elif old.get("inputs", {}).get(name) != up.manifest["output_digest"]:
+                reasons.append(f"input {name}")
+        for lib in sorted(set(old["versions"]) | set(new["versions"])):
+            if old["versions"].get(lib) != new["versions"].get(lib):
+                reasons.append(f"version {lib} {old['versions'].get(lib)}→{new['versions'].get(lib)}")
+        if old.get("device") != new.get("device"):
+            reasons.append(f"device {old.get('device')}→{new.get('device')}")
+        if old.get("files") != new.get("files"):
+            reasons.append("input file " + ", ".join(k for k in new.get("files", {}) if old.get("files", {}).get(k) != new["files"][k]))
+        return reasons or ["output corrupted or missing: will rebuild"]
+
+    # --- execution ------------------------------------------------------------------------
+    def execute(self, order: list[Node], jobs: int = 1, force: set[str] = frozenset(),
+                report: Callable[[Event], None] = lambda e: None,
+                on_progress: Callable[[dict], None] = lambda e: None, rerun_addr: str | None = None) -> list[Event]:
+        """Build what is not fresh, dependencies first, up to ``jobs`` stages at once."""
+        import threading
+        from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+        events: list[Event] = []
+        done: set[str] = set()
+        failed: Event | None = None
+        pending = list(order)
+        running: dict = {}
+        stop = threading.Event()
+        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+            try:
+                while pending or running:
+                    if failed is None:
+                        for node in list(pending):
+                            if len(running) >= max(1, jobs):
+                                break
+                            if all(u.plan_id in done for u in node.inputs.values()):
+                                pending.remove(node)
+                                fut = pool.submit(self._build, node, node.stage in force, on_progress, stop, rerun_addr)
+                                running[fut] = node
+                    if not running:
+                        break
+                    finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        node = running.pop(fut)
+                        try:
+                            ev = fut.result()
+                        except StageFailed as e:
+                            ev = e.event
+                            failed = failed or ev
+                        events.append(ev)
+                        report(ev)
+                        if ev.status != "failed":
+                            done.add(node.plan_id)
+            except KeyboardInterrupt:
+                stop.set()
+                raise
+        self.save_caches()
+        return events
+
+    def _build(self, node: Node, forced: bool, on_progress, stop, rerun_addr) -> Event:
+        t0 = time.perf_counter()
+        key = node.compute_key()
+        assert key is not None, "upstream must be built first"
+        with self.store.lock(key):
+            m = self.store.manifest(node.stage, key)
+            if m is not None and not forced and self.store.intact(self.store.object_path(m["output_digest"]), m.get("files")):
+                node.manifest = m
+                self._push_refs(node)
+                return Event(node.stage, "cached", key, time.perf_counter() - t0, log_path=m.get("log_path", ""))
+            if m is not None and not forced and self.store.object_path(m["output_digest"]).exists():
+                self.store.quarantine(self.store.object_path(m["output_digest"]))
+            staging = self.store.new_staging(key)
+            log_path = self.store.log_path(node.stage, key)
+            result = self._run_worker(node, staging, log_path, on_progress, stop, rerun_addr)
+            seconds = time.perf_counter() - t0
+            if result.get("status") != "ok":
+                from tubenerf_flow.flow.store import _rmtree
+
+                _rmtree(staging)
+                raise StageFailed(Event(node.stage, "failed", key, seconds, result.get("message", "stage failed"),
+                                        str(log_path), result.get("status") == "bad_input"))
+            digest, path, files = self.store.commit(staging)
+            manifest = {
+                "format": "tubenerf-manifest/1",
+                "stage": node.stage,
+                "key": key,
+                "parts": node.parts,
+                "params": node.parts["params"],
+                "inputs": node.parts["inputs"],
+                "output_digest": digest,
+                "output_path": str(path),
+                "files": files,
+                "metrics": result.get("metrics", {}),
+                "seconds": round(seconds, 3),
+                "versions": {**node.parts["versions"], "python": sys.version.split()[0]},
+                "device": self.device if node.spec.uses_device else None,
+                "log_path": str(log_path),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "scopes": node.scopes,
+            }
+            self.store.put_manifest(manifest)
+            node.manifest = manifest
+            self._push_refs(node)
+            return Event(node.stage, "ran", key, seconds, log_path=str(log_path), metrics=manifest["metrics"])
+
+    def _push_refs(self, node: Node) -> None:
+        for scope in node.scopes:
+            if self.store.ref(scope, node.stage)[:1] != [node.key]:
+                self.store.push_ref(scope, node.stage, node.key)
+
+    def _run_worker(self, node: Node, staging: Path, log_path: Path, on_progress, stop, rerun_addr) -> dict:
+        import subprocess
+        import tempfile
+
+        spec = {
+            "root": str(self.root),
+            "stage": node.stage,
+            "file": str(node.spec.file),
+            "params": node.parts["params"],
+            "inputs": {name: {"path": str(self.store.object_path(up.manifest["output_digest"])),
+                              "digest": up.manifest["output_digest"], "params": up.manifest["params"],
+                              "metrics": up.manifest["metrics"]}
+                       for name, up in node.inputs.items()},
+            "unused": [i for i in node.spec.inputs if i not in node.inputs],
+            "out": str(staging),
+            "device": self.device,
+            "executor": self.executor,
+            "log_path": str(log_path),
+            "rerun": rerun_addr,
+        }
+        with tempfile.TemporaryDirectory(prefix="tnf-") as tmp:
+            spec_path, result_path = Path(tmp) / "spec.json", Path(tmp) / "result.json"
+            spec["result"] = str(result_path)
+            spec_path.write_text(json.dumps(spec))
+            r, w = os.pipe()
+            env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")]))
+            proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
+                                    pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
+            os.close(w)
+            with os.fdopen(r) as events:
+                for line in events:
+                    try:
+                        on_progress(json.loads(line))
+                    except json.JSONDecodeError:
+                        pass
+                    if stop.is_set():
+                        proc.terminate()
+            rc = proc.wait()
+            result = _read_json(result_path) or {}
+        if not result:
+            result = {"status": "error", "message": f"stage {node.stage} crashed (exit code {rc}); see {log_path}"}
+        return result
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v) if not isinstance(v, str) else v
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def _site_mtime() -> int:
+    import sysconfig
+
+    try:
+        return os.stat(sysconfig.get_paths()["purelib"]).st_mtime_ns
+    except OSError:
+        return 0

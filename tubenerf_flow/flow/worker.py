@@ -1,0 +1,94 @@
+"""Runs one stage in its own process: ``python -m tubenerf_flow.flow.worker SPEC FD``.
+
+Its stdout, stderr and logging go to the stage log; progress events go to the pipe FD as
+JSON lines; the outcome goes to the spec's result file. A stage process that dies leaves
+only its staging folder behind.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import traceback
+from pathlib import Path
+
+
+def main(spec_path: str, fd: int) -> int:
+    spec = json.loads(Path(spec_path).read_text())
+    log = open(spec["log_path"], "w", buffering=1)
+    os.dup2(log.fileno(), 1)
+    os.dup2(log.fileno(), 2)
+    sys.stdout = sys.stderr = log
+    logging.basicConfig(level=logging.INFO, stream=log, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt()))
+    events = os.fdopen(fd, "w", buffering=1)
+    lock = threading.Lock()
+
+    def emit(event: dict) -> None:
+        with lock:
+            try:
+                events.write(json.dumps(event) + "\n")
+            except (BrokenPipeError, ValueError):
+                pass
+
+    from tubenerf_flow.flow.api import Artifact, Context, StageError
+    from tubenerf_flow.flow.executors import make_executor
+    from tubenerf_flow.flow.graph import load_stage
+
+    root = Path(spec["root"])
+    sys.path.insert(0, str(root))
+    result: dict = {"status": "error"}
+    executor = None
+    try:
+        stage = load_stage(spec["stage"], Path(spec["file"]))
+        params = stage.params_cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec["params"].items()})
+        inputs = {n: Artifact(n, Path(a["path"]), a["digest"], a["params"], a["metrics"]) for n, a in spec["inputs"].items()}
+        inputs.update({n: None for n in spec["unused"]})
+        executor = make_executor(spec["executor"])
+        ctx = Context(stage=spec["stage"], out=Path(spec["out"]), device=spec["device"], executor=executor,
+                      emit=emit, log=logging.getLogger(f"stage.{spec['stage']}"))
+        if spec.get("rerun"):
+            ctx.rerun = _rerun_stream(spec["stage"], spec["rerun"])
+        logging.getLogger(f"stage.{spec['stage']}").info("running with params %s", spec["params"])
+        stage.run(ctx, params, **inputs)
+        result = {"status": "ok", "metrics": json.loads(json.dumps(ctx.metrics, default=_plain))}
+    except StageError as e:
+        result = {"status": "bad_input", "message": str(e)}
+        traceback.print_exc()
+    except KeyboardInterrupt:
+        result = {"status": "error", "message": "interrupted"}
+    except Exception as e:  # noqa: BLE001 - a stage bug: the message and the log path go to the user
+        result = {"status": "error", "message": f"{type(e).__name__}: {e}"}
+        traceback.print_exc()
+    finally:
+        if executor is not None:
+            executor.close()
+    Path(spec["result"]).write_text(json.dumps(result))
+    log.flush()
+    return 0 if result["status"] == "ok" else 1
+
+
+def _plain(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"metric of type {type(o).__name__} is not JSON")
+
+
+def _rerun_stream(stage: str, addr: str):
+    import rerun as rr
+
+    rec = rr.RecordingStream(application_id="tubenerf-flow", recording_id=f"run-{stage}")
+    rec.connect_grpc(addr)
+    return rec
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1], int(sys.argv[2])))
