@@ -207,15 +207,20 @@ def train_student(folder: str | Path, student: StudentConfig, cfg: TrainConfig =
         torch.manual_seed(cfg.seed)
         model = Student(student)
         if init_state is not None:
-            missing, unexpected = model.load_state_dict(init_state, strict=False)
-            if missing or unexpected:
-                raise PolicyConfigError(f"init_state does not fit StudentConfig {student.to_json()}: missing "
-                                        f"{missing[:5]}, unexpected {unexpected[:5]}; pass the previous policy's config")
+            _load_init_state(model, init_state)
         if init_state is None or cfg.refit_normalization or not bool(model.norm_fitted):
             model.set_normalization(fit_norm_stats(train_ds))
         model.to(device)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         return _fit(model, opt, train_ds, val_ds if n_val else None, cfg, device, progress)
+
+
+def _load_init_state(model: Student, state: dict[str, torch.Tensor]) -> None:
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:  # missing / unexpected keys or size mismatches
+        raise PolicyConfigError(f"init_state does not fit StudentConfig {model.config.to_json()}; pass the "
+                                f"previous policy's config ({str(e).splitlines()[1].strip()})") from e
 
 
 def _fit(model: Student, opt: torch.optim.Optimizer, train_ds: ShardDataset, val_ds: ShardDataset | None,
