@@ -105,12 +105,15 @@ class RobustSim3:
 
 def align_sim3_robust(src: np.ndarray, dst: np.ndarray, threshold_m: float | None = None,
                       iterations: int = 300, rng: np.random.Generator | None = None,
-                      min_inlier_ratio: float = 0.5, with_scale: bool = True) -> RobustSim3:
+                      min_inlier_ratio: float = 0.5, with_scale: bool = True,
+                      min_threshold_fraction: float = 0.01) -> RobustSim3:
     """RANSAC over minimal 3-point Umeyama fits, then least-squares refits on the inliers.
 
     src, dst: (N, 3) corresponding positions (e.g. COLMAP camera centres, estimator positions).
     threshold_m: inlier distance in dst units; None picks 3 x 1.4826 x the median residual
-        of the best hypothesis (a MAD scale estimate), at least 1e-6 of the dst extent.
+        of the best least-median hypothesis (a MAD scale estimate), but at least
+        ``min_threshold_fraction`` of the dst extent: outliers are gross misregistrations,
+        and a frame a few millimetres worse than the median is not one.
     rng: random generator for the samples (default: seeded with 0, so the fit is deterministic).
     Raises AlignmentError when fewer than ``min_inlier_ratio`` of the points are inliers.
     """
@@ -140,7 +143,7 @@ def align_sim3_robust(src: np.ndarray, dst: np.ndarray, threshold_m: float | Non
     if best_fit is None:
         best_fit = umeyama(src, dst, with_scale)
     thr = threshold_m if threshold_m is not None else max(3 * 1.4826 * float(np.median(residuals(best_fit))),
-                                                           1e-6 * extent)
+                                                           min_threshold_fraction * extent, 1e-12)
     inliers = residuals(best_fit) < thr
     for _ in range(5):                                          # refit on inliers until stable
         if inliers.sum() < 3:

@@ -1,0 +1,147 @@
+"""COLMAP on the textured fixture: registration, accuracy, outputs, and failure modes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet as p
+import pycolmap
+import pytest
+
+from tubenerf_flow.camera import Camera
+from tubenerf_flow.vision.align import align_poses, ate_rmse_m, rotation_rmse_deg
+from tubenerf_flow.vision.colmap import (SUPPORTED_MODELS, ColmapError, ColmapInputError, ColmapOptions,
+                                         camera_from_colmap, colmap_params_from_camera, load_result,
+                                         reconstruct)
+
+
+@pytest.fixture(scope="module")
+def result(textured_frames, tmp_path_factory):
+    """One reconstruction without an intrinsics prior (starts from f = 1.2 x 320 = 384 px)."""
+    return reconstruct(textured_frames.images, tmp_path_factory.mktemp("colmap"), None, ColmapOptions())
+
+
+def test_fixture_renders_the_camera_it_claims(scene):
+    """A red marker lands where Camera.project puts it (pixel centres at +0.5), to 0.2 px."""
+    cam = Camera(160, 120, 130.0, 130.0, 83.0, 57.0)
+    client = p.connect(p.DIRECT)
+    try:
+        point = np.array([0.3, -0.2, 0.1])
+        vis = p.createVisualShape(p.GEOM_SPHERE, radius=0.06, rgbaColor=[1, 0, 0, 1], physicsClientId=client)
+        p.createMultiBody(0, baseVisualShapeIndex=vis, basePosition=point.tolist(), physicsClientId=client)
+        T_wc = scene.look_at(np.array([1.5, 0.4, 1.2]), np.array([0.0, 0.0, 0.0]))
+        img = scene.render(client, cam, T_wc).astype(int)
+    finally:
+        p.disconnect(physicsClientId=client)
+    mask = (img[..., 0] > 150) & (img[..., 1] < 80) & (img[..., 2] < 80)
+    rows, cols = np.nonzero(mask)
+    measured = np.array([cols.mean() + 0.5, rows.mean() + 0.5])
+    T_cw = np.linalg.inv(T_wc)
+    expected = cam.project(T_cw[:3, :3] @ point + T_cw[:3, 3])
+    assert np.abs(measured - expected).max() < 0.2, (measured, expected)
+
+
+def test_registers_the_frames_with_subpixel_reprojection(result, textured_frames):
+    n = len(textured_frames.images)
+    assert result.total == n
+    assert len(result.registered) >= 0.9 * n
+    assert 0.0 < result.reprojection_px < 1.0
+    assert len(result.points_xyz) > 500 and result.points_rgb.dtype == np.uint8
+    assert set(result.timings_s) == {"extraction", "matching", "mapping"}
+
+
+def test_poses_match_the_truth_after_sim3(result, textured_frames):
+    idx, T = result.poses_array()
+    truth = textured_frames.T_wc[idx]
+    fit, aligned = align_poses(T, truth)
+    path_m = float(np.sum(np.linalg.norm(np.diff(textured_frames.T_wc[:, :3, 3], axis=0), axis=1)))
+    assert ate_rmse_m(aligned, truth) < 0.005 * path_m     # measured ~0.03 % of the path
+    assert rotation_rmse_deg(aligned, truth) < 1.0         # measured ~0.2 deg
+    assert fit.inliers.mean() > 0.9
+
+
+def test_focal_length_recovered_without_prior(result, textured_frames):
+    true = textured_frames.camera
+    assert abs(result.camera.fx / true.fx - 1) < 0.03
+    assert abs(result.camera.fy / true.fy - 1) < 0.03
+    assert (result.camera.cx, result.camera.cy) == (true.cx, true.cy)   # principal point not refined
+    assert max(abs(d) for d in result.camera.dist) < 0.05
+
+
+def test_writes_a_standard_sparse_model_and_json(result):
+    work = result.workdir
+    for name in ("cameras.bin", "images.bin", "points3D.bin"):
+        assert (work / "sparse" / "0" / name).is_file()
+    rec = pycolmap.Reconstruction(str(work / "sparse" / "0"))
+    assert rec.num_reg_images() == len(result.registered)
+    loaded = load_result(work)
+    assert loaded.camera == result.camera
+    assert loaded.registered == result.registered
+    for i in result.registered:
+        np.testing.assert_allclose(loaded.T_wc[i], result.T_wc[i], atol=1e-12)
+    np.testing.assert_array_equal(loaded.points_xyz, result.points_xyz)
+    # The JSON pose is the inverse of COLMAP's cam_from_world for the same image.
+    image = next(im for im in rec.images.values() if im.name == "000005.png")
+    cam_from_world = np.eye(4)
+    cam_from_world[:3] = np.asarray(image.cam_from_world().matrix())
+    np.testing.assert_allclose(loaded.T_wc[5] @ cam_from_world, np.eye(4), atol=1e-9)
+
+
+def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_path):
+    """Paths as input; with the prior and focal refinement off, COLMAP keeps the prior focal."""
+    paths = []
+    for i, img in enumerate(textured_frames.images[:14]):
+        paths.append(tmp_path / f"shot_{i}.png")
+        cv2.imwrite(str(paths[-1]), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    prior = Camera(320, 240, 250.0, 250.0, 160.0, 120.0)
+    res = reconstruct(paths, tmp_path / "work", prior,
+                      ColmapOptions(camera_model="PINHOLE", refine_focal_length=False))
+    assert len(res.registered) >= 13
+    assert (res.camera.fx, res.camera.fy) == (250.0, 250.0)
+    db = pycolmap.Database.open(tmp_path / "work" / "database.db")
+    try:
+        assert db.read_all_cameras()[0].has_prior_focal_length
+    finally:
+        db.close()
+
+
+def test_textureless_scene_raises_with_counts(flat_frames, tmp_path):
+    with pytest.raises(ColmapError) as err:
+        reconstruct(flat_frames.images, tmp_path, None, ColmapOptions())
+    e = err.value
+    assert e.total == 10 and e.registered < 9
+    assert f"registered {e.registered} of 10 frames" in str(e)
+    assert "texture" in str(e) and e.causes
+
+
+def test_bad_inputs_raise_typed_errors(textured_frames, tmp_path):
+    with pytest.raises(ValueError, match="vocab"):
+        ColmapOptions(loop_detection=True)
+    with pytest.raises(ValueError, match="'FISHEYE'"):
+        ColmapOptions(camera_model="FISHEYE")
+    with pytest.raises(ColmapInputError, match="scaled"):
+        reconstruct(textured_frames.images[:3], tmp_path, Camera.from_fov(640, 480, 90.0))
+    with pytest.raises(ColmapInputError, match="uint8"):
+        reconstruct([np.zeros((4, 4, 3), np.float32)] * 2, tmp_path)
+    with pytest.raises(ColmapInputError, match="missing"):
+        reconstruct([tmp_path / "nope.png"] * 2, tmp_path)
+
+
+@pytest.mark.parametrize("model", SUPPORTED_MODELS)
+def test_camera_conversion_round_trips(model):
+    cam = Camera(320, 240, 250.0, 250.0, 161.0, 119.5, (0.01, -0.002, 0.0, 0.0))
+    if model == "OPENCV":
+        cam = Camera(320, 240, 251.0, 249.0, 161.0, 119.5, (0.01, -0.002, 1e-4, -2e-4))
+    back = camera_from_colmap(model, colmap_params_from_camera(cam, model), 320, 240)
+    pinhole = model in ("SIMPLE_PINHOLE", "PINHOLE")
+    keep = {"SIMPLE_RADIAL": 1, "RADIAL": 2, "OPENCV": 4}.get(model, 0)
+    expected_dist = tuple(cam.dist[:keep]) + (0.0,) * (4 - keep)
+    assert back.dist == (expected_dist if not pinhole else (0.0,) * 4)
+    assert (back.fx, back.fy, back.cx, back.cy) == (cam.fx, cam.fy, cam.cx, cam.cy)
+    # and COLMAP itself projects through the params the same way our Camera does
+    colmap_cam = pycolmap.Camera.create_from_model_name(1, model, 250.0, 320, 240)
+    colmap_cam.params = colmap_params_from_camera(back, model)
+    pts = np.array([[0.1, -0.05, 1.0], [-0.3, 0.2, 2.0]])
+    np.testing.assert_allclose(colmap_cam.img_from_cam(pts), back.project(pts), atol=1e-9)
