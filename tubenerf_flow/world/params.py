@@ -65,7 +65,7 @@ class MultirotorParams:
     its rate and acceleration as feedforward, so the error e = θ - θ_ref obeys
     e'' + 2 p e' + p² e = 0 and the roll/pitch step response is the model's, plus a transient
     that decays at p."""
-    yaw_pole_rad_s: float = 10.0
+    yaw_pole_rad_s: float = 20.0
     """Both closed-loop poles of the yaw loop (rad/s), holding yaw at 0."""
     max_tilt_cmd_rad: float = 0.75
     """Roll and pitch commands are clipped to ±this (rad) before the attitude loop."""
