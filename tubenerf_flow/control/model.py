@@ -89,3 +89,25 @@ class MultirotorModel:
         m[:NX, NX:] = b_c
         e = scipy.linalg.expm(m * self.ts_s)
         return e[:NX, :NX].copy(), e[:NX, NX:].copy()
+
+    def disturbance_matrix(self) -> np.ndarray:
+        """G (8, 3): zero-order-hold map of a constant disturbance acceleration a_w (m/s², world
+        frame, on v) over one step, so that x_{t+1} = A x_t + B u_t + G a_w (w_t = G a_w in
+        eq. linearized_dynamics). An external force f_n gives a_w = f_n / mass_kg."""
+        a_c, _ = self.continuous()
+        e_v = np.zeros((NX, 3))
+        e_v[3:6, :] = np.eye(3)
+        m = np.zeros((NX + 3, NX + 3))
+        m[:NX, :NX] = a_c
+        m[:NX, NX:] = e_v
+        return scipy.linalg.expm(m * self.ts_s)[:NX, NX:].copy()
+
+    def to_json(self) -> dict:
+        """Plain-JSON fields."""
+        return {f: (list(v) if isinstance(v, tuple) else v) for f, v in self.__dict__.items()}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "MultirotorModel":
+        d = dict(d)
+        d["drag_xyz_per_s"] = tuple(d["drag_xyz_per_s"])
+        return cls(**d)
