@@ -125,6 +125,9 @@ def test_images_and_30_hz_mapping_frames(scene_client):
         assert r.mapping_images.shape == (12, 120, 160, 3)
         assert np.allclose(np.diff(r.mapping_t_s), 1 / 30)
         assert np.allclose(r.mapping_T_ICs[::3], r.T_IBs[:4] @ camera_extrinsic(45.0))
+        sparse = fly(world, ctl, x_des, 4, np.random.default_rng(0), noise_scale=0.0,
+                     mapping_fn=pybullet_render_fn(cid, cam.scaled(32, 24)), mapping_per_step=1, mapping_every=3)
+        assert np.allclose(sparse.mapping_t_s, [0.0, 0.3]) and sparse.mapping_images.shape == (2, 24, 32, 3)
     finally:
         world.remove()
 

@@ -125,7 +125,7 @@ def _wind_at(wind: np.ndarray | None, t: int) -> np.ndarray | None:
 
 
 def _validate(x_des: np.ndarray, steps: int, wind: np.ndarray | None, lo: np.ndarray, hi: np.ndarray,
-              image_every: int, mapping_per_step: int, world: World) -> None:
+              image_every: int, mapping_per_step: int, mapping_every: int, world: World) -> None:
     if x_des.ndim != 2 or x_des.shape[1] != NX or len(x_des) < steps + 1:
         raise WorldConfigError(f"x_des must have shape (>= steps + 1 = {steps + 1}, {NX}), got {x_des.shape}")
     if steps < 0:
@@ -134,8 +134,8 @@ def _validate(x_des: np.ndarray, steps: int, wind: np.ndarray | None, lo: np.nda
         raise WorldConfigError(f"wind_force_n must have shape (3,) or (steps, 3) = ({steps}, 3), got {wind.shape}")
     if lo.shape != (NX,) or hi.shape != (NX,) or np.any(lo > hi):
         raise WorldConfigError(f"state_lo and state_hi must be ({NX},) with lo <= hi, got {lo!r} and {hi!r}")
-    if image_every < 1:
-        raise WorldConfigError(f"image_every must be >= 1, got {image_every!r}")
+    if image_every < 1 or mapping_every < 1:
+        raise WorldConfigError(f"image_every and mapping_every must be >= 1, got {image_every!r}, {mapping_every!r}")
     ticks = world.params.ticks_per_control
     if mapping_per_step < 0 or (mapping_per_step and ticks % mapping_per_step):
         raise WorldConfigError(
@@ -147,7 +147,7 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
         noise_scale: float = 1.0, wind_force_n: np.ndarray | None = None, x0: np.ndarray | None = None,
         render_fn: RenderFn | None = None, T_BC: np.ndarray | None = None, image_every: int = 1,
         state_lo: np.ndarray | None = None, state_hi: np.ndarray | None = None,
-        mapping_fn: RenderFn | None = None, mapping_per_step: int = 3,
+        mapping_fn: RenderFn | None = None, mapping_per_step: int = 3, mapping_every: int = 1,
         stop_on: tuple[type[BaseException], ...] = (), noise: SensingNoise | None = None) -> Rollout:
     """Fly ``controller`` for ``steps`` control steps along x_des (≥ steps + 1, 8).
 
@@ -157,14 +157,16 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
     T_BC: camera extrinsic (default ``camera_extrinsic(45)``); images at steps t with
     t % image_every == 0 are rendered from the true pose and passed to the controller (None
     at other steps). state_lo/state_hi: (8,) bounds whose violation ends the episode (default
-    unbounded). mapping_fn: renderer of mapping frames, ``mapping_per_step`` per control step.
+    unbounded). mapping_fn: renderer of mapping frames, ``mapping_per_step`` per control step
+    at the steps t with t % mapping_every == 0 (3 and 1: 30 Hz; 1 and 3: ~3.3 Hz, about 100
+    frames over T1, what COLMAP needs).
     stop_on: controller exception types that end the episode (recorded) instead of propagating.
     """
     x_des = np.asarray(x_des, dtype=float)
     wind = None if wind_force_n is None else np.asarray(wind_force_n, dtype=float)
     lo = np.full(NX, -np.inf) if state_lo is None else np.asarray(state_lo, dtype=float)
     hi = np.full(NX, np.inf) if state_hi is None else np.asarray(state_hi, dtype=float)
-    _validate(x_des, steps, wind, lo, hi, image_every, mapping_per_step if mapping_fn else 0, world)
+    _validate(x_des, steps, wind, lo, hi, image_every, mapping_per_step if mapping_fn else 0, mapping_every, world)
     T_BC = camera_extrinsic(45.0) if T_BC is None else np.asarray(T_BC, dtype=float)
     noise = SensingNoise(scale=noise_scale) if noise is None else noise
 
@@ -202,7 +204,7 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
             raise WorldConfigError(f"controller returned u of shape {u.shape} at step {t}; it must be ({NU},)")
         us.append(u)
         infos.append(info)
-        if mapping_fn is not None and mapping_per_step:
+        if mapping_fn is not None and mapping_per_step and t % mapping_every == 0:
             for k in range(mapping_per_step):
                 T_IC = world.pose() @ T_BC
                 map_images.append(mapping_fn(T_IC))
@@ -232,3 +234,18 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
         mapping_images=np.array(map_images) if map_images else None,
         mapping_T_ICs=np.array(map_poses).reshape(-1, 4, 4), mapping_t_s=np.array(map_times),
         x0=x0, wind_force_n=wind, T_BC=T_BC, steps=steps, episode_length=n, violation=violation)
+
+
+def expert_controller(expert: Any) -> Controller:
+    """Adapt the RTMPC expert (``control.expert.Expert``: ``reset(x_hat0)``, ``act(t, o_bar)``
+    returning a step with ``.u``) to the ``controller(t, o_bar, image) -> (u, info)`` of
+    :func:`fly`. The estimator starts from the first measurement, x̂_0 = ō_0; info is the
+    expert's step (ExpertStep). The image is ignored: the expert localizes from ō."""
+
+    def controller(t: int, o_bar: np.ndarray, image: np.ndarray | None) -> tuple[np.ndarray, Any]:
+        if t == 0:
+            expert.reset(o_bar)
+        step = expert.act(t, o_bar)
+        return step.u, step
+
+    return controller
