@@ -8,8 +8,8 @@ import pytest
 
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import T_IB, camera_extrinsic
-from tubenerf_flow.world.camera import (default_camera, opengl_projection, opengl_view, render,
-                                        render_batch, render_with_mask)
+from tubenerf_flow.world.camera import (RenderSettings, default_camera, opengl_projection, opengl_view,
+                                        render, render_batch, render_with_mask)
 from tubenerf_flow.world.errors import RenderError
 
 FLIGHT_LO = np.array([-5.0, -3.0, 0.3])
@@ -34,21 +34,29 @@ def test_gl_matrices_reproduce_camera_project():
     assert np.all(np.abs(ndc[:, 2]) < 1)
 
 
-def _marker_centroids(cid: int, cam: Camera, T_IC: np.ndarray, uvs: np.ndarray, depth_m: float) -> np.ndarray:
-    """Put a small sphere on the ray of each target pixel and find it in the rendered image."""
-    base = render(cid, cam, T_IC).astype(int)
+def _marker_centroids(cid: int, cam: Camera, T_IC: np.ndarray, uvs: np.ndarray, depth_m: float,
+                      radius_px: float = 4.0, settings: RenderSettings = RenderSettings()) -> np.ndarray:
+    """Put a small sphere on the ray of each target pixel and find it in the rendered image:
+    the centroid of the pixels it changed, weighted by how much (partial pixels count less)."""
+    base = render(cid, cam, T_IC, settings).astype(int)
     out = []
     for uv in uvs:
         pc = cam.unproject(uv) * depth_m
         pw = T_IC[:3, :3] @ pc + T_IC[:3, 3]
-        vs = p.createVisualShape(p.GEOM_SPHERE, radius=0.012 * depth_m, rgbaColor=[1, 0, 0, 1], physicsClientId=cid)
+        radius_m = radius_px * depth_m / cam.fx
+        vs = p.createVisualShape(p.GEOM_SPHERE, radius=radius_m, rgbaColor=[1, 0, 0, 1], physicsClientId=cid)
         body = p.createMultiBody(0, -1, vs, pw.tolist(), physicsClientId=cid)
-        img = render(cid, cam, T_IC).astype(int)
+        img = render(cid, cam, T_IC, settings).astype(int)
         p.removeBody(body, physicsClientId=cid)
-        changed = np.abs(img - base).sum(-1) > 60
-        vv, uu = np.nonzero(changed)
-        assert len(uu) > 10, f"marker at {uv} not found"
-        out.append([uu.mean() + 0.5, vv.mean() + 0.5])
+        diff = np.abs(img - base).sum(-1).astype(float)
+        near = np.zeros_like(diff, dtype=bool)
+        u0, v0 = int(uv[0]), int(uv[1])
+        r = int(radius_px) + 3
+        near[max(v0 - r, 0):v0 + r + 1, max(u0 - r, 0):u0 + r + 1] = True
+        w = np.where(near & (diff > 30), diff, 0.0)
+        vv, uu = np.mgrid[0:diff.shape[0], 0:diff.shape[1]]
+        assert w.sum() > 0, f"marker at {uv} not found"
+        out.append([((uu + 0.5) * w).sum() / w.sum(), ((vv + 0.5) * w).sum() / w.sum()])
     return np.array(out)
 
 
@@ -58,7 +66,18 @@ def test_marker_lands_where_camera_project_says_off_centre_pinhole(scene_client)
     T_IC = _T_IC(np.array([0.0, 0.5, 1.5, 0, 0, 0, 0.1, -0.1]))
     uvs = np.array([[160.0, 120.0], [40.0, 30.0], [290.0, 200.0], [60.0, 215.0], [300.0, 25.0]])
     err = _marker_centroids(cid, cam, T_IC, uvs, 1.0) - uvs
-    assert np.max(np.abs(err)) < 0.5, err
+    assert np.max(np.abs(err)) < 0.4, err
+
+
+def test_supersampled_policy_image_keeps_the_geometry(scene_client):
+    """At 128×96 the image is rendered 2× and area-averaged; markers still land on Camera.project."""
+    cid, _ = scene_client
+    cam = default_camera().scaled(128, 96)
+    assert RenderSettings().supersample_for(cam.width) == 2
+    T_IC = _T_IC(np.array([1.0, -0.5, 1.3, 0, 0, 0, 0.0, 0.1]))
+    uvs = np.array([[64.0, 48.0], [20.3, 15.7], [110.6, 80.2], [100.0, 20.0]])
+    err = _marker_centroids(cid, cam, T_IC, uvs, 1.0, radius_px=2.5) - uvs
+    assert np.max(np.abs(err)) < 0.35, err
 
 
 def test_distorted_image_matches_camera_project_with_distortion(scene_client):
@@ -67,7 +86,7 @@ def test_distorted_image_matches_camera_project_with_distortion(scene_client):
     T_IC = _T_IC(np.array([-1.0, 0.0, 1.8, 0, 0, 0, -0.05, 0.05]))
     uvs = np.array([[160.0, 120.0], [25.0, 22.0], [297.0, 216.0], [30.0, 210.0], [290.0, 30.0]])
     seen = _marker_centroids(cid, cam, T_IC, uvs, 1.2)
-    assert np.max(np.abs(seen - uvs)) < 0.6, seen - uvs
+    assert np.max(np.abs(seen - uvs)) < 0.5, seen - uvs
     # the test has power: ignoring distortion would put the corner markers pixels away
     pinhole = Camera(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
     undistorted = pinhole.project(cam.unproject(uvs))

@@ -57,6 +57,11 @@ class RenderSettings:
     """Diffuse light coefficient; ambient + diffuse <= 1 keeps textures below saturation."""
     margin_px: int = 2
     """Extra pixels around the undistortion canvas (bilinear sampling needs a neighbour)."""
+    supersample: int = 0
+    """Render at this integer multiple k of the resolution and area-average down. TinyRenderer
+    samples textures nearest-neighbour without mipmaps, so distant texture aliases into noise
+    at low resolution; a real sensor integrates over each pixel. 0 = auto: the smallest k with
+    k · width >= 256 (k = 2 for the 128×96 policy camera, 1 at 640×480)."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.near_m < self.far_m) or not np.isfinite(self.far_m):
@@ -66,6 +71,12 @@ class RenderSettings:
                 f"RenderSettings needs ambient, diffuse >= 0 with a sum <= 1, got {self.ambient!r}, {self.diffuse!r}")
         if self.margin_px < 1:
             raise WorldConfigError(f"RenderSettings.margin_px must be >= 1, got {self.margin_px!r}")
+        if not 0 <= self.supersample <= 8:
+            raise WorldConfigError(f"RenderSettings.supersample must be in [0, 8] (0 = auto), got {self.supersample!r}")
+
+    def supersample_for(self, width_px: int) -> int:
+        """The factor k used for an image ``width_px`` wide."""
+        return self.supersample if self.supersample else max(1, int(np.ceil(256 / width_px)))
 
 
 def opengl_view(T_IC: np.ndarray) -> np.ndarray:
@@ -144,27 +155,46 @@ def _render_pinhole(client: int, camera: Camera, T_IC: np.ndarray, settings: Ren
     return rgb, mask
 
 
-def render_with_mask(client: int, camera: Camera, T_IC: np.ndarray,
-                     settings: RenderSettings = RenderSettings()) -> tuple[np.ndarray, np.ndarray]:
-    """(rgb (H, W, 3) uint8, body id per pixel (H, W) int32, -1 where no body is seen)."""
+def _render_exact(client: int, camera: Camera, T_IC: np.ndarray, settings: RenderSettings,
+                  with_mask: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """Image (and mask) of ``camera`` at its own resolution, distortion included."""
     plan = _plan(camera, settings.margin_px)
-    rgb, mask = _render_pinhole(client, plan.pinhole, T_IC, settings, with_mask=True)
+    rgb, mask = _render_pinhole(client, plan.pinhole, T_IC, settings, with_mask)
     if plan.map_x is None:
         return rgb, mask
     rgb = cv2.remap(rgb, plan.map_x, plan.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    mask = cv2.remap(mask.astype(np.float32), plan.map_x, plan.map_y, cv2.INTER_NEAREST,
-                     borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
+    if mask is not None:
+        mask = cv2.remap(mask.astype(np.float32), plan.map_x, plan.map_y, cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
+    return rgb, mask
+
+
+def _render(client: int, camera: Camera, T_IC: np.ndarray, settings: RenderSettings,
+            with_mask: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    k = settings.supersample_for(camera.width)
+    if k == 1:
+        return _render_exact(client, camera, T_IC, settings, with_mask)
+    # Camera.scaled keeps the +0.5 pixel-centre convention, and an integer area average maps
+    # block [k i, k (i + 1)) onto pixel i, so the result still follows Camera.project
+    big, mask = _render_exact(client, camera.scaled(k * camera.width, k * camera.height), T_IC, settings, with_mask)
+    rgb = cv2.resize(big, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+    if mask is not None:  # one sample per block (k // 2 past its corner), enough to find background
+        mask = np.ascontiguousarray(mask[k // 2::k, k // 2::k])
+    return rgb, mask
+
+
+def render_with_mask(client: int, camera: Camera, T_IC: np.ndarray,
+                     settings: RenderSettings = RenderSettings()) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb (H, W, 3) uint8, body id per pixel (H, W) int32, -1 where no body is seen)."""
+    rgb, mask = _render(client, camera, T_IC, settings, with_mask=True)
+    assert mask is not None
     return rgb, mask
 
 
 def render(client: int, camera: Camera, T_IC: np.ndarray, settings: RenderSettings = RenderSettings()) -> np.ndarray:
     """The RGB image (H, W, 3) uint8 that ``camera`` at camera-to-world pose T_IC (4, 4,
     OpenCV axes) sees in the scene of ``client``."""
-    plan = _plan(camera, settings.margin_px)
-    rgb, _ = _render_pinhole(client, plan.pinhole, T_IC, settings, with_mask=False)
-    if plan.map_x is None:
-        return rgb
-    return cv2.remap(rgb, plan.map_x, plan.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return _render(client, camera, T_IC, settings, with_mask=False)[0]
 
 
 def render_batch(client: int, camera: Camera, T_ICs: np.ndarray, settings: RenderSettings = RenderSettings()) -> np.ndarray:

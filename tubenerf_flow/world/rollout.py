@@ -25,6 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import NU, NX, STATE_NAMES, camera_extrinsic
 from tubenerf_flow.world.disturbances import SensingNoise, sample_initial_state
 from tubenerf_flow.world.errors import WorldConfigError
@@ -90,6 +91,10 @@ class Rollout:
     """Wind force used, (3,) or (steps, 3), world frame (N); None for no wind."""
     T_BC: np.ndarray
     """Camera extrinsic used for the images, (4, 4)."""
+    camera: Camera | None
+    """Intrinsics of the controller images, as given to :func:`fly` (for the log)."""
+    mapping_camera: Camera | None
+    """Intrinsics of the mapping frames, as given to :func:`fly` (for the log)."""
     steps: int
     """Steps requested."""
     episode_length: int
@@ -148,7 +153,8 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
         render_fn: RenderFn | None = None, T_BC: np.ndarray | None = None, image_every: int = 1,
         state_lo: np.ndarray | None = None, state_hi: np.ndarray | None = None,
         mapping_fn: RenderFn | None = None, mapping_per_step: int = 3, mapping_every: int = 1,
-        stop_on: tuple[type[BaseException], ...] = (), noise: SensingNoise | None = None) -> Rollout:
+        stop_on: tuple[type[BaseException], ...] = (), noise: SensingNoise | None = None,
+        camera: Camera | None = None, mapping_camera: Camera | None = None) -> Rollout:
     """Fly ``controller`` for ``steps`` control steps along x_des (≥ steps + 1, 8).
 
     rng draws x0 (when not given) and then the measurement noise, in that order.
@@ -161,6 +167,8 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
     at the steps t with t % mapping_every == 0 (3 and 1: 30 Hz; 1 and 3: ~3.3 Hz, about 100
     frames over T1, what COLMAP needs).
     stop_on: controller exception types that end the episode (recorded) instead of propagating.
+    camera, mapping_camera: the true intrinsics behind render_fn and mapping_fn, only recorded
+    in the Rollout (the renderers already carry them).
     """
     x_des = np.asarray(x_des, dtype=float)
     wind = None if wind_force_n is None else np.asarray(wind_force_n, dtype=float)
@@ -233,7 +241,7 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
         T_ICs=np.array(img_poses).reshape(-1, 4, 4),
         mapping_images=np.array(map_images) if map_images else None,
         mapping_T_ICs=np.array(map_poses).reshape(-1, 4, 4), mapping_t_s=np.array(map_times),
-        x0=x0, wind_force_n=wind, T_BC=T_BC, steps=steps, episode_length=n, violation=violation)
+        x0=x0, wind_force_n=wind, T_BC=T_BC, camera=camera, mapping_camera=mapping_camera, steps=steps, episode_length=n, violation=violation)
 
 
 def expert_controller(expert: Any) -> Controller:
