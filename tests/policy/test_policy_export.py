@@ -60,3 +60,11 @@ def test_trained_model_exports_and_mismatch_raises(trained_small, tmp_path):
     with pytest.raises(OnnxExportError, match="differs from PyTorch"):
         export_onnx(model, tmp_path / "never.onnx", check_atol=-1.0)
     assert not (tmp_path / "never.onnx").exists()
+
+
+def test_dynamo_exporter_matches_too(tmp_path):
+    model = _with_trained_like_state(Student(StudentConfig(arch="small", image_hw=(48, 64), horizon_points=4)), 3)
+    assert export_onnx(model, tmp_path / "d.onnx", exporter="dynamo") <= 1e-4
+    assert OnnxPolicy(tmp_path / "d.onnx").config == model.config
+    with pytest.raises(OnnxExportError, match="exporter"):
+        export_onnx(model, tmp_path / "x.onnx", exporter="tflite")

@@ -39,21 +39,21 @@ def test_learns_the_square_task_and_beats_a_constant(trained_small, square_set):
     assert rmse < 0.3, rmse
 
 
-def test_training_is_deterministic_per_seed(square_set):
+def test_training_is_deterministic_per_seed(tiny_set):
     cfg = TrainConfig(max_epochs=2, val_every=5, seed=3)
-    a = train_student(square_set, SMALL, cfg)
-    b = train_student(square_set, SMALL, cfg)
-    c = train_student(square_set, SMALL, TrainConfig(max_epochs=2, val_every=5, seed=4))
+    a = train_student(tiny_set, SMALL, cfg)
+    b = train_student(tiny_set, SMALL, cfg)
+    c = train_student(tiny_set, SMALL, TrainConfig(max_epochs=2, val_every=5, seed=4))
     assert a.train_loss == b.train_loss and a.val_loss == b.val_loss
     for k, v in a.model.state_dict().items():
         assert torch.equal(v, b.model.state_dict()[k]), k
     assert a.train_loss != c.train_loss
 
 
-def test_early_stopping_triggers_and_restores_best(square_set):
+def test_early_stopping_triggers_and_restores_best(tiny_set):
     calls = []
     # nothing after epoch 1 counts as an improvement: stops after 1 + patience epochs
-    r = train_student(square_set, SMALL, TrainConfig(max_epochs=20, patience=2, min_delta=1e9, val_every=5),
+    r = train_student(tiny_set, SMALL, TrainConfig(max_epochs=20, patience=2, min_delta=1e9, val_every=5),
                       progress=lambda *a: calls.append(a))
     assert r.stopped_early and r.epochs_run == 3 and r.best_epoch == 0
     assert [c[0] for c in calls] == [1, 2, 3] and all(c[1] == 20 for c in calls)

@@ -14,8 +14,10 @@ outputs ``u`` float32 (B, 3) and ``x_hat`` float32 (B, 8). uint8 HWC was picked 
 because that is what a camera driver hands over: no conversion on the robot. B is dynamic.
 The model's ``StudentConfig`` is stored as JSON in the ONNX metadata key ``student_config``.
 
-Exporter: torch 2.13 still has the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``);
-it is used because it folds BatchNorm into the convolutions and needs no extra package.
+Exporter: torch 2.13 still has the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``,
+deprecated); it is the default because it folds BatchNorm into the convolutions and exports in
+about 1 s. ``exporter="dynamo"`` uses the torch.export-based exporter (onnxscript, opset >= 18):
+same outputs (3e-8 apart) and the same ONNX Runtime latency, about 10 s to export.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import json
 import os
 import warnings
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import onnx
@@ -64,7 +67,8 @@ def random_inputs(config: StudentConfig, batch: int, seed: int = 0) -> dict[str,
 
 
 def export_onnx(model: Student, path: str | Path, opset: int = 17, check_atol: float = 1e-4,
-                check_batch: int = 4, seed: int = 0) -> float:
+                check_batch: int = 4, seed: int = 0,
+                exporter: Literal["torchscript", "dynamo"] = "torchscript") -> float:
     """Export ``model`` (an eval-mode copy on CPU) to ``path``, then check it with ONNX Runtime.
 
     Returns the max abs difference between ONNX Runtime and PyTorch outputs on ``check_batch``
@@ -77,13 +81,10 @@ def export_onnx(model: Student, path: str | Path, opset: int = 17, check_atol: f
     wrapper = _RawImagePolicy(cpu_model).eval()
     example = random_inputs(cpu_model.config, 2, seed)
     args = tuple(torch.from_numpy(example[k]) for k in ONNX_INPUTS)
-    axes = {k: {0: "batch"} for k in (*ONNX_INPUTS, *ONNX_OUTPUTS)}
+    if exporter not in ("torchscript", "dynamo"):
+        raise OnnxExportError(f"exporter={exporter!r}: use 'torchscript' or 'dynamo'")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the TorchScript exporter announces its deprecation
-            torch.onnx.export(wrapper, args, str(tmp), dynamo=False, input_names=list(ONNX_INPUTS),
-                              output_names=list(ONNX_OUTPUTS), dynamic_axes=axes, opset_version=opset,
-                              do_constant_folding=True)
+        _torch_export(wrapper, args, tmp, opset, exporter)
         proto = onnx.load(str(tmp))
         onnx.checker.check_model(proto)
         entry = proto.metadata_props.add()
@@ -102,6 +103,22 @@ def export_onnx(model: Student, path: str | Path, opset: int = 17, check_atol: f
         raise
     os.replace(tmp, path)
     return diff
+
+
+def _torch_export(wrapper: nn.Module, args: tuple[torch.Tensor, ...], tmp: Path, opset: int, exporter: str) -> None:
+    names = {"input_names": list(ONNX_INPUTS), "output_names": list(ONNX_OUTPUTS)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter announces its removal
+        warnings.simplefilter("ignore", UserWarning)  # dynamo: "axis name batch will not be used"
+        warnings.simplefilter("ignore", FutureWarning)  # dynamo: pytree LeafSpec deprecation
+        if exporter == "torchscript":
+            axes = {k: {0: "batch"} for k in (*ONNX_INPUTS, *ONNX_OUTPUTS)}
+            torch.onnx.export(wrapper, args, str(tmp), dynamo=False, dynamic_axes=axes, opset_version=opset,
+                              do_constant_folding=True, **names)
+        else:
+            batch = torch.export.Dim("batch")
+            torch.onnx.export(wrapper, args, str(tmp), dynamo=True, dynamic_shapes=({0: batch},) * len(args),
+                              opset_version=max(opset, 18), verbose=False, external_data=False, **names)
 
 
 @torch.no_grad()

@@ -89,12 +89,17 @@ class TrainResult:
     val_loss: list[float]
     """Validation loss per epoch (eval mode); NaN per epoch when there is no validation split."""
     epochs_run: int
+    """Epochs actually run (<= max_epochs)."""
     best_epoch: int
     """0-based epoch whose weights are returned (with ``restore_best``)."""
     stopped_early: bool
+    """True when early stopping ended training before ``max_epochs``."""
     seconds: float
+    """Wall time of the epoch loop (training and validation), s."""
     n_train: int
+    """Samples in the training split."""
     n_val: int
+    """Samples in the validation split."""
     images_per_s: float
     """Training throughput: training samples processed per second of optimization."""
     norm: dict = field(default_factory=dict)

@@ -1,0 +1,169 @@
+"""Student inference and training speed on 2 CPU threads, beside the expert's MPC step.
+
+Inference at batch 1 (mean / sd / min / max ms over --calls calls after --warmup calls) for:
+PyTorch eager (SqueezeNet-BN at the paper's 128x96, and the small 5-layer CNN at 64x48), the
+same models through ONNX Runtime (intra_op_num_threads=2, uint8 image in), and the expert's
+step (RTMPC solve + ancillary law, OSQP warm-started) over a 300-step closed loop on T1 with
+the linear model. Training throughput (images/s) is forward + backward + Adam at batch 32.
+Target: ONNX <= 0.75 ms for the paper-size student. The last line is JSON with --json.
+
+    python benchmarks/policy.py [--calls 300] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tubenerf_flow.policy.export import OnnxPolicy, export_onnx, random_inputs  # noqa: E402
+from tubenerf_flow.policy.net import Student, StudentConfig  # noqa: E402
+
+TARGET_ONNX_PAPER_MS = 0.75
+NETS = {"squeezenet_128x96": StudentConfig(arch="squeezenet", image_hw=(96, 128)),
+        "small_64x48": StudentConfig(arch="small", image_hw=(48, 64))}
+
+
+def timed_ms(fn: Callable[[], object], calls: int, warmup: int) -> dict:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(1e3 * (time.perf_counter() - t0))
+    return summary(ts)
+
+
+def summary(ts_ms: list[float]) -> dict:
+    return {"mean_ms": round(statistics.fmean(ts_ms), 4), "sd_ms": round(statistics.stdev(ts_ms), 4),
+            "min_ms": round(min(ts_ms), 4), "max_ms": round(max(ts_ms), 4), "n": len(ts_ms)}
+
+
+def eager_and_onnx(name: str, cfg: StudentConfig, tmp: Path, calls: int, warmup: int) -> dict:
+    torch.manual_seed(0)
+    model = Student(cfg).eval()
+    inp = random_inputs(cfg, 1, seed=0)
+    img = torch.from_numpy(inp["image"]).permute(0, 3, 1, 2).float() / 255
+    xd, oo = torch.from_numpy(inp["x_des"]), torch.from_numpy(inp["o_other"])
+
+    def eager() -> None:
+        with torch.inference_mode():
+            model(img, xd, oo)
+
+    path = tmp / f"{name}.onnx"
+    diff = export_onnx(model, path)
+    policy = OnnxPolicy(path, threads=2)
+    out = {"torch_eager": timed_ms(eager, calls, warmup),
+           "onnxruntime": timed_ms(lambda: policy.run_batch(**inp), calls, warmup),
+           "onnx_max_abs_diff": diff, "params": sum(p.numel() for p in model.parameters())}
+    return out
+
+
+def train_throughput(cfg: StudentConfig, steps: int, batch: int = 32) -> float:
+    torch.manual_seed(0)
+    model = Student(cfg).train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    inp = random_inputs(cfg, batch, seed=0)
+    img_u8 = torch.from_numpy(inp["image"])
+    xd, oo = torch.from_numpy(inp["x_des"]), torch.from_numpy(inp["o_other"])
+    u_t, x_t = torch.randn(batch, 3), torch.randn(batch, 8)
+
+    def step() -> None:
+        img = img_u8.permute(0, 3, 1, 2).float() / 255
+        u, x = model.forward_normalized(img, xd, oo)
+        loss = torch.nn.functional.mse_loss(u, u_t) + torch.nn.functional.mse_loss(x, x_t)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    for _ in range(3):
+        step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return round(steps * batch / (time.perf_counter() - t0), 1)
+
+
+def mpc_loop(steps: int = 300) -> dict | str:
+    """The expert's per-step work (RTMPC solve + ancillary) in a closed loop on T1."""
+    try:
+        from tubenerf_flow.control.rtmpc import RTMPC, MPCConfig, ancillary
+        from tubenerf_flow.control.trajectories import extend_reference, lemniscate
+        from tubenerf_flow.control.tube import TubeConfig, design_tube
+    except ImportError as e:
+        return f"skipped: tubenerf_flow.control has no RTMPC yet ({e})"
+    design = design_tube(TubeConfig())
+    mpc = RTMPC(design, MPCConfig())
+    ref = extend_reference(lemniscate(), mpc.n)
+    x = ref[0].copy()
+    ts = []
+    for t in range(min(steps, len(ref) - mpc.n - 1)):
+        t0 = time.perf_counter()
+        sol = mpc.solve(x, ref[t:t + mpc.n + 1], step=t)
+        u = ancillary(design, sol.u_bar[0], sol.x_bar[0], x)
+        ts.append(1e3 * (time.perf_counter() - t0))
+        x = design.a @ x + design.b @ u
+    return summary(ts)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--calls", type=int, default=300)
+    ap.add_argument("--warmup", type=int, default=30)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    if args.calls < 200:
+        ap.error("--calls must be >= 200")
+    torch.set_num_threads(2)
+    result: dict = {"threads": 2, "batch": 1}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, cfg in NETS.items():
+            result[name] = eager_and_onnx(name, cfg, Path(tmp), args.calls, args.warmup)
+    result["mpc_step"] = mpc_loop()
+    result["train_images_per_s"] = {"squeezenet_128x96": train_throughput(NETS["squeezenet_128x96"], 15),
+                                    "small_64x48": train_throughput(NETS["small_64x48"], 60)}
+    print(f"{'model':<20} {'runtime':<12} {'mean ms':>8} {'sd':>7} {'min':>7} {'max':>7}")
+    for name in NETS:
+        for rt in ("torch_eager", "onnxruntime"):
+            s = result[name][rt]
+            print(f"{name:<20} {rt:<12} {s['mean_ms']:8.3f} {s['sd_ms']:7.3f} {s['min_ms']:7.3f} {s['max_ms']:7.3f}")
+    mpc = result["mpc_step"]
+    if isinstance(mpc, dict):
+        print(f"{'expert RTMPC step':<20} {'osqp':<12} {mpc['mean_ms']:8.3f} {mpc['sd_ms']:7.3f} "
+              f"{mpc['min_ms']:7.3f} {mpc['max_ms']:7.3f}  ({mpc['n']} steps)")
+    else:
+        print(f"expert RTMPC step: {mpc}")
+    paper = result["squeezenet_128x96"]["onnxruntime"]["mean_ms"]
+    ratios = {f"{n}_eager_over_onnx": round(result[n]["torch_eager"]["mean_ms"] / result[n]["onnxruntime"]["mean_ms"], 2)
+              for n in NETS}
+    ratios["squeezenet_over_small_onnx"] = round(paper / result["small_64x48"]["onnxruntime"]["mean_ms"], 2)
+    if isinstance(mpc, dict):
+        ratios["mpc_over_squeezenet_onnx"] = round(mpc["mean_ms"] / paper, 2)
+        ratios["mpc_over_small_onnx"] = round(mpc["mean_ms"] / result["small_64x48"]["onnxruntime"]["mean_ms"], 2)
+    result["ratios"] = ratios
+    for k, v in ratios.items():
+        print(f"ratio {k:<32} {v:8.2f}x")
+    tr = result["train_images_per_s"]
+    print(f"training, batch 32: squeezenet_128x96 {tr['squeezenet_128x96']:.0f} images/s, "
+          f"small_64x48 {tr['small_64x48']:.0f} images/s")
+    ok = paper <= TARGET_ONNX_PAPER_MS
+    result["target_onnx_paper_ms"] = TARGET_ONNX_PAPER_MS
+    result["target_met"] = ok
+    print(f"target: paper-size student ONNX {paper:.3f} ms <= {TARGET_ONNX_PAPER_MS} ms: {'ok' if ok else 'MISSED'}")
+    if args.json:
+        print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
