@@ -82,11 +82,25 @@ def test_writes_a_standard_sparse_model_and_json(result):
     for i in result.registered:
         np.testing.assert_allclose(loaded.T_wc[i], result.T_wc[i], atol=1e-12)
     np.testing.assert_array_equal(loaded.points_xyz, result.points_xyz)
+    assert loaded.image_files[5] == "images/000005.png" and (work / loaded.image_files[5]).is_file()
     # The JSON pose is the inverse of COLMAP's cam_from_world for the same image.
     image = next(im for im in rec.images.values() if im.name == "000005.png")
     cam_from_world = np.eye(4)
     cam_from_world[:3] = np.asarray(image.cam_from_world().matrix())
     np.testing.assert_allclose(loaded.T_wc[5] @ cam_from_world, np.eye(4), atol=1e-9)
+
+
+def test_rerun_agrees_within_tolerance(result, textured_frames, tmp_path):
+    """Fixed threads and seeds: a second run gives the same camera and poses up to Sim(3) noise."""
+    again = reconstruct(textured_frames.images, tmp_path, None, ColmapOptions())
+    assert again.registered == result.registered
+    assert abs(again.camera.fx / result.camera.fx - 1) < 1e-3
+    idx, T1 = result.poses_array()
+    _, T2 = again.poses_array()
+    fit, aligned = align_poses(T2, T1)
+    extent = np.linalg.norm(np.ptp(T1[:, :3, 3], axis=0))
+    assert ate_rmse_m(aligned, T1) < 1e-3 * extent
+    assert rotation_rmse_deg(aligned, T1) < 0.05
 
 
 def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_path):

@@ -152,6 +152,8 @@ class ColmapResult:
     """Where the sparse model, JSON and point file were written."""
     colmap_params: tuple[float, ...] = field(default=())
     """The raw COLMAP camera parameters of ``options.camera_model``."""
+    image_files: tuple[str, ...] = ()
+    """Every input frame's image file, relative to ``workdir`` (``images/000000.png`` ...)."""
 
     @property
     def registered(self) -> list[int]:
@@ -161,13 +163,17 @@ class ColmapResult:
     def poses_array(self) -> tuple[np.ndarray, np.ndarray]:
         """(indices (R,), T_wc (R, 4, 4)) of the registered frames in index order."""
         idx = np.array(self.registered, dtype=int)
-        return idx, np.stack([self.T_wc[i] for i in idx]) if len(idx) else np.zeros((0, 4, 4))
+        poses = np.stack([self.T_wc[i] for i in idx]) if len(idx) else np.zeros((0, 4, 4))
+        return idx, poses
 
     def to_json(self) -> dict:
         return {
             "camera": self.camera.to_json(),
             "colmap_camera": {"params": list(self.colmap_params)},
-            "frames": {str(i): {"T_wc": self.T_wc[i].tolist()} for i in self.registered},
+            "frames": {str(i): {"T_wc": self.T_wc[i].tolist(),
+                                **({"file_path": self.image_files[i]} if self.image_files else {})}
+                       for i in self.registered},
+            "image_files": list(self.image_files),
             "registered": self.registered,
             "total": self.total,
             "reprojection_px": self.reprojection_px,
@@ -190,7 +196,7 @@ def load_result(workdir: str | os.PathLike) -> ColmapResult:
         total=int(d["total"]), reprojection_px=float(d["reprojection_px"]),
         points_xyz=pts["xyz"], points_rgb=pts["rgb"], timings_s=d["timings_s"],
         model_sizes=tuple(d["model_sizes"]), workdir=workdir,
-        colmap_params=tuple(d["colmap_camera"]["params"]),
+        colmap_params=tuple(d["colmap_camera"]["params"]), image_files=tuple(d["image_files"]),
     )
 
 
@@ -383,7 +389,7 @@ def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | No
     pycolmap.set_random_seed(options.seed)
     workdir.mkdir(parents=True, exist_ok=True)
     image_dir, db, mapper_dir = workdir / IMAGES_DIR, workdir / DATABASE, workdir / "_mapper"
-    for stale in (db, mapper_dir, workdir / "sparse"):
+    for stale in (db, mapper_dir, workdir / "sparse", workdir / RESULT_JSON, workdir / POINTS_NPZ):
         if stale.is_dir():
             shutil.rmtree(stale)
         elif stale.exists():
@@ -443,7 +449,8 @@ def _result_from_model(rec: pycolmap.Reconstruction, index_of: dict[str, int], t
         camera=camera_from_colmap(model, cam.params, cam.width, cam.height), T_wc=T_wc, total=total,
         reprojection_px=float(rec.compute_mean_reprojection_error()), points_xyz=xyz, points_rgb=rgb,
         timings_s=timings, model_sizes=model_sizes, workdir=workdir,
-        colmap_params=tuple(float(v) for v in cam.params))
+        colmap_params=tuple(float(v) for v in cam.params),
+        image_files=tuple(f"{IMAGES_DIR}/{name}" for name in sorted(index_of, key=index_of.get)))
 
 
 def _rigid_to_4x4(rigid: pycolmap.Rigid3d) -> np.ndarray:
