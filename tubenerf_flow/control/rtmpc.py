@@ -236,7 +236,7 @@ def diagnose_infeasibility(
 
     First the initial-tube constraint is checked component-wise: x̂_t must lie in
     X̄ ⊕ S_init. Otherwise the OSQP primal-infeasibility certificate y is read: the state or
-    input bound with the largest |y| is reported as binding.
+    input bounds with the two largest |y| are reported as binding.
     """
     lo = design.x_bar.lo + design.s_init.lo
     hi = design.x_bar.hi + design.s_init.hi
@@ -254,10 +254,7 @@ def diagnose_infeasibility(
     rows = _RowLayout(n)
     binding = f"solver status '{status}'"
     if cert is not None and np.all(np.isfinite(cert)) and np.any(cert != 0):
-        y = np.abs(np.asarray(cert))
-        y[: rows.state] = 0.0  # dynamics rows are always part of a certificate; name a bound instead
-        j = int(np.argmax(y))
-        binding = _row_name(j, rows)
+        binding = _binding_from_certificate(np.abs(np.asarray(cert)), rows)
     elif status not in ("primal infeasible", "primal infeasible inaccurate"):
         return InfeasibleMPCError(
             step,
@@ -274,18 +271,29 @@ def diagnose_infeasibility(
     )
 
 
-def _row_name(j: int, rows: _RowLayout) -> str:
-    if j >= rows.init:
-        i = j - rows.init
-        return f"x̂ ∈ x̄_0 ⊕ S ({STATE_NAMES[i]})"
-    if j >= rows.inp:
-        i, c = divmod(j - rows.inp, NU)
-        return f"ū_{i} {INPUT_NAMES[c]} ∈ Ū ({_INPUT_UNITS[c]})"
-    if j >= rows.state:
-        i, c = divmod(j - rows.state, NX)
-        return f"x̄_{i} {STATE_NAMES[c]} ∈ X̄ ({_UNITS[c]})"
-    i, c = divmod(j, NX)
-    return f"dynamics x̄_{i + 1} {STATE_NAMES[c]}"
+def _binding_from_certificate(y: np.ndarray, rows: _RowLayout) -> str:
+    """Name the (at most two) constraint groups with the largest certificate weight.
+
+    Groups are one per state or input component (summed over the horizon) and one per
+    initial-tube component; dynamics rows are in every certificate and are not named.
+    """
+    n = rows.n
+    state = y[rows.state : rows.inp].reshape(n + 1, NX)
+    inp = y[rows.inp : rows.init].reshape(n, NU)
+    init = y[rows.init : rows.total]
+    groups: list[tuple[float, str]] = []
+    for c in range(NX):
+        groups.append((float(init[c]), f"x̂ ∈ x̄_0 ⊕ S_init ({STATE_NAMES[c]})"))
+        if state[:, c].any():
+            i = int(np.argmax(state[:, c]))
+            groups.append((float(state[:, c].sum()), f"x̄_i {STATE_NAMES[c]} ∈ X̄ ({_UNITS[c]}, mostly i={i})"))
+    for c in range(NU):
+        if inp[:, c].any():
+            i = int(np.argmax(inp[:, c]))
+            groups.append((float(inp[:, c].sum()), f"ū_i {INPUT_NAMES[c]} ∈ Ū ({_INPUT_UNITS[c]}, mostly i={i})"))
+    groups.sort(key=lambda g: -g[0])
+    top = [name for weight, name in groups[:2] if weight > 1e-3 * groups[0][0]]
+    return " and ".join(top)
 
 
 class CvxpyRTMPC:

@@ -73,23 +73,29 @@ def rollout(
     wind_ms2: np.ndarray | None = None,
     noise_sigma: np.ndarray | None = None,
     n_steps: int | None = None,
+    clip_noise_to_v: bool = False,
     on_step: Callable[[int, np.ndarray, ExpertStep], None] | None = None,
 ) -> ClosedLoopLog:
     """Fly ``expert`` on the linear model from x0 (8,); x̂_0 = ō_0's noise-free part x0 + v.
 
     wind_ms2: (T, 3) disturbance accelerations (None: no wind). noise_sigma: (8,) σ of v
-    (None: the design's V / 3). ``on_step(t, x_t, step)`` is called after each step.
+    (None: the design's V / 3). ``clip_noise_to_v`` clips v to the box V (the bounded noise
+    the tube assumes). ``on_step(t, x_t, step)`` is called after each step.
     """
     d: TubeDesign = expert.design
     t_max = expert.n_steps if n_steps is None else n_steps
     sigma = d.noise_sigma() if noise_sigma is None else np.asarray(noise_sigma, dtype=float)
     if wind_ms2 is not None and wind_ms2.shape[0] < t_max:
         raise ControlError(f"wind_ms2 has {wind_ms2.shape[0]} steps, the rollout needs {t_max}")
+    def noise() -> np.ndarray:
+        v = rng.standard_normal(NX) * sigma
+        return d.v.clip(v) if clip_noise_to_v else v
+
     x = np.asarray(x0, dtype=float).copy()
     xs, os_, steps = [x.copy()], [], []
-    expert.reset(x + rng.standard_normal(NX) * sigma)
+    expert.reset(x + noise())
     for t in range(t_max):
-        o_bar = d.c @ x + rng.standard_normal(NX) * sigma
+        o_bar = d.c @ x + noise()
         step = expert.act(t, o_bar)
         x = d.a @ x + d.b @ step.u + (d.g @ wind_ms2[t] if wind_ms2 is not None else 0.0)
         xs.append(x.copy())

@@ -10,7 +10,10 @@ follow the hover-linearized model (eq. linearized_dynamics, drag neglected):
 pitch = a_x / g, roll = −a_y / g.
 
 The defaults fit the tightened flight space X̄ of the default :class:`~tubenerf_flow.control.tube.TubeConfig`
-(x ∈ [−4.1, 4.1] m, y ∈ [−2.08, 2.1] m, z ∈ [1.31, 1.92] m).
+(about x ∈ [−4.1, 4.1] m, y ∈ [−2.0, 2.0] m, z ∈ [1.2, 2.0] m) with room to spare: the QP is
+feasible only while the *estimate* x̂ lies in X̄ ⊕ S_init = X ⊖ [I 0]S, and x̂ carries up to
+0.6 m of camera noise, so a reference that runs along the edge of X̄ fails at the first large
+noise sample (measured: the circle at r = 1.95 m failed 1 run in 10; at 1.5 m none of 20).
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def lemniscate(
     duration_s: float = 30.0,
     ts_s: float = 0.1,
     peak_speed_ms: float = 3.15,
-    half_size_xy_m: tuple[float, float] = (3.9, 0.9),
+    half_size_xy_m: tuple[float, float] = (3.5, 0.9),
     centre_xy_m: tuple[float, float] = (0.0, 0.0),
     height_m: float = 1.6,
     ramp_s: float = 5.0,
@@ -82,7 +85,7 @@ def circle(
     duration_s: float = 30.0,
     ts_s: float = 0.1,
     peak_speed_ms: float = 2.0,
-    radius_m: float = 1.95,
+    radius_m: float = 1.5,
     centre_xy_m: tuple[float, float] = (0.0, 0.0),
     height_m: float = 1.6,
     ramp_s: float = 5.0,

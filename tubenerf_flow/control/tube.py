@@ -17,8 +17,9 @@ S is the outer axis-aligned bounding box of Monte-Carlo trajectories of ξ (the 
 * That sample box is only a valid cross-section if the MPC cannot re-centre x̄*_0 anywhere in
   x̂ − [0 I] S: it does (most visibly on roll and pitch, which are cheap in the cost), and then
   x − x̄*_0 leaves Z at most steps. So the initial constraint of eq. ofrtmpc uses
-  S_init = Z ⊖ [I 0] S (``initial_set="z_minus_s_est"``): x − x̄*_0 = ξ_est + (x̂ − x̄*_0) lies
-  in S_est ⊕ S_init = Z whenever ξ_est ∈ S_est, by construction. ``initial_set="s_ctrl"`` is the
+  S_init = Z ⊖ [I 0] S, grown to contain 0 (``initial_set="z_minus_s_est"``), and the final
+  Z = [I 0] S ⊕ S_init ⊇ the sample box: x − x̄*_0 = ξ_est + (x̂ − x̄*_0) lies in Z whenever
+  ξ_est ∈ S_est, by construction (:func:`consistent_initial_set`). ``initial_set="s_ctrl"`` is the
   paper-literal [0 I] S. In both cases Ū = U ⊖ K S_init (outer box of the linear map), which
   bounds the ancillary correction K (x̂ − x̄*_0) exactly.
 
@@ -271,7 +272,7 @@ _ARRAYS = ("a", "b", "c", "g", "k", "l", "p", "q", "r")
 _BOXES = ("s", "z", "s_init", "x", "x_bar", "u", "u_bar", "x_bar_n", "v")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class TubeDesign:
     """The designed expert: model matrices, gains, tube and constraint sets (plain JSON I/O)."""
 
@@ -364,6 +365,9 @@ class TubeDesign:
 
     __hash__ = None  # type: ignore[assignment]
 
+    def __repr__(self) -> str:
+        return f"TubeDesign(Z.hi={np.round(self.z.hi, 3).tolist()}, X̄={self.x_bar!r}, Ū={self.u_bar!r}, n_samples={self.n_samples})"
+
 
 def _check_nonempty(name: str, tightened: Box, original: Box, by: Box, names: tuple[str, ...]) -> None:
     bad = np.flatnonzero(tightened.lo > tightened.hi)
@@ -374,6 +378,19 @@ def _check_nonempty(name: str, tightened: Box, original: Box, by: Box, names: tu
             f"is narrower than the tube [{by.lo[i]:.3f}, {by.hi[i]:.3f}]; widen the constraint or reduce "
             "the uncertainty (w_bar_weight_frac, v_3sigma) or retune Q, R"
         )
+
+
+def consistent_initial_set(z_samples: Box, s_est: Box) -> tuple[Box, Box]:
+    """(S_init, Z) with S_init = Z_samples ⊖ S_est grown to contain 0, and Z = S_est ⊕ S_init.
+
+    Then x − x̄*_0 = ξ_est + (x̂ − x̄*_0) ∈ S_est ⊕ S_init = Z for any x̄*_0 the QP picks, and
+    Z ⊇ Z_samples. Growing to 0 matters where the estimation error is wider than the sampled
+    total error (small W̄): x̄*_0 = x̂ must stay admissible.
+    """
+    lo = np.minimum(z_samples.lo - s_est.lo, 0.0)
+    hi = np.maximum(z_samples.hi - s_est.hi, 0.0)
+    s_init = Box(lo, hi)
+    return s_init, s_est.minkowski(s_init)
 
 
 def design_tube(cfg: TubeConfig) -> TubeDesign:
@@ -393,17 +410,19 @@ def design_tube(cfg: TubeConfig) -> TubeDesign:
         cfg.noise_box(), cfg.mc_trajectories, cfg.mc_steps, np.random.default_rng(cfg.seed),
     )
     s_est, s_ctrl = samples.s.select(slice(0, NX)), samples.s.select(slice(NX, 2 * NX))
-    s_init = samples.z.pontryagin(s_est) if cfg.initial_set == "z_minus_s_est" else s_ctrl
-    _check_nonempty("S_init = Z ⊖ [I 0]S", s_init, samples.z, s_est, STATE_NAMES)
+    if cfg.initial_set == "z_minus_s_est":
+        s_init, z = consistent_initial_set(samples.z, s_est)
+    else:
+        s_init, z = s_ctrl, samples.z
     x_box, u_box = cfg.state_box(), cfg.input_box()
-    x_bar = x_box.pontryagin(samples.z)
+    x_bar = x_box.pontryagin(z)
     k_s = s_init.linear_map(k)
     u_bar = u_box.pontryagin(k_s)
-    _check_nonempty("X̄ = X ⊖ Z", x_bar, x_box, samples.z, STATE_NAMES)
+    _check_nonempty("X̄ = X ⊖ Z", x_bar, x_box, z, STATE_NAMES)
     _check_nonempty("Ū = U ⊖ K S_init", u_bar, u_box, k_s, INPUT_NAMES)
     return TubeDesign(
         a=a, b=b, c=c, g=g, k=k, l=l_gain, p=p, q=q, r=r,
-        s=samples.s, z=samples.z, s_init=s_init, x=x_box, x_bar=x_bar, u=u_box, u_bar=u_bar, x_bar_n=x_bar,
+        s=samples.s, z=z, s_init=s_init, x=x_box, x_bar=x_bar, u=u_box, u_bar=u_bar, x_bar_n=x_bar,
         v=cfg.noise_box(), w_bar_accel_ms2=cfg.w_bar_accel_ms2(), ts_s=cfg.model.ts_s,
         n_samples=samples.n_samples, config=cfg.to_json(),
     )
