@@ -13,7 +13,7 @@ from tubenerf_flow.logs import foxglove as fx
 def test_quaternions_match_scipy_and_invert() -> None:
     rots = Rotation.random(500, random_state=1)
     # near 180° the trace-based formula loses accuracy: Shepperd's pivoting must not
-    flips = Rotation.from_rotvec(np.array([[np.pi - 1e-9, 0, 0], [0, np.pi, 0], [0, 0, -np.pi], [1.0, 1.0, 1.0]]) * [[1], [1], [1], [np.pi / np.sqrt(3)]])
+    flips = Rotation.from_rotvec([[np.pi - 1e-9, 0, 0], [0, np.pi, 0], [0, 0, -np.pi], np.full(3, np.pi / np.sqrt(3))])
     for r in (rots, flips):
         R = r.as_matrix()
         q = fx.quat_xyzw_from_rot(R)

@@ -362,3 +362,10 @@ def test_every_schema_is_valid_json_schema_with_a_title() -> None:
     for name, schema in fx.SCHEMAS.items():
         assert json.loads(fx.schema_bytes(name))["title"] == name
         assert schema["type"] == "object" and "timestamp" in schema["properties"]
+
+
+def test_contract_doc_lists_every_topic_and_schema() -> None:
+    doc = (Path(fx.__file__).parent / "CONTRACT.md").read_text()
+    for topic, schema in TOPIC_SCHEMAS.items():
+        assert f"| `{topic}` | `{schema}` |" in doc, topic
+    assert f"version {CONTRACT_VERSION}" in doc

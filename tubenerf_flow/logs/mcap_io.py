@@ -325,18 +325,20 @@ def read_demo_mcap(path: str | os.PathLike, config: DemoReadConfig = DemoReadCon
     """
     path = Path(path)
     c = _read_container(path)
-    msgs = {topic: _topic_messages(c, path, topic, required=topic in REQUIRED_TOPICS or
-                                   (topic == TOPIC_GT_POSE and config.require_ground_truth))
-            for topic in TOPIC_SCHEMAS}
 
-    images = _parse_all(path, TOPIC_IMAGE, msgs[TOPIC_IMAGE], fx.parse_compressed_image)
+    def load(topic: str, parse: Callable[[dict], Any]) -> list[Any]:
+        required = topic in REQUIRED_TOPICS or (topic == TOPIC_GT_POSE and config.require_ground_truth)
+        return _parse_all(path, topic, _topic_messages(c, path, topic, required), parse)
+
+    images = load(TOPIC_IMAGE, fx.parse_compressed_image)
     image_ns = _increasing(path, TOPIC_IMAGE, [t for t, _, _ in images])
     jpegs = _check_images(path, images)
-    camera = _single_calibration(path, _parse_all(path, TOPIC_CALIBRATION, msgs[TOPIC_CALIBRATION], fx.parse_camera_calibration))
-    T_BC = _extrinsic(path, _parse_all(path, TOPIC_TF, msgs[TOPIC_TF], fx.parse_frame_transform))
-    est_ns, est_T = _poses(path, TOPIC_EST_POSE, msgs[TOPIC_EST_POSE])
-    gt_ns, gt_T = _poses(path, TOPIC_GT_POSE, msgs[TOPIC_GT_POSE]) if msgs[TOPIC_GT_POSE] else (None, None)
-    steps = _parse_all(path, TOPIC_EXPERT, msgs[TOPIC_EXPERT], fx.parse_expert_step)
+    camera = _single_calibration(path, load(TOPIC_CALIBRATION, fx.parse_camera_calibration))
+    T_BC = _extrinsic(path, load(TOPIC_TF, fx.parse_frame_transform))
+    est_ns, est_T = _poses(path, TOPIC_EST_POSE, load(TOPIC_EST_POSE, fx.parse_pose_in_frame))
+    gt = load(TOPIC_GT_POSE, fx.parse_pose_in_frame)
+    gt_ns, gt_T = _poses(path, TOPIC_GT_POSE, gt) if gt else (None, None)
+    steps = load(TOPIC_EXPERT, fx.parse_expert_step)
     step_ns = _increasing(path, TOPIC_EXPERT, [s["t_ns"] for s in steps])
     arrays = _step_arrays(path, steps)
 
@@ -371,7 +373,7 @@ def _topic_messages(c: _Container, path: Path, topic: str, required: bool) -> li
         if schema.encoding != SchemaEncoding.JSONSchema or ch.message_encoding != MessageEncoding.JSON:
             raise DemoLogError(path, topic, f"is encoded as '{ch.message_encoding}' with a '{schema.encoding}' schema, "
                                             f"expected 'json' with a 'jsonschema' schema", fix)
-    records = sorted((m for ch in channels for m in c.messages.get(ch.id, [])), key=lambda m: m.log_time)
+    records = sorted((m for ch in channels for m in c.messages.pop(ch.id, [])), key=lambda m: m.log_time)  # pop: free as we go
     if not records:
         if required:
             problem = "is missing" if not channels else "has no messages"
@@ -455,8 +457,7 @@ def _extrinsic(path: Path, tfs: list[tuple[int, str, str, np.ndarray]]) -> np.nd
     return T[0]
 
 
-def _poses(path: Path, topic: str, msgs: list[tuple[int, dict]]) -> tuple[list[int], np.ndarray]:
-    poses = _parse_all(path, topic, msgs, fx.parse_pose_in_frame)
+def _poses(path: Path, topic: str, poses: list[tuple[int, str, np.ndarray]]) -> tuple[list[int], np.ndarray]:
     for i, (_, frame_id, _) in enumerate(poses):
         if frame_id != WORLD_FRAME:
             raise DemoLogError(path, topic, f"message {i} has frame_id '{frame_id}', expected '{WORLD_FRAME}'",
