@@ -66,6 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("gc", help="remove what no current artifact of any profile needs")
     p.add_argument("--keep-last", type=int, default=1, metavar="N", help="also keep the last N builds per stage and profile")
     _selection(p)
+    p = sub.add_parser("view", help="a Rerun recording of what the stages produced")
+    p.add_argument("stages", nargs="*", metavar="STAGE", help="stages to show (default: all that are built)")
+    p.add_argument("--out", metavar="FILE.rrd", help="where to write the recording (default: in the store)")
+    p.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (needs a display)")
+    _selection(p)
     p = sub.add_parser("params", help="every stage parameter with its default and docstring")
     p.add_argument("--markdown", action="store_true")
     _selection(p)
@@ -303,7 +308,32 @@ def cmd_params(args) -> int:
     return 0
 
 
-VERBS = {"run": cmd_run, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
+def cmd_view(args) -> int:
+    """One .rrd of the chosen stages' artifacts; a stage not built yet is named, never half-logged."""
+    from tubenerf_flow.flow.graph import GraphError  # noqa: F401 - keep import errors typed
+    from tubenerf_flow.flow.hashing import hash_struct
+
+    pipe, profile = open_pipeline(args)
+    wanted = args.stages or list(pipe.specs)
+    order = pipe.plan(wanted, profile, args.overrides)
+    chosen = [n for n in order if n.stage in wanted]
+    missing = [n for n in chosen if n.manifest is None]
+    for n in missing:
+        sel = (f" --profile {profile}" if args.profile else "") + "".join(f" -s {o}" for o in args.overrides)
+        print(f"not built: {n.stage} ({n.state}); build it with: tubenerf-flow run {n.stage}{sel}", file=sys.stderr)
+    built = [n for n in chosen if n.manifest is not None]
+    if not built:
+        raise UsageError("nothing to view: none of " + ", ".join(wanted) + " is built for this selection")
+    out = Path(args.out) if args.out else pipe.store.root / "views" / (
+        f"{profile}-{hash_struct([n.key for n in built])[:12]}.rrd")
+    from tubenerf_flow.logs.rerun_view import write_recording
+
+    write_recording(out, [(n.stage, n.spec.file, n.manifest) for n in built], spawn=args.spawn)
+    print(f"wrote {out} ({', '.join(n.stage for n in built)})\nopen it with: rerun {out}")
+    return 0
+
+
+VERBS = {"run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
          "gc": cmd_gc, "params": cmd_params}
 
 

@@ -1,0 +1,109 @@
+"""One expert demonstration as an MCAP log: flown in the built-in world, or a user's own flight.
+
+The output-feedback RTMPC expert and its observer fly the task in the source domain (sensing
+noise, no wind by default) and log τ̄ = {(o_t, u_t, ū*_t, x̄*_t, X^des_t, x̂_t)} with the
+onboard images (paper Sec. IV-B "Demonstration collection"). ``-s demo.source=FLIGHT.mcap``
+imports a real flight instead (README, "Bring your own flight").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from tubenerf_flow.flow import Artifact, Context, InputFile
+
+VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap")
+
+
+@dataclass(frozen=True)
+class Params:
+    source: InputFile = InputFile("")
+    """A user's flight (MCAP following the README contract); empty: fly the built-in world."""
+    trajectory: Literal["lemniscate", "circle"] = "lemniscate"
+    """Trajectory flown: T1 (lemniscate, up to 3.15 m/s) or T2 (circle, up to 2 m/s), 30 s."""
+    steps: int = 300
+    """Control steps flown at 10 Hz (300 = the whole 30 s trajectory)."""
+    seed: int = 0
+    """Seed of the initial state x0 ~ U(−0.1, 0.1)^8 and the sensing noise."""
+    noise_scale: float = 1.0
+    """Sensing noise as a multiple of the paper's σ (source domain)."""
+    wind_weight_frac: float = 0.0
+    """Constant wind force during the demonstration, as a fraction of the weight (0: none)."""
+    image_hz: int = 30
+    """Onboard image rate (Hz, a multiple of the 10 Hz control rate; the paper logs about 30)."""
+    image_width: int = 640
+    """Mapping-frame width (px, 4:3)."""
+    jpeg_quality: int = 95
+    """JPEG quality of the logged images."""
+    scene_seed: int = 0
+    """Seed of the procedural room."""
+    textured: bool = True
+    """False: the room in flat colours (COLMAP must then refuse it)."""
+
+    def __post_init__(self):
+        if not 10 <= self.steps <= 300:
+            raise ValueError(f"steps must be in [10, 300], got {self.steps}")
+        if self.image_hz % 10 or not 10 <= self.image_hz <= 100:
+            raise ValueError(f"image_hz must be a multiple of 10 in [10, 100], got {self.image_hz}")
+        if self.noise_scale < 0 or not 0 <= self.wind_weight_frac < 1:
+            raise ValueError(f"noise_scale >= 0 and wind_weight_frac in [0, 1) required, got {self.noise_scale}, {self.wind_weight_frac}")
+        if self.image_width % 4 or not 64 <= self.image_width <= 1920:
+            raise ValueError(f"image_width must be a multiple of 4 in [64, 1920], got {self.image_width}")
+
+
+def run(ctx: Context, params: Params, tube: Artifact) -> None:
+    import shutil
+
+    import numpy as np
+
+    from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.flow import StageError
+    from tubenerf_flow.logs.mcap_io import DemoLogError, DemoReadConfig, read_demo_mcap, write_demo_mcap
+
+    design = TubeDesign.from_json(tube.json("tube.json"))
+    out = ctx.out / "demo.mcap"
+    if params.source:
+        try:
+            log = read_demo_mcap(params.source, DemoReadConfig(step_dt_s=design.ts_s))
+        except DemoLogError as e:
+            raise StageError(str(e)) from None
+        shutil.copyfile(params.source, out)
+    else:
+        log = _fly(ctx, params, design)
+        write_demo_mcap(out, log)
+    ref = log.x_des[:, 0, :3]
+    pos = log.x_true[:, :3] if log.x_true is not None else log.x_hat[:, :3]
+    inside = design.x.contains(log.x_true) if log.x_true is not None else np.ones(log.n_steps, bool)
+    ctx.metrics.update(
+        rmse_m=[round(float(v), 4) for v in np.sqrt(np.mean((pos - ref) ** 2, axis=0))],
+        violations=int(np.sum(~inside)), steps=int(log.n_steps), images=int(log.n_images),
+        mpc_ms_mean=round(float(np.mean(log.solve_ms)), 4), source="mcap" if params.source else "world",
+    )
+
+
+def _fly(ctx: Context, params: Params, design):
+    import numpy as np
+
+    from tubenerf_flow.flow import StageError
+    from tubenerf_flow.sim import WorldSpec, fly_expert, demo_log, open_world, task_reference
+    from tubenerf_flow.control.errors import ControlError
+    from tubenerf_flow.world.disturbances import sample_wind_force_n
+
+    spec = WorldSpec(scene_seed=params.scene_seed, textured=params.textured, map_width=params.image_width)
+    try:
+        x_des = task_reference(design, params.trajectory, steps=params.steps)
+    except ControlError as e:
+        raise StageError(f"demo.trajectory={params.trajectory}: {e}") from None
+    rng = np.random.default_rng(params.seed)
+    with open_world(spec) as sim:
+        weight = sim.world.params.mass_kg * sim.world.params.gravity_ms2
+        wind = sample_wind_force_n(rng, weight, (params.wind_weight_frac,) * 2) if params.wind_weight_frac else None
+        ctx.log.info("flying %s for %d steps", params.trajectory, params.steps)
+        r = fly_expert(sim, design, x_des, params.steps, rng, params.noise_scale, wind, params.image_hz // 10)
+    if r.violation is not None:
+        raise StageError(f"demo: the expert failed at {r.violation.message}; the trajectory or the tube "
+                         "(tube.*) does not fit the flight space — see the stage log")
+    meta = {"world": spec.to_json(), "trajectory": params.trajectory, "seed": params.seed,
+            "noise_scale": params.noise_scale, "wind_force_n": None if wind is None else wind.tolist()}
+    return demo_log(r, spec, meta, params.jpeg_quality)

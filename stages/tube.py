@@ -1,0 +1,66 @@
+"""The output-feedback tube: K, L, the error box S by Monte Carlo, Z, X̄ and Ū (paper Sec. IV-A)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tubenerf_flow.flow import Context
+
+VERSIONS = ("numpy", "scipy")
+
+
+@dataclass(frozen=True)
+class Params:
+    w_bar_weight_frac: float = 0.2
+    """W̄: disturbance force as a fraction of the weight used for the tube (paper: 20 %)."""
+    v_3sigma: tuple[float, ...] = (0.6, 0.6, 0.4, 0.2, 0.2, 0.2, 0.05, 0.05)
+    """V: 3σ sensing noise on [px, py, pz, vx, vy, vz, roll, pitch] (m, m/s, rad; paper Sec. V)."""
+    q_diag: tuple[float, ...] = (2.0, 2.0, 4.0, 1.0, 1.0, 1.0, 0.5, 0.5)
+    """Diagonal of the state weight Q."""
+    r_diag: tuple[float, ...] = (40.0, 40.0, 3.0)
+    """Diagonal of the input weight R."""
+    observer_pole_rad_s: float = 30.0
+    """Continuous-time poles of A − LC (rad/s; paper: 30)."""
+    flight_lo_m: tuple[float, ...] = (-5.0, -3.0, 0.3)
+    """Lower corner of the flight space X (m)."""
+    flight_hi_m: tuple[float, ...] = (5.0, 3.0, 3.0)
+    """Upper corner of the flight space X (m)."""
+    vel_max_ms: tuple[float, ...] = (4.5, 4.5, 2.0)
+    """Velocity limits |v| (m/s)."""
+    tilt_max_rad: float = 0.7
+    """Tilt limits |roll|, |pitch| of X and U (rad)."""
+    mc_trajectories: int = 5000
+    """Monte-Carlo trajectories of the error dynamics ξ."""
+    mc_steps: int = 100
+    """Steps per Monte-Carlo trajectory."""
+    seed: int = 0
+    """Seed of the Monte Carlo."""
+
+    def __post_init__(self):
+        if len(self.v_3sigma) != 8 or min(self.v_3sigma) < 0:
+            raise ValueError(f"v_3sigma needs 8 non-negative values, got {list(self.v_3sigma)}")
+        if len(self.q_diag) != 8 or len(self.r_diag) != 3:
+            raise ValueError(f"q_diag needs 8 and r_diag 3 values, got {len(self.q_diag)} and {len(self.r_diag)}")
+        if not 0 <= self.w_bar_weight_frac < 1:
+            raise ValueError(f"w_bar_weight_frac must be in [0, 1), got {self.w_bar_weight_frac}")
+        if self.mc_trajectories < 10 or self.mc_steps < 10:
+            raise ValueError(f"mc_trajectories and mc_steps must be >= 10, got {self.mc_trajectories}, {self.mc_steps}")
+
+
+def run(ctx: Context, params: Params) -> None:
+    from dataclasses import asdict
+
+    from tubenerf_flow.control.errors import ControlError
+    from tubenerf_flow.control.tube import TubeConfig, design_tube
+    from tubenerf_flow.flow import StageError
+
+    p = asdict(params)
+    cfg = TubeConfig(tilt_cmd_max_rad=params.tilt_max_rad, **p)
+    try:
+        design = design_tube(cfg)
+    except ControlError as e:
+        raise StageError(f"tube: {e}") from None
+    ctx.write_json("tube.json", design.to_json())
+    ctx.metrics["tube_halfwidth"] = [round(float(v), 4) for v in design.z.half_width]
+    ctx.metrics["mc_trajectories"] = params.mc_trajectories
+    ctx.metrics["u_bar_halfwidth"] = [round(float(v), 4) for v in design.u_bar.half_width]

@@ -1,0 +1,92 @@
+"""Write one Rerun recording of several stages' artifacts, with a default blueprint.
+
+Each stage module may define ``view(rec, artifact) -> list[blueprint views]``: it logs its
+artifact (images as ``EncodedImage``, time on the ``step`` timeline) under ``/<stage>/``
+and returns the views that show it. The recording is written to a temporary file and
+renamed into place only when every stage logged completely, so a failure never leaves a
+half-logged file.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def _stage_module(name: str, file: Path):
+    import sys
+
+    mod = sys.modules.get(f"stages.{name}")
+    if mod is not None and getattr(mod, "__file__", None) == str(file):
+        return mod
+    spec = importlib.util.spec_from_file_location(f"stages.{name}", file)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[f"stages.{name}"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def write_recording(out: Path, stages: list[tuple[str, Path, dict]], spawn: bool = False) -> None:
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from tubenerf_flow.flow.api import Artifact
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    rec = rr.RecordingStream("tubenerf-flow")
+    views = []
+    rec.save(tmp)
+    try:
+        for name, file, m in stages:
+            mod = _stage_module(name, file)
+            art = Artifact(name, Path(m["output_path"]), m["output_digest"], m["params"], m["metrics"])
+            rec.log(f"{name}/manifest", rr.TextDocument(_manifest_text(m), media_type="text/markdown"), static=True)
+            hook = getattr(mod, "view", None)
+            stage_views = hook(rec, art) if hook else []
+            views.append(rrb.Tabs(*stage_views, rrb.TextDocumentView(origin=f"{name}/manifest"), name=name)
+                         if stage_views else rrb.TextDocumentView(origin=f"{name}/manifest", name=name))
+        rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*views), collapse_panels=False))
+    except BaseException:
+        rec.disconnect()
+        tmp.unlink(missing_ok=True)
+        raise
+    rec.disconnect()
+    os.replace(tmp, out)
+    if spawn:
+        import subprocess
+
+        subprocess.Popen([os.path.join(os.path.dirname(os.sys.executable), "rerun"), str(out)])
+
+
+def _manifest_text(m: dict) -> str:
+    rows = "\n".join(f"| `{k}` | `{v}` |" for k, v in sorted(m["metrics"].items()))
+    return (f"# {m['stage']}\n\nkey `{m['key'][:16]}` · {m['seconds']} s · output `{m['output_path']}`\n\n"
+            f"| metric | value |\n|---|---|\n{rows}\n")
+
+
+# --- helpers the stage view hooks share ------------------------------------------------------
+def log_jpeg(rec, path: str, jpeg: bytes) -> None:
+    import rerun as rr
+
+    rec.log(path, rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+
+
+def log_rgb(rec, path: str, rgb: np.ndarray, quality: int = 90) -> None:
+    """An (H,W,3) uint8 RGB image as an EncodedImage (JPEG)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    log_jpeg(rec, path, buf.tobytes())
+
+
+def log_pinhole(rec, path: str, camera, T_IC: np.ndarray) -> None:
+    """A camera frustum: pose T_IC (4,4) camera-to-world, OpenCV convention (RDF)."""
+    import rerun as rr
+
+    rec.log(path, rr.Transform3D(translation=T_IC[:3, 3], mat3x3=T_IC[:3, :3]))
+    rec.log(path, rr.Pinhole(image_from_camera=camera.K, width=camera.width, height=camera.height,
+                             camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3))
