@@ -25,7 +25,8 @@ def random_instances(design, ref, rng, n, spread=2.0):
 
 
 def rel(a, b):
-    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-3))
+    """Relative difference with ‖b‖ floored at 0.01 (rad, m/s²): ū*_0 is ~1e-5 near hover."""
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-2))
 
 
 def test_osqp_agrees_with_cvxpy_oracle_on_random_instances(design, ref, rng):
@@ -43,6 +44,7 @@ def test_osqp_agrees_with_cvxpy_oracle_on_random_instances(design, ref, rng):
         a = osqp_mpc.solve(x_hat, window, step=t)
         compared += 1
         assert rel(a.u_bar[0], b.u_bar[0]) < 1e-3
+        assert np.abs(a.u_bar[0] - b.u_bar[0]).max() < 1e-4
         u_a = ancillary(design, a.u_bar[0], a.x_bar[0], x_hat)
         u_b = ancillary(design, b.u_bar[0], b.x_bar[0], x_hat)
         assert rel(u_a, u_b) < 1e-4

@@ -134,15 +134,17 @@ class RTMPC:
         self._y_prev: np.ndarray | None = None
 
     def reset(self) -> None:
-        """Forget the warm start (call at the start of an episode)."""
+        """Forget the warm start (call at the start of an episode and after a failure)."""
         self._z_prev = None
         self._y_prev = None
+        self._solver.warm_start(x=np.zeros(self.nz), y=np.zeros(self._rows.total))
 
     def solve(self, x_hat: np.ndarray, x_des: np.ndarray, step: int = 0) -> MPCSolution:
         """Solve eq. ofrtmpc for estimate x̂_t (8,) and reference window x_des (N+1, 8).
 
         Raises :class:`InfeasibleMPCError` naming ``step`` and the binding constraint when OSQP
-        reports infeasibility or does not converge; never returns NaN.
+        reports infeasibility or does not converge; never returns NaN. OSQP's "solved
+        inaccurate" (tolerances met only loosely, before max_iter) is accepted.
         """
         x_des = _as_horizon(x_des, self.n)
         x_hat = np.asarray(x_hat, dtype=float)
@@ -163,9 +165,10 @@ class RTMPC:
             self.reset()
             raise diagnose_infeasibility(self.design, self.n, x_hat, step, res.info.status, getattr(res, "prim_inf_cert", None))
         z = res.x
-        n = self.n
-        self._z_prev = _shift_blocks(z, [(n + 1, NX), (n, NU)])
-        self._y_prev = _shift_blocks(res.y, [(n, NX), (n + 1, NX), (n, NU), (1, NX)])
+        if self.config.shift_warm_start:
+            n = self.n
+            self._z_prev = _shift_blocks(z, [(n + 1, NX), (n, NU)])
+            self._y_prev = _shift_blocks(res.y, [(n, NX), (n + 1, NX), (n, NU), (1, NX)])
         x_bar = z[: self._iu].reshape(self.n + 1, NX)
         u_bar = z[self._iu :].reshape(self.n, NU)
         return MPCSolution(x_bar=x_bar.copy(), u_bar=u_bar.copy(), solve_ms=solve_ms, iterations=int(res.info.iter))
@@ -176,10 +179,6 @@ class _RowLayout:
     """Row offsets of the constraint blocks."""
 
     n: int
-
-    @property
-    def dyn(self) -> int:
-        return 0
 
     @property
     def state(self) -> int:
