@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -126,7 +127,7 @@ def main() -> None:
     if args.calls < 200:
         ap.error("--calls must be >= 200")
     torch.set_num_threads(2)
-    result: dict = {"threads": 2, "batch": 1}
+    result: dict = {"threads": 2, "batch": 1, "loadavg_1min_before": round(os.getloadavg()[0], 2)}
     with tempfile.TemporaryDirectory() as tmp:
         for name, cfg in NETS.items():
             result[name] = eager_and_onnx(name, cfg, Path(tmp), args.calls, args.warmup)
@@ -157,6 +158,9 @@ def main() -> None:
     tr = result["train_images_per_s"]
     print(f"training, batch 32: squeezenet_128x96 {tr['squeezenet_128x96']:.0f} images/s, "
           f"small_64x48 {tr['small_64x48']:.0f} images/s")
+    result["loadavg_1min_after"] = round(os.getloadavg()[0], 2)
+    print(f"load average (1 min) before {result['loadavg_1min_before']}, after {result['loadavg_1min_after']} "
+          f"on {os.cpu_count()} cores: other processes share these CPUs")
     ok = paper <= TARGET_ONNX_PAPER_MS
     result["target_onnx_paper_ms"] = TARGET_ONNX_PAPER_MS
     result["target_met"] = ok

@@ -90,3 +90,15 @@ def test_controller_resizes_with_inter_area(trained_small):
     np.testing.assert_array_equal(u_big, u_small)
     with pytest.raises(PolicyConfigError, match="uint8"):
         ctrl(big.astype(np.float32), s["x_des"][0], s["o_other"][0])
+
+
+def test_training_resizes_dataset_images_like_inter_area():
+    from tubenerf_flow.policy.net import Student
+    from tubenerf_flow.policy.train import _inputs
+
+    s = square_samples(2, np.random.default_rng(4), hw=(96, 128))
+    batch = {k: torch.from_numpy(np.asarray(v, dtype=np.float32 if k != "images" else np.uint8))
+             for k, v in s.items()}
+    img, _, _ = _inputs(Student(SMALL), batch)
+    ref = np.stack([cv2.resize(im, (HW[1], HW[0]), interpolation=cv2.INTER_AREA) for im in s["images"]])
+    np.testing.assert_allclose(img.permute(0, 2, 3, 1).numpy() * 255, ref, atol=0.51)  # cv2 rounds to uint8
