@@ -7,7 +7,9 @@ CVXPY rebuilt from scratch (a) and by CVXPY with DPP parameters (b). Prints mean
 max ms of each, the ratios (a)/(c) and (b)/(c), and the largest relative difference of the first
 input ū*_0 (and of the applied ancillary input u_t) of (c) against (a) over all steps (‖u‖
 floored at 0.01 in the denominator) and the largest absolute difference, beside the
-closed loop's tracking RMSE and tube containment. The paper reports 30.3 ms for CVXPY/OSQP.
+closed loop's tracking RMSE and tube containment. (c) is timed in a first pass by itself and
+again interleaved with (a) and (b), whose calls evict its caches; the ratios use the first pass.
+The paper reports 30.3 ms for CVXPY/OSQP.
 
     python benchmarks/expert.py [--steps 300] [--trajectory T1] [--wind iid|none] [--json]
 
@@ -44,7 +46,8 @@ REL_FLOOR = 1e-2
 
 def stats_ms(xs: list[float]) -> dict:
     a = np.asarray(xs)
-    return {"mean": float(a.mean()), "sd": float(a.std()), "min": float(a.min()), "max": float(a.max()), "n": int(a.size)}
+    return {"mean": float(a.mean()), "sd": float(a.std()), "median": float(np.median(a)), "min": float(a.min()),
+            "max": float(a.max()), "n": int(a.size)}
 
 
 def tube_section(args: argparse.Namespace, ctx: dict) -> dict:
@@ -86,13 +89,18 @@ def timing_section(args: argparse.Namespace, ctx: dict) -> dict:
         u_a = ancillary(design, sol_a.u_bar[0], sol_a.x_bar[0], step.x_hat)
         rel_u.append(float(np.linalg.norm(step.u - u_a) / max(np.linalg.norm(u_a), REL_FLOOR)))
 
-    rng = np.random.default_rng(args.seed)
-    wind = None if args.wind == "none" else sample_wind_ms2(rng, steps, frac_range=(0.10, 0.19), mode="iid")
-    expert = Expert(design, x_des)
-    x0 = ref[0] + rng.uniform(-0.1, 0.1, 8)
-    log = rollout(expert, x0, rng, wind_ms2=wind, n_steps=steps, on_step=compare)
+    def closed_loop(on_step: Callable | None):
+        rng = np.random.default_rng(args.seed)
+        wind = None if args.wind == "none" else sample_wind_ms2(rng, steps, frac_range=(0.10, 0.19), mode="iid")
+        x0 = ref[0] + rng.uniform(-0.1, 0.1, 8)
+        return rollout(Expert(design, x_des), x0, rng, wind_ms2=wind, n_steps=steps, on_step=on_step)
+
+    alone = closed_loop(None)  # OSQP by itself: caches stay warm between steps
+    log = closed_loop(compare)  # the same loop (same seed, deterministic OSQP), all three solvers per step
     err = log.x[:-1, :3] - ref[:steps, :3]
     timing = {k: stats_ms(v) for k, v in ms.items()}
+    timing["c_osqp_interleaved"] = timing.pop("c_osqp")
+    timing["c_osqp"] = stats_ms(list(alone.solve_ms))
     c = timing["c_osqp"]["mean"]
     return {
         "steps": steps,
@@ -124,9 +132,9 @@ def print_report(report: dict) -> None:
           f"Z half-widths {tube['z_half_width']}")
     print(f"closed loop: {tim['trajectory']}, {tim['steps']} steps, wind {tim['wind']}, CVXPY solver {tim['cvxpy_solver']}, "
           f"load average {tim['load_avg_1min']:.1f}")
-    print(f"{'solver':<18}{'mean ms':>10}{'sd':>9}{'min':>9}{'max':>9}")
+    print(f"{'solver':<20}{'mean ms':>10}{'sd':>9}{'median':>9}{'min':>9}{'max':>9}")
     for name, s in tim["ms"].items():
-        print(f"{name:<18}{s['mean']:>10.3f}{s['sd']:>9.3f}{s['min']:>9.3f}{s['max']:>9.3f}")
+        print(f"{name:<20}{s['mean']:>10.3f}{s['sd']:>9.3f}{s['median']:>9.3f}{s['min']:>9.3f}{s['max']:>9.3f}")
     print(f"ratio (a)/(c) = {tim['ratio_a_over_c']:.1f}, (b)/(c) = {tim['ratio_b_over_c']:.1f}")
     print(f"max relative difference (c) vs (a), ‖u‖ floored at {tim['rel_floor']}: u_bar*_0 "
           f"{tim['max_rel_diff_u_bar0_c_vs_a']:.2e}, applied u {tim['max_rel_diff_u_c_vs_a']:.2e}; "

@@ -10,7 +10,7 @@ follow the hover-linearized model (eq. linearized_dynamics, drag neglected):
 pitch = a_x / g, roll = −a_y / g.
 
 The defaults fit the tightened flight space X̄ of the default :class:`~tubenerf_flow.control.tube.TubeConfig`
-(about x ∈ [−4.1, 4.1] m, y ∈ [−2.0, 2.0] m, z ∈ [1.2, 2.0] m) with room to spare: the QP is
+(about x ∈ [−4.1, 4.1] m, y ∈ [−2.0, 2.0] m, z ∈ [0.76, 2.46] m) with room to spare: the QP is
 feasible only while the *estimate* x̂ lies in X̄ ⊕ S_init = X ⊖ [I 0]S, and x̂ carries up to
 0.6 m of camera noise, so a reference that runs along the edge of X̄ fails at the first large
 noise sample (measured: the circle at r = 1.95 m failed 1 run in 10; at 1.5 m none of 20).

@@ -81,9 +81,10 @@ class TubeConfig:
     """Mean number of steps a sampled W̄ direction is held (geometric) in the Monte Carlo; 1 = i.i.d."""
     v_3sigma: tuple[float, ...] = V_3SIGMA_PAPER
     """V: half-widths 3σ of the measurement noise on [px, py, pz, vx, vy, vz, roll, pitch]."""
-    q_diag: tuple[float, ...] = (2.0, 2.0, 4.0, 1.0, 1.0, 1.0, 0.5, 0.5)
-    """Diagonal of the state weight Q (eq. ofrtmpc); low on x, y because their 3σ noise is 0.6 m."""
-    r_diag: tuple[float, ...] = (40.0, 40.0, 3.0)
+    q_diag: tuple[float, ...] = (2.0, 2.0, 30.0, 1.0, 1.0, 2.0, 0.5, 0.5)
+    """Diagonal of the state weight Q (eq. ofrtmpc): low on x, y (their 3σ noise is 0.6 m, and the gain
+    turns it into tilt commands), high on z (a stiff altitude loop halves the z tube, 0.54 m vs 1.0 m)."""
+    r_diag: tuple[float, ...] = (40.0, 40.0, 1.0)
     """Diagonal of the input weight R (eq. ofrtmpc)."""
     observer_pole_rad_s: float = 30.0
     """Continuous-time observer poles (rad/s); A − L C gets all eigenvalues at exp(−pole Ts)."""
