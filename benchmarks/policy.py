@@ -3,9 +3,9 @@
 Inference at batch 1 (mean / sd / min / max ms over --calls calls after --warmup calls) for:
 PyTorch eager (SqueezeNet-BN at the paper's 128x96, and the small 5-layer CNN at 64x48), the
 same models through ONNX Runtime (intra_op_num_threads=2, uint8 image in), and the expert's
-step (RTMPC solve + ancillary law, OSQP warm-started) over a 300-step closed loop on T1 with
-the linear model. Training throughput (images/s) is forward + backward + Adam at batch 32.
-Target: ONNX <= 0.75 ms for the paper-size student. The last line is JSON with --json.
+step (``control.Expert.act``: RTMPC solve, OSQP warm-started, ancillary law, observer) over a
+300-step closed loop on T1 with the linear model and sensing noise. Training throughput
+(images/s) is forward + backward + Adam at batch 32. Target: ONNX <= 0.75 ms for the paper-size student. The last line is JSON with --json.
 
     python benchmarks/policy.py [--calls 300] [--json]
 """
@@ -96,25 +96,31 @@ def train_throughput(cfg: StudentConfig, steps: int, batch: int = 32) -> float:
     return round(steps * batch / (time.perf_counter() - t0), 1)
 
 
-def mpc_loop(steps: int = 300) -> dict | str:
-    """The expert's per-step work (RTMPC solve + ancillary) in a closed loop on T1."""
+def mpc_loop(steps: int = 300, seed: int = 0) -> dict | str:
+    """The expert's step (``Expert.act``: RTMPC solve, ancillary law, observer update) over a
+    closed loop on T1 with the linear model and the paper's Gaussian sensing noise (3 sigma = V)."""
     try:
-        from tubenerf_flow.control.rtmpc import RTMPC, MPCConfig, ancillary
-        from tubenerf_flow.control.trajectories import extend_reference, lemniscate
+        from tubenerf_flow.control.expert import Expert
+        from tubenerf_flow.control.rtmpc import MPCConfig
+        from tubenerf_flow.control.trajectories import extend_reference, reference
         from tubenerf_flow.control.tube import TubeConfig, design_tube
     except ImportError as e:
-        return f"skipped: tubenerf_flow.control has no RTMPC yet ({e})"
-    design = design_tube(TubeConfig())
-    mpc = RTMPC(design, MPCConfig())
-    ref = extend_reference(lemniscate(), mpc.n)
+        return f"skipped: tubenerf_flow.control has no Expert yet ({e})"
+    tube_cfg = TubeConfig()
+    design = design_tube(tube_cfg)
+    ref = reference("T1", x_bar=design.x_bar)
+    expert = Expert(design, extend_reference(ref, MPCConfig().horizon))
+    rng = np.random.default_rng(seed)
+    sigma = np.asarray(tube_cfg.v_3sigma) / 3.0
     x = ref[0].copy()
+    expert.reset(x + rng.normal(0.0, sigma))
     ts = []
-    for t in range(min(steps, len(ref) - mpc.n - 1)):
+    for t in range(min(steps, expert.n_steps + 1)):
+        o_bar = x + rng.normal(0.0, sigma)
         t0 = time.perf_counter()
-        sol = mpc.solve(x, ref[t:t + mpc.n + 1], step=t)
-        u = ancillary(design, sol.u_bar[0], sol.x_bar[0], x)
+        step = expert.act(t, o_bar)
         ts.append(1e3 * (time.perf_counter() - t0))
-        x = design.a @ x + design.b @ u
+        x = design.a @ x + design.b @ step.u
     return summary(ts)
 
 
@@ -141,10 +147,10 @@ def main() -> None:
             print(f"{name:<20} {rt:<12} {s['mean_ms']:8.3f} {s['sd_ms']:7.3f} {s['min_ms']:7.3f} {s['max_ms']:7.3f}")
     mpc = result["mpc_step"]
     if isinstance(mpc, dict):
-        print(f"{'expert RTMPC step':<20} {'osqp':<12} {mpc['mean_ms']:8.3f} {mpc['sd_ms']:7.3f} "
+        print(f"{'expert step':<20} {'osqp':<12} {mpc['mean_ms']:8.3f} {mpc['sd_ms']:7.3f} "
               f"{mpc['min_ms']:7.3f} {mpc['max_ms']:7.3f}  ({mpc['n']} steps)")
     else:
-        print(f"expert RTMPC step: {mpc}")
+        print(f"expert step: {mpc}")
     paper = result["squeezenet_128x96"]["onnxruntime"]["mean_ms"]
     ratios = {f"{n}_eager_over_onnx": round(result[n]["torch_eager"]["mean_ms"] / result[n]["onnxruntime"]["mean_ms"], 2)
               for n in NETS}

@@ -33,6 +33,10 @@ shard order and the order inside each group of shards are shuffled per epoch fro
 ``(seed, epoch)``, and the validation split holds out every ``val_every``-th demonstration
 step (``step % val_every == 0``), so all augmented samples of a held-out step -- which share
 its image content -- are held out together.
+
+Mixing is only as good as the shards: a batch draws from at most ``shards_in_memory`` shards, so
+a writer should not fill shards in trajectory order (one shard = one stretch of the flight).
+Write samples in a shuffled order, or send step t to shard t mod n_shards.
 """
 
 from __future__ import annotations
