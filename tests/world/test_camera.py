@@ -60,20 +60,21 @@ def _marker_centroids(cid: int, cam: Camera, T_IC: np.ndarray, uvs: np.ndarray, 
     return np.array(out)
 
 
-def test_marker_lands_where_camera_project_says_off_centre_pinhole(scene_client):
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_marker_lands_where_camera_project_says_off_centre_pinhole(scene_client, supersample):
     cid, _ = scene_client
     cam = Camera(320, 240, 170.0, 175.0, 171.4, 110.6)
     T_IC = _T_IC(np.array([0.0, 0.5, 1.5, 0, 0, 0, 0.1, -0.1]))
     uvs = np.array([[160.0, 120.0], [40.0, 30.0], [290.0, 200.0], [60.0, 215.0], [300.0, 25.0]])
-    err = _marker_centroids(cid, cam, T_IC, uvs, 1.0) - uvs
+    err = _marker_centroids(cid, cam, T_IC, uvs, 1.0, settings=RenderSettings(supersample=supersample)) - uvs
     assert np.max(np.abs(err)) < 0.4, err
 
 
 def test_supersampled_policy_image_keeps_the_geometry(scene_client):
-    """At 128×96 the image is rendered 2× and area-averaged; markers still land on Camera.project."""
+    """By default images are rendered 2× and area-averaged; markers still land on Camera.project."""
     cid, _ = scene_client
     cam = default_camera().scaled(128, 96)
-    assert RenderSettings().supersample_for(cam.width) == 2
+    assert RenderSettings().supersample == 2
     T_IC = _T_IC(np.array([1.0, -0.5, 1.3, 0, 0, 0, 0.0, 0.1]))
     uvs = np.array([[64.0, 48.0], [20.3, 15.7], [110.6, 80.2], [100.0, 20.0]])
     err = _marker_centroids(cid, cam, T_IC, uvs, 1.0, radius_px=2.5) - uvs
@@ -102,7 +103,8 @@ def test_views_from_the_flight_space_never_see_background(scene_client):
     positions = corners + [rng.uniform(FLIGHT_LO, FLIGHT_HI) for _ in range(10)]
     for i, pos in enumerate(positions):
         tilt = rng.uniform(-0.7, 0.7, 2) if i >= len(corners) else np.array([0.7, -0.7]) * (-1) ** i
-        rgb, mask = render_with_mask(cid, cam, _T_IC(np.r_[pos, 0, 0, 0, tilt]))
+        # supersample 1: the mask then covers every rendered pixel
+        rgb, mask = render_with_mask(cid, cam, _T_IC(np.r_[pos, 0, 0, 0, tilt]), RenderSettings(supersample=1))
         assert np.all(mask >= 0), f"background seen from {pos} tilt {tilt}"
         assert not np.any(np.all(rgb == 255, axis=-1)), f"pure white pixels from {pos}"
 

@@ -57,11 +57,13 @@ class RenderSettings:
     """Diffuse light coefficient; ambient + diffuse <= 1 keeps textures below saturation."""
     margin_px: int = 2
     """Extra pixels around the undistortion canvas (bilinear sampling needs a neighbour)."""
-    supersample: int = 0
+    supersample: int = 2
     """Render at this integer multiple k of the resolution and area-average down. TinyRenderer
-    samples textures nearest-neighbour without mipmaps, so distant texture aliases into noise
-    at low resolution; a real sensor integrates over each pixel. 0 = auto: the smallest k with
-    k · width >= 256 (k = 2 for the 128×96 policy camera, 1 at 640×480)."""
+    samples textures nearest-neighbour without mipmaps, so distant texture aliases into
+    view-dependent noise; a real sensor integrates over each pixel. Measured on 30 mapping
+    frames of T1 at 640×480: with k = 1 COLMAP's self-calibration diverged (fx 729, fy 411 for
+    a true 320) at 1.26 px reprojection; with k = 2 it found fx 320.3, fy 319.9, k1 -0.0505 at
+    0.29 px. Costs about k² in render time."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.near_m < self.far_m) or not np.isfinite(self.far_m):
@@ -71,12 +73,8 @@ class RenderSettings:
                 f"RenderSettings needs ambient, diffuse >= 0 with a sum <= 1, got {self.ambient!r}, {self.diffuse!r}")
         if self.margin_px < 1:
             raise WorldConfigError(f"RenderSettings.margin_px must be >= 1, got {self.margin_px!r}")
-        if not 0 <= self.supersample <= 8:
-            raise WorldConfigError(f"RenderSettings.supersample must be in [0, 8] (0 = auto), got {self.supersample!r}")
-
-    def supersample_for(self, width_px: int) -> int:
-        """The factor k used for an image ``width_px`` wide."""
-        return self.supersample if self.supersample else max(1, int(np.ceil(256 / width_px)))
+        if not 1 <= self.supersample <= 8:
+            raise WorldConfigError(f"RenderSettings.supersample must be in [1, 8], got {self.supersample!r}")
 
 
 def opengl_view(T_IC: np.ndarray) -> np.ndarray:
@@ -171,7 +169,7 @@ def _render_exact(client: int, camera: Camera, T_IC: np.ndarray, settings: Rende
 
 def _render(client: int, camera: Camera, T_IC: np.ndarray, settings: RenderSettings,
             with_mask: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    k = settings.supersample_for(camera.width)
+    k = settings.supersample
     if k == 1:
         return _render_exact(client, camera, T_IC, settings, with_mask)
     # Camera.scaled keeps the +0.5 pixel-centre convention, and an integer area average maps
