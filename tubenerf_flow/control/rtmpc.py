@@ -42,9 +42,9 @@ class MPCConfig:
 
     horizon: int = 30
     """N: prediction steps (the paper's 30 at Ts = 0.1 s, i.e. 3 s)."""
-    eps_abs: float = 3e-6
-    """OSQP absolute tolerance (3e-6 keeps ū*_0 within ~4e-4 relative of the CVXPY/Clarabel oracle)."""
-    eps_rel: float = 3e-6
+    eps_abs: float = 1e-6
+    """OSQP absolute tolerance (1e-6 keeps ū*_0 within ~2e-5 absolute of the CVXPY/Clarabel oracle)."""
+    eps_rel: float = 1e-6
     """OSQP relative tolerance."""
     max_iter: int = 4000
     """OSQP iteration cap; reaching it raises :class:`InfeasibleMPCError`."""

@@ -246,7 +246,8 @@ def monte_carlo_tube(
     """Simulate eq. error from ξ_0 = 0 with δ_t = [w_t − L v_t; L v_t], w_t = G a_w.
 
     a_xi: (16, 16); g: (8, 3) disturbance map; l_gain: (8, 8). Vectorized over trajectories;
-    only running minima and maxima are kept, so memory is O(n_traj).
+    only running minima and maxima of ξ are kept (the wind sequences, n_traj × n_steps × 3, are
+    drawn up front).
     """
     nx = g.shape[0]
     winds = sample_wind_accel(rng, n_traj, n_steps, w_accel_ms2, w_hold_steps_mean)
