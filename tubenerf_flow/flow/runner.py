@@ -228,9 +228,9 @@ class Pipeline:
         from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
         events: list[Event] = []
-        done: set[str] = set()
+        done: set[str] = {n.plan_id for n in order if n.state == "fresh" and n.stage not in force}
         failed: Event | None = None
-        pending = list(order)
+        pending = [n for n in order if n.plan_id not in done]
         running: dict = {}
         stop = threading.Event()
         with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:

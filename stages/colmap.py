@@ -1,0 +1,105 @@
+"""Camera intrinsics and poses from the demo's onboard frames by COLMAP (paper Sec. V-A (ii)).
+
+CPU SIFT, sequential matching, incremental mapping, one OPENCV (radial-tangential) camera
+seeded with the MCAP calibration; the largest reconstruction is kept. Writes the standard
+sparse model (``sparse/0``, opens in the COLMAP GUI), ``colmap.json`` and ``frames.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from tubenerf_flow.flow import Artifact, Context
+
+VERSIONS = ("pycolmap", "opencv-python-headless")
+
+
+@dataclass(frozen=True)
+class Params:
+    frames: int = 100
+    """Mapping frames, sampled evenly over the demo's images (the paper used about 100)."""
+    overlap: int = 10
+    """Sequential matching: each frame is matched with this many following frames."""
+    loop_detection: bool = False
+    """Sequential matching with vocabulary-tree loop detection (needs vocab_tree_path)."""
+    vocab_tree_path: str = ""
+    """A COLMAP vocabulary-tree file for loop detection (never downloaded)."""
+    camera_model: Literal["OPENCV", "PINHOLE", "SIMPLE_RADIAL", "RADIAL"] = "OPENCV"
+    """COLMAP camera model; OPENCV is the paper's RADTAN."""
+    use_calibration_prior: bool = True
+    """Start from the MCAP's camera calibration (refined by COLMAP)."""
+    max_features: int = 4096
+    """SIFT features per image."""
+    min_registered_ratio: float = 0.9
+    """Fail (exit 2) when fewer than this fraction of the frames register."""
+    threads: int = 2
+    """COLMAP threads (fixed, so reruns agree within tolerance)."""
+    seed: int = 0
+    """COLMAP's random seed."""
+
+    def __post_init__(self):
+        if self.frames < 3:
+            raise ValueError(f"frames must be >= 3, got {self.frames}")
+        if self.overlap < 1:
+            raise ValueError(f"overlap must be >= 1, got {self.overlap}")
+        if not 0 < self.min_registered_ratio <= 1:
+            raise ValueError(f"min_registered_ratio must be in (0, 1], got {self.min_registered_ratio}")
+        if self.loop_detection and not self.vocab_tree_path:
+            raise ValueError("loop_detection needs vocab_tree_path: a COLMAP vocabulary-tree file")
+
+
+def run(ctx: Context, params: Params, demo: Artifact) -> None:
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+
+    from tubenerf_flow.flow import StageError
+    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.vision.colmap import ColmapError, ColmapInputError, ColmapOptions, reconstruct
+
+    log = read_demo_mcap(demo.path / "demo.mcap")
+    pick = np.unique(np.linspace(0, log.n_images - 1, min(params.frames, log.n_images)).round().astype(int))
+    opts = ColmapOptions(camera_model=params.camera_model, max_num_features=params.max_features,
+                         sequential_overlap=params.overlap, loop_detection=params.loop_detection,
+                         vocab_tree_path=params.vocab_tree_path or None,
+                         min_registered_ratio=params.min_registered_ratio, num_threads=params.threads,
+                         seed=params.seed, keep_database=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        files = []
+        for i in pick:
+            f = Path(tmp) / f"{i:06d}.jpg"
+            f.write_bytes(log.images_jpeg[i])
+            files.append(f)
+        ctx.log.info("COLMAP on %d of %d frames", len(files), log.n_images)
+        try:
+            res = reconstruct(files, ctx.out, log.camera if params.use_calibration_prior else None, opts)
+        except (ColmapError, ColmapInputError) as e:
+            raise StageError(f"colmap: {e}") from None
+    ctx.write_json("frames.json", {"demo_image_index": pick.tolist(), "t_s": log.image_t_s[pick].tolist()})
+    ctx.metrics.update(registered=len(res.registered), frames=int(res.total),
+                       reproj_px=round(float(res.reprojection_px), 4), points=int(len(res.points_xyz)),
+                       **{f"{k}_s": round(v, 2) for k, v in res.timings_s.items()})
+    if log.has_ground_truth:  # a simulated flight: its calibration is the true camera
+        ctx.metrics["focal_rel_error"] = round(float(res.camera.fx / log.camera.fx - 1), 5)
+
+
+def view(rec, art: Artifact) -> list:
+    import numpy as np
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from tubenerf_flow.vision.colmap import load_result
+
+    res = load_result(art.path)
+    rec.log("colmap/points", rr.Points3D(res.points_xyz, colors=res.points_rgb, radii=0.01), static=True)
+    for i in res.registered:
+        rec.log(f"colmap/cameras/{i:04d}", rr.Transform3D(translation=res.T_wc[i][:3, 3], mat3x3=res.T_wc[i][:3, :3]),
+                static=True)
+        rec.log(f"colmap/cameras/{i:04d}", rr.Pinhole(image_from_camera=res.camera.K, width=res.camera.width,
+                                                      height=res.camera.height, camera_xyz=rr.ViewCoordinates.RDF,
+                                                      image_plane_distance=0.1), static=True)
+    centres = np.array([res.T_wc[i][:3, 3] for i in res.registered])
+    rec.log("colmap/trajectory", rr.LineStrips3D([centres]), static=True)
+    return [rrb.Spatial3DView(origin="colmap", name="COLMAP sparse model")]

@@ -1,0 +1,136 @@
+"""Synthetic views inside the tube (paper Sec. IV-B): per step N_samples samples, of which the
+first N_real,t = min(inside, ⌊ε̄ N_samples⌋) are the real views realdb found and the other
+N_synthetic,t are states x⁺ ~ U(x̄*_t ⊕ Z) with u⁺ = sat_U(ū*_t + K(x⁺ − x̄*_t)), rendered by the
+NeRF from T_IB(x⁺)·T̂_BC (a perturbed extrinsic).
+
+Work is split into shards by step (step t goes to shard t mod n_shards) and fanned out through
+the executor; every step draws from its own generator seeded by (seed, t) and is rendered in one
+batch, so the output is identical whatever the executor and the number of workers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tubenerf_flow.flow import Artifact, Context
+
+VERSIONS = ("torch", "numpy")
+USES_DEVICE = True
+
+
+@dataclass(frozen=True)
+class Params:
+    n_samples: int = 100
+    """N_samples per step, real and synthetic together (Tube-NeRF-50 / -100 in the paper)."""
+    eps_bar: float = 0.2
+    """ε̄: at most this fraction of a step's samples are real views (0 < ε̄ ≤ 1)."""
+    rot_sigma_deg: float = 1.0
+    """Spread of the extrinsic's rotation perturbation (deg, Gaussian per axis)."""
+    trans_sigma_m: float = 0.01
+    """Spread of the extrinsic's translation perturbation (m, Gaussian per axis)."""
+    supersample: int = 1
+    """Render at this multiple of the policy resolution and area-average down (1 = off)."""
+    n_shards: int = 8
+    """Output shards (a step t goes to shard t mod n_shards); also the units of fan-out."""
+    seed: int = 0
+    """Seed of the sampled states and extrinsic perturbations."""
+
+    def __post_init__(self):
+        if self.n_samples < 0:
+            raise ValueError(f"n_samples must be >= 0, got {self.n_samples}")
+        if not 0 < self.eps_bar <= 1:
+            raise ValueError(f"eps_bar must be in (0, 1], got {self.eps_bar}")
+        if self.n_shards < 1 or self.supersample < 1:
+            raise ValueError(f"n_shards and supersample must be >= 1, got {self.n_shards}, {self.supersample}")
+
+
+def inputs(params: Params) -> list[str]:
+    """No NeRF is needed when nothing is rendered (the baselines without augmentation)."""
+    return ["realdb", "tube"] if params.n_samples == 0 else ["nerf", "realdb", "tube"]
+
+
+def _load(nerf_path: str, device: str):
+    import torch
+
+    from tubenerf_flow.nerf.io import load_field
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    return load_field(nerf_path, device)
+
+
+def _render_shard(field, job: dict) -> dict:
+    """Render one shard's steps and write it; returns its file name, sample count and seconds."""
+    import time
+
+    import numpy as np
+
+    from tubenerf_flow.augment import n_real, o_other, sample_tube_states, synthetic_camera_poses
+    from tubenerf_flow.camera import Camera
+    from tubenerf_flow.control.rtmpc import ancillary
+    from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.nerf.render import render
+
+    t0 = time.perf_counter()
+    design = TubeDesign.from_json(job["design"])
+    db = np.load(job["realdb"])
+    p = job["params"]
+    cam = Camera.from_json(job["camera"])
+    T_BC = np.array(job["T_BC"])
+    h, w = db["images"].shape[1:3]
+    rows = {k: [] for k in ("images", "o_other", "x_des", "u", "x", "source", "step")}
+    n_syn_total = 0
+    for t in job["steps"]:
+        lo, hi = db["cand_ptr"][t], db["cand_ptr"][t + 1]
+        k = int(n_real(np.array([hi - lo]), p["n_samples"], p["eps_bar"])[0])
+        sel = db["cand_idx"][lo:lo + k]
+        n_syn = p["n_samples"] - k
+        rng = np.random.default_rng([p["seed"], t])
+        xs = sample_tube_states(rng, db["x_bar"][t].astype(float), design, n_syn)
+        us = ancillary(design, db["u_bar"][t].astype(float), db["x_bar"][t].astype(float), xs)
+        poses = synthetic_camera_poses(rng, xs, T_BC, np.deg2rad(p["rot_sigma_deg"]), p["trans_sigma_m"])
+        imgs = render(field, poses, cam.scaled(w * p["supersample"], h * p["supersample"])) if n_syn else \
+            np.zeros((0, h, w, 3), np.uint8)
+        if p["supersample"] > 1 and n_syn:
+            imgs = imgs.reshape(n_syn, h, p["supersample"], w, p["supersample"], 3).mean(axis=(2, 4)).round().astype(np.uint8)
+        n_syn_total += n_syn
+        rows["images"] += [db["images"][sel], imgs]
+        rows["o_other"] += [o_other(db["o_bar"][sel]), o_other(xs)]
+        rows["x_des"] += [np.repeat(db["x_des"][t][None], k + n_syn, axis=0)]
+        rows["u"] += [db["cand_u"][lo:lo + k], us]
+        rows["x"] += [db["x_hat"][sel], xs]
+        rows["source"] += [np.full(k, 1, np.uint8), np.full(n_syn, 2, np.uint8)]
+        rows["step"] += [np.full(k + n_syn, t, np.int32)]
+    out = {k: np.concatenate(v) if v else None for k, v in rows.items()}
+    f = f"shard-{job['shard']:05d}.npz"
+    np.savez(f"{job['out']}/{f}", **{k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in out.items()})
+    return {"file": f, "n": int(len(out["step"])), "n_synthetic": n_syn_total, "seconds": time.perf_counter() - t0}
+
+
+def run(ctx: Context, params: Params, realdb: Artifact, tube: Artifact, nerf: Artifact | None = None) -> None:
+    import json
+    import time
+
+    import numpy as np
+
+    from tubenerf_flow.augment import n_real
+
+    db = np.load(realdb.path / "realdb.npz")
+    T = len(db["x_bar"])
+    cam = json.loads((nerf.path / "field.json").read_text())["camera"] if nerf else None
+    jobs = [{"shard": s, "steps": list(range(s, T, params.n_shards)), "design": tube.json("tube.json"),
+             "realdb": str(realdb.path / "realdb.npz"), "params": vars(params), "camera": cam,
+             "T_BC": db["T_BC"].tolist(), "out": str(ctx.out)} for s in range(min(params.n_shards, T))]
+    t0 = time.perf_counter()
+    if nerf is None:
+        done = [_render_shard(None, j) for j in jobs]
+    else:
+        done = ctx.executor.map(_render_shard, jobs, setup=_load, setup_args=(str(nerf.path), ctx.device))
+    seconds = time.perf_counter() - t0
+    ctx.write_json("index.json", {"format": "tubenerf-augmented/1", "shards": done, "steps": T,
+                                  "n_samples": params.n_samples, "eps_bar": params.eps_bar})
+    n_syn = sum(d["n_synthetic"] for d in done)
+    n_all = sum(d["n"] for d in done)
+    counts = n_real(np.diff(db["cand_ptr"]), params.n_samples, params.eps_bar)
+    ctx.metrics.update(n_synthetic=n_syn, n_real_total=n_all - n_syn, n_real_max_per_step=int(counts.max(initial=0)),
+                       samples=n_all,
+                       images_per_s=round(n_syn / seconds, 2) if n_syn else 0.0, render_s=round(seconds, 2))
