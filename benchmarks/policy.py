@@ -48,6 +48,7 @@ def timed_ms(fn: Callable[[], object], calls: int, warmup: int) -> dict:
 
 def summary(ts_ms: list[float]) -> dict:
     return {"mean_ms": round(statistics.fmean(ts_ms), 4), "sd_ms": round(statistics.stdev(ts_ms), 4),
+            "median_ms": round(statistics.median(ts_ms), 4),
             "min_ms": round(min(ts_ms), 4), "max_ms": round(max(ts_ms), 4), "n": len(ts_ms)}
 
 
@@ -140,15 +141,16 @@ def main() -> None:
     result["mpc_step"] = mpc_loop()
     result["train_images_per_s"] = {"squeezenet_128x96": train_throughput(NETS["squeezenet_128x96"], 15),
                                     "small_64x48": train_throughput(NETS["small_64x48"], 60)}
-    print(f"{'model':<20} {'runtime':<12} {'mean ms':>8} {'sd':>7} {'min':>7} {'max':>7}")
+    print(f"{'model':<20} {'runtime':<12} {'mean ms':>8} {'sd':>7} {'median':>7} {'min':>7} {'max':>7}")
     for name in NETS:
         for rt in ("torch_eager", "onnxruntime"):
             s = result[name][rt]
-            print(f"{name:<20} {rt:<12} {s['mean_ms']:8.3f} {s['sd_ms']:7.3f} {s['min_ms']:7.3f} {s['max_ms']:7.3f}")
+            print(f"{name:<20} {rt:<12} {s['mean_ms']:8.3f} {s['sd_ms']:7.3f} {s['median_ms']:7.3f} "
+                  f"{s['min_ms']:7.3f} {s['max_ms']:7.3f}")
     mpc = result["mpc_step"]
     if isinstance(mpc, dict):
         print(f"{'expert step':<20} {'osqp':<12} {mpc['mean_ms']:8.3f} {mpc['sd_ms']:7.3f} "
-              f"{mpc['min_ms']:7.3f} {mpc['max_ms']:7.3f}  ({mpc['n']} steps)")
+              f"{mpc['median_ms']:7.3f} {mpc['min_ms']:7.3f} {mpc['max_ms']:7.3f}  ({mpc['n']} steps)")
     else:
         print(f"expert step: {mpc}")
     paper = result["squeezenet_128x96"]["onnxruntime"]["mean_ms"]
