@@ -14,6 +14,9 @@ VERSIONS = ("numpy", "scipy")
 class Params:
     threshold_m: float = 0.0
     """RANSAC inlier threshold on camera centres (m); 0 picks it by least median of squares."""
+    refine: bool = True
+    """After RANSAC, refit on the inliers with the estimator's attitude and all its position
+    samples (``vision.align.refine_with_trajectory``); False keeps the plain Umeyama fit."""
     iterations: int = 300
     """RANSAC iterations."""
     seed: int = 0
@@ -24,25 +27,13 @@ class Params:
             raise ValueError(f"threshold_m >= 0 and iterations >= 1 required, got {self.threshold_m}, {self.iterations}")
 
 
-def _interp_poses(t_s, T, query_s):
-    """Body poses (K,4,4) at times t_s interpolated at query_s: positions linear, rotations slerp."""
-    import numpy as np
-    from scipy.spatial.transform import Rotation, Slerp
-
-    q = np.clip(query_s, t_s[0], t_s[-1])
-    out = np.tile(np.eye(4), (len(q), 1, 1))
-    out[:, :3, :3] = Slerp(t_s, Rotation.from_matrix(T[:, :3, :3]))(q).as_matrix()
-    for k in range(3):
-        out[:, k, 3] = np.interp(q, t_s, T[:, k, 3])
-    return out
-
-
 def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:
     import numpy as np
 
     from tubenerf_flow.flow import StageError
     from tubenerf_flow.logs.mcap_io import read_demo_mcap
-    from tubenerf_flow.vision.align import (AlignmentError, align_poses, ate_rmse_m, rotation_rmse_deg,
+    from tubenerf_flow.vision.align import (AlignmentError, interp_poses, align_poses, apply_sim3_to_poses,
+                                            ate_rmse_m, refine_with_trajectory, rotation_rmse_deg,
                                             write_transforms_json)
     from tubenerf_flow.vision.colmap import load_result
 
@@ -52,14 +43,21 @@ def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:
     reg = np.array(res.registered)
     img_idx = np.array(frames["demo_image_index"])[reg]
     t_img = log.image_t_s[img_idx]
-    T_est = _interp_poses(log.est_t_s, log.est_T_IB, t_img) @ log.T_BC
+    T_est_dense = log.est_T_IB @ log.T_BC
+    T_est = interp_poses(log.est_t_s, T_est_dense, t_img)
     T_col = np.array([res.T_wc[i] for i in reg])
     try:
-        fit, T_robot = align_poses(T_col, T_est, threshold_m=params.threshold_m or None,
-                                   iterations=params.iterations, rng=np.random.default_rng(params.seed))
+        fit, _ = align_poses(T_col, T_est, threshold_m=params.threshold_m or None,
+                             iterations=params.iterations, rng=np.random.default_rng(params.seed))
+        keep = fit.inliers
+        if keep.sum() < 3:
+            raise AlignmentError(f"only {int(keep.sum())} of {len(keep)} frames agree with the estimator")
+        sim3 = refine_with_trajectory(T_col[keep], t_img[keep], T_est_dense, log.est_t_s) if params.refine \
+            else fit.sim3
     except AlignmentError as e:
         raise StageError(f"align: {e}") from None
-    sim3 = fit.sim3
+    reg, img_idx, t_img, T_est, T_col = reg[keep], img_idx[keep], t_img[keep], T_est[keep], T_col[keep]
+    T_robot = apply_sim3_to_poses(sim3, T_col)
     (ctx.out / "images").mkdir()
     paths = []
     for j in img_idx:
@@ -68,14 +66,14 @@ def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:
     ctx.write_json("align.json", {
         "sim3": sim3.to_json(), "convention": "camera-to-world T_IC, OpenCV camera (x right, y down, z forward), "
         "robot world frame (z up)", "camera": res.camera.to_json(), "demo_image_index": img_idx.tolist(),
-        "t_s": t_img.tolist(), "T_IC": T_robot.tolist(), "inliers": fit.inliers.tolist(),
+        "t_s": t_img.tolist(), "T_IC": T_robot.tolist(), "outlier_frames": int((~keep).sum()),
         "points_xyz": sim3.apply(res.points_xyz).tolist(), "points_rgb": res.points_rgb.tolist()})
     write_transforms_json(ctx.out / "transforms.json", res.camera, T_robot, paths)
     ctx.metrics.update(ate_rmse_m=round(float(ate_rmse_m(T_robot, T_est)), 5), scale=round(float(sim3.s), 6),
                        rot_rmse_deg=round(float(rotation_rmse_deg(T_robot, T_est)), 4),
-                       inliers=int(fit.inliers.sum()), frames=int(len(reg)))
+                       frames=int(len(reg)), outlier_frames=int((~keep).sum()))
     if log.has_ground_truth:
-        T_gt = _interp_poses(log.gt_t_s, log.gt_T_IB, t_img) @ log.T_BC
+        T_gt = interp_poses(log.gt_t_s, log.gt_T_IB, t_img) @ log.T_BC
         ctx.metrics["ate_gt_rmse_m"] = round(float(ate_rmse_m(T_robot, T_gt)), 5)
         ctx.metrics["rot_gt_rmse_deg"] = round(float(rotation_rmse_deg(T_robot, T_gt)), 4)
 

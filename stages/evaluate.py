@@ -27,6 +27,8 @@ class Params:
     """Sensing noise as a multiple of the paper's σ."""
     seed: int = 1000
     """Seed of the episodes (kept apart from the demonstration's seeds)."""
+    untrained_baseline: bool = False
+    """Also fly an untrained student of the same architecture (a sanity floor for the tests)."""
 
     def __post_init__(self):
         bad = [e for e in self.envs if e not in ("noise", "noise+wind")]
@@ -51,8 +53,19 @@ def _setup(job: dict):
     spec = WorldSpec.from_json(job["world"])
     ctx = open_world(spec)
     sim = ctx.__enter__()
-    policy = StudentController(load_student(job["student"]), job["device"])
-    return {"sim": sim, "policy": policy, "design": TubeDesign.from_json(job["design"]), "ctx": ctx}
+    trained = load_student(job["student"])
+    policy = StudentController(trained, job["device"])
+    untrained = None
+    if job["untrained"]:
+        from tubenerf_flow.policy.net import Student
+
+        torch.manual_seed(0)
+        fresh = Student(trained.config)
+        fresh.load_state_dict({k: v for k, v in trained.state_dict().items()
+                               if k.endswith(("_mean", "_std")) or k == "norm_fitted"}, strict=False)
+        untrained = StudentController(fresh.eval(), job["device"])
+    return {"sim": sim, "policy": policy, "untrained": untrained, "design": TubeDesign.from_json(job["design"]),
+            "ctx": ctx}
 
 
 def _episode(state: dict, ep: dict) -> dict:
@@ -74,14 +87,20 @@ def _episode(state: dict, ep: dict) -> dict:
     n = min(r.episode_length, e.episode_length)
     j_s = stage_cost(r.xs[:n + 1], r.us[:n], x_des, design.q, design.r)
     j_e = stage_cost(e.xs[:n + 1], e.us[:n], x_des, design.q, design.r)
-    keep = np.linspace(0, r.episode_length, min(r.episode_length + 1, 60)).astype(int)
-    return {"env": ep["env"], "seed": ep["seed"], "success": bool(r.success), "episode_length": int(r.episode_length),
+    extra = {}
+    if state["untrained"] is not None:
+        ctl0 = student_controller(state["untrained"], x_des, len(x_des) - ep["steps"] - 1)
+        r0 = fly(sim.world, ctl0, x_des, ep["steps"], np.random.default_rng(ep["seed"]), noise_scale=ep["noise_scale"],
+                 wind_force_n=wind, render_fn=sim.renderer(cam), T_BC=sim.spec.T_BC, state_lo=design.x.lo,
+                 state_hi=design.x.hi, camera=cam)
+        extra["untrained_episode_length"] = int(r0.episode_length)
+        extra["untrained_rmse_m"] = r0.position_rmse_m(x_des).tolist()
+    return {**extra, "env": ep["env"], "seed": ep["seed"], "success": bool(r.success), "episode_length": int(r.episode_length),
             "expert_success": bool(e.success), "expert_episode_length": int(e.episode_length),
             "expert_gap": (j_s - j_e) / j_e if n > 0 and j_e > 0 else float("nan"),
             "rmse_m": r.position_rmse_m(x_des).tolist(), "expert_rmse_m": e.position_rmse_m(x_des).tolist(),
             "xy": r.xs[:, :2].tolist(), "expert_xy": e.xs[:, :2].tolist(),
-            "violation": r.violation.message if r.violation else "",
-            "images_jpeg_steps": keep.tolist()}
+            "violation": r.violation.message if r.violation else ""}
 
 
 def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Artifact) -> None:
@@ -110,7 +129,7 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
                         "x_des": x_des.tolist(), "noise_scale": params.noise_scale,
                         "wind_force_n": None if wind is None else wind.tolist()})
     job = {"world": log.meta["world"], "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
-           "device": ctx.device}
+           "device": ctx.device, "untrained": params.untrained_baseline}
     rows = ctx.executor.map(_episode, eps, setup=_setup, setup_args=(job,))
     results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?")) for env in params.envs]
     ctx.write_json("episodes.json", rows)

@@ -100,7 +100,7 @@ def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> Non
         for src in counts:
             counts[src] += int(np.sum(batch["source"] == src))
         writer.add(**batch, demo=np.zeros(len(order), np.int32))
-        writer._flush()  # one output shard per render shard keeps the steps mixed
+        writer.end_shard()  # one output shard per render shard keeps the steps mixed
     writer.close()
     _grid(ctx.out / "examples.png", batch["images"][:32])
     ctx.metrics.update(samples=sum(counts.values()), demo_samples=counts[0], real_samples=counts[1],

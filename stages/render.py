@@ -74,7 +74,7 @@ def _render_shard(field, job: dict) -> dict:
     design = TubeDesign.from_json(job["design"])
     db = np.load(job["realdb"])
     p = job["params"]
-    cam = Camera.from_json(job["camera"])
+    cam = Camera.from_json(job["camera"]) if job["camera"] else None
     T_BC = np.array(job["T_BC"])
     h, w = db["images"].shape[1:3]
     rows = {k: [] for k in ("images", "o_other", "x_des", "u", "x", "source", "step")}

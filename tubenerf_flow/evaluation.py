@@ -56,4 +56,7 @@ def summarize(rows: list[dict], env: str, steps: int) -> dict:
         "rmse_m": np.mean([r["rmse_m"] for r in mine], axis=0).round(4).tolist(),
         "expert_rmse_m": np.mean([r["expert_rmse_m"] for r in mine], axis=0).round(4).tolist(),
         "steps": steps,
+        **({"untrained_episode_length_mean": float(np.mean([r["untrained_episode_length"] for r in mine])),
+            "untrained_rmse_m": np.mean([r["untrained_rmse_m"] for r in mine], axis=0).round(4).tolist()}
+           if mine and "untrained_episode_length" in mine[0] else {}),
     }

@@ -152,6 +152,11 @@ class ShardWriter:
             if self._buffered == self.shard_size:
                 self._flush()
 
+    def end_shard(self) -> None:
+        """Write the buffered samples as a (possibly short) shard now, so the caller decides
+        which samples share a shard (e.g. steps t ≡ k mod n_shards for good mixing)."""
+        self._flush()
+
     def _flush(self) -> None:
         if self._buffered == 0:
             return

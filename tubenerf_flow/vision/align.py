@@ -201,6 +201,47 @@ def align_poses(T_src: np.ndarray, T_dst: np.ndarray, **robust_kwargs) -> tuple[
     return fit, apply_sim3_to_poses(fit.sim3, T_src)
 
 
+def refine_with_trajectory(T_src: np.ndarray, t_src_s: np.ndarray, T_dst_dense: np.ndarray,
+                           t_dst_s: np.ndarray) -> Sim3:
+    """A Sim(3) from inlier poses that also uses what a robot estimator measures well.
+
+    A state estimator's *attitude* is precise (an IMU) while its *position* is noisy (here a
+    0.6 m 3σ visual fix), so the rotation is the chordal mean of R_dst R_srcᵀ over the frames
+    (T_src (N,4,4) at t_src_s, T_dst_dense interpolated at those times), and scale and
+    translation are least squares between the source camera centres, cubic-spline interpolated
+    in time, and *every* estimator sample T_dst_dense (K,4,4) at t_dst_s inside the source span.
+    Using all K ≫ N position samples averages the estimator noise down by √K.
+    """
+    from scipy.interpolate import CubicSpline
+
+    order = np.argsort(t_src_s)
+    ts, Ts = np.asarray(t_src_s)[order], np.asarray(T_src)[order]
+    at_src = interp_poses(t_dst_s, T_dst_dense, ts)
+    m = sum(d[:3, :3] @ c[:3, :3].T for d, c in zip(at_src, Ts))
+    u, _, vt = np.linalg.svd(m)
+    r = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    inside = (t_dst_s >= ts[0]) & (t_dst_s <= ts[-1])
+    q = (r @ CubicSpline(ts, Ts[:, :3, 3])(np.asarray(t_dst_s)[inside]).T).T
+    p = np.asarray(T_dst_dense)[inside, :3, 3]
+    qc, pc = q - q.mean(0), p - p.mean(0)
+    scale = float(np.sum(qc * pc) / np.sum(qc * qc))
+    if not np.isfinite(scale) or scale <= 0:
+        raise AlignmentError(f"trajectory refinement gave scale {scale}: the source span holds too few samples")
+    return Sim3(scale, r, p.mean(0) - scale * q.mean(0))
+
+
+def interp_poses(t_s: np.ndarray, T: np.ndarray, query_s: np.ndarray) -> np.ndarray:
+    """Poses (K,4,4) at t_s sampled at query_s: positions linear, rotations slerp."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    q = np.clip(query_s, t_s[0], t_s[-1])
+    out = np.tile(np.eye(4), (len(q), 1, 1))
+    out[:, :3, :3] = Slerp(t_s, Rotation.from_matrix(np.asarray(T)[:, :3, :3]))(q).as_matrix()
+    for k in range(3):
+        out[:, k, 3] = np.interp(q, t_s, np.asarray(T)[:, k, 3])
+    return out
+
+
 def write_transforms_json(path: str | os.PathLike, camera: Camera, T_wc: np.ndarray,
                           file_paths: Sequence[str], extra: dict | None = None) -> dict:
     """Write a nerfstudio / instant-ngp ``transforms.json`` and return its content.

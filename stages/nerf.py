@@ -1,0 +1,155 @@
+"""A radiance field of the environment from the aligned onboard frames (paper Sec. V-A (iv)):
+a coarse-to-fine voxel field in pure PyTorch (CPU or CUDA), trained on the COLMAP-registered
+frames with their poses in the robot frame, every k-th frame held out.
+
+Metrics: held-out PSNR at 128×96 and at the training resolution, SSIM, and, for the built-in
+world, ``psnr_tube_db``: NeRF renders against world renders at states sampled inside the tube
+around the trajectory — exactly the views the augmentation will ask for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tubenerf_flow.flow import Artifact, Context
+
+VERSIONS = ("torch", "numpy")
+USES_DEVICE = True
+
+
+@dataclass(frozen=True)
+class Params:
+    voxel_m: tuple[float, ...] = (0.128, 0.064, 0.032)
+    """Voxel size of each coarse-to-fine level (m)."""
+    steps: tuple[int, ...] = (300, 1200, 4000)
+    """Optimizer steps per level."""
+    train_width: int = 128
+    """Training resolution (px wide, the frames' aspect); rays go through COLMAP's distortion."""
+    batch_rays: int = 4096
+    """Rays per optimizer step."""
+    time_budget_s: float = 0.0
+    """Cap on the training wall time (0 = none; a capped fit is not bit-reproducible)."""
+    holdout_every: int = 8
+    """Hold out every k-th registered frame for evaluation."""
+    box_margin_m: float = 0.3
+    """Margin of the scene box around the cameras and the robust extent of the sparse points (m)."""
+    tube_views: int = 32
+    """Views sampled inside the tube for psnr_tube_db (built-in world only; 0 = skip)."""
+    threads: int = 2
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of ray sampling and of the tube views."""
+
+    def __post_init__(self):
+        if len(self.voxel_m) != len(self.steps) or not self.steps:
+            raise ValueError(f"voxel_m and steps need one entry per level, got {list(self.voxel_m)} and {list(self.steps)}")
+        if self.holdout_every < 2 or self.train_width < 16 or self.threads < 1:
+            raise ValueError(f"holdout_every >= 2, train_width >= 16, threads >= 1 required, got "
+                             f"{self.holdout_every}, {self.train_width}, {self.threads}")
+
+
+def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Artifact) -> None:
+    import time
+
+    import numpy as np
+    import torch
+
+    from tubenerf_flow.camera import Camera
+    from tubenerf_flow.logs.demo_log import decode_jpeg
+    from tubenerf_flow.nerf.field import scene_box
+    from tubenerf_flow.nerf.io import save_field
+    from tubenerf_flow.nerf.render import psnr, render, ssim
+    from tubenerf_flow.nerf.train import NerfConfig, fit
+
+    torch.set_num_threads(params.threads)
+    a = align.json("align.json")
+    cam = Camera.from_json(a["camera"])
+    T = np.array(a["T_IC"])
+    images = np.stack([decode_jpeg((align.path / "images" / f"{j:06d}.jpg").read_bytes()) for j in a["demo_image_index"]])
+    hold = np.arange(len(T)) % params.holdout_every == params.holdout_every // 2
+    box = scene_box(T[:, :3, 3], np.array(a["points_xyz"]), params.box_margin_m)
+    cfg = NerfConfig(voxel_m=params.voxel_m, steps=params.steps, train_width=params.train_width,
+                     batch_rays=params.batch_rays, seed=params.seed)
+    total = sum(params.steps)
+
+    def progress(step, total_steps, loss):
+        ctx.emit({"event": "task", "stage": ctx.stage, "desc": "steps", "total": total_steps, "done": step})
+
+    t0 = time.perf_counter()
+    field = fit(images[~hold], T[~hold], cam, box, cfg, device=ctx.device,
+                time_budget_s=params.time_budget_s or None, progress=progress)
+    train_s = time.perf_counter() - t0
+    save_field(field, ctx.out, cam, box, cfg)
+    small = cam.scaled(128, 96)
+    h_w = (cam.height * params.train_width // cam.width, params.train_width)
+    train_cam = cam.scaled(h_w[1], h_w[0])
+    import cv2
+
+    def resized(cam_to, ims):
+        return np.stack([cv2.resize(im, (cam_to.width, cam_to.height), interpolation=cv2.INTER_AREA) for im in ims])
+
+    gt_small, gt_train = resized(small, images[hold]), resized(train_cam, images[hold])
+    t1 = time.perf_counter()
+    pred_small = render(field, T[hold], small)
+    fps = len(pred_small) / (time.perf_counter() - t1)
+    pred_train = render(field, T[hold], train_cam)
+    ctx.metrics.update(psnr_holdout_db=round(psnr(pred_small, gt_small), 3),
+                       psnr_holdout_train_res_db=round(psnr(pred_train, gt_train), 3),
+                       ssim_holdout=round(ssim(pred_small, gt_small), 4), train_s=round(train_s, 1),
+                       render_fps=round(fps, 2), holdout_frames=int(hold.sum()), train_frames=int((~hold).sum()),
+                       model_mb=round(sum(f.stat().st_size for f in ctx.out.iterdir()) / 1e6, 2), steps=total)
+    _side_by_side(ctx.out / "holdout.png", gt_small[:6], pred_small[:6])
+    if params.tube_views:
+        ctx.metrics.update(_tube_psnr(ctx, params, field, small, demo, tube))
+
+
+def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:
+    """PSNR of NeRF vs world renders at states x ~ U(x̄*_t ⊕ Z) along the demo (built-in world only)."""
+    import numpy as np
+
+    from tubenerf_flow.augment import sample_tube_states
+    from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.frames import T_IB
+    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.nerf.render import psnr, render
+    from tubenerf_flow.sim import WorldSpec, open_world
+
+    log = read_demo_mcap(demo.path / "demo.mcap")
+    if "world" not in log.meta:
+        return {}
+    design = TubeDesign.from_json(tube.json("tube.json"))
+    spec = WorldSpec.from_json(log.meta["world"])
+    rng = np.random.default_rng(params.seed)
+    steps = rng.integers(0, log.n_steps, params.tube_views)
+    xs = np.stack([sample_tube_states(rng, log.x_bar[t], design, 1)[0] for t in steps])
+    poses = np.stack([T_IB(x) @ log.T_BC for x in xs])
+    with open_world(spec) as sim:
+        render_world = sim.renderer(spec.policy_camera())
+        truth = np.stack([render_world(T) for T in poses])
+    pred = render(field, poses, cam)
+    _side_by_side(ctx.out / "tube_views.png", truth[:6], pred[:6])
+    return {"psnr_tube_db": round(psnr(pred, truth), 3)}
+
+
+def _side_by_side(path, real, pred) -> None:
+    import cv2
+    import numpy as np
+
+    if len(real) == 0:
+        return
+    rows = [np.concatenate([r, p], axis=1) for r, p in zip(real, pred)]
+    cv2.imwrite(str(path), np.concatenate(rows, axis=0)[..., ::-1])
+
+
+def view(rec, art: Artifact) -> list:
+    import cv2
+    import rerun.blueprint as rrb
+
+    from tubenerf_flow.logs.rerun_view import log_rgb
+
+    for name in ("holdout", "tube_views"):
+        f = art.path / f"{name}.png"
+        if f.exists():
+            log_rgb(rec, f"nerf/{name}", cv2.imread(str(f))[..., ::-1])
+    return [rrb.Spatial2DView(origin="nerf/holdout", name=f"held-out | NeRF  {art.metrics.get('psnr_holdout_db')} dB"),
+            rrb.Spatial2DView(origin="nerf/tube_views", name=f"tube views | NeRF  {art.metrics.get('psnr_tube_db')} dB")]
