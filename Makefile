@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.setup-stamp
+DEV    := $(VENV)/.dev-stamp
 
 .PHONY: setup train evaluate test bench clean-venv
 
@@ -12,8 +13,13 @@ setup: $(STAMP)
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
-	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
 	touch $(STAMP)
+
+# Test extras (Ray for the distributed-executor tests), on top of the runtime pins.
+$(DEV): $(STAMP) requirements-dev.txt
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
+	touch $(DEV)
 
 train: setup
 	$(VENV)/bin/tubenerf-flow run train
@@ -21,7 +27,7 @@ train: setup
 evaluate: setup
 	$(VENV)/bin/tubenerf-flow run evaluate
 
-test: setup
+test: setup $(DEV)
 	$(PY) -m pytest -q tests
 
 bench: setup

@@ -105,5 +105,42 @@ def _fly(ctx: Context, params: Params, design):
         raise StageError(f"demo: the expert failed at {r.violation.message}; the trajectory or the tube "
                          "(tube.*) does not fit the flight space — see the stage log")
     meta = {"world": spec.to_json(), "trajectory": params.trajectory, "seed": params.seed,
+            "tube_z": [design.z.lo.tolist(), design.z.hi.tolist()],
             "noise_scale": params.noise_scale, "wind_force_n": None if wind is None else wind.tolist()}
     return demo_log(r, spec, meta, params.jpeg_quality)
+
+
+def view(rec, art: Artifact) -> list:
+    """Onboard images over time, the 3D trajectory against the reference, the tube boxes
+    around x̄*, and the controller scalars, on the ``step`` timeline."""
+    import numpy as np
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.logs.rerun_view import log_jpeg
+
+    log = read_demo_mcap(art.path / "demo.mcap")
+    z = None
+    tube_json = log.meta.get("tube_z")
+    if tube_json:
+        z = np.array(tube_json)
+    rec.log("demo/world/reference", rr.LineStrips3D([log.x_des[:, 0, :3]], colors=[[120, 120, 120]]), static=True)
+    truth = log.x_true if log.x_true is not None else log.x_hat
+    rec.log("demo/world/flown", rr.LineStrips3D([truth[:, :3]], colors=[[0, 160, 255]]), static=True)
+    step_img = log.step_image_indices()
+    for t in range(log.n_steps):
+        rec.set_time("step", sequence=t)
+        log_jpeg(rec, "demo/camera/image", log.images_jpeg[step_img[t]])
+        rec.log("demo/world/x_bar", rr.Points3D(log.x_bar[t, :3], radii=0.05, colors=[[255, 160, 0]]))
+        rec.log("demo/world/x_hat", rr.Points3D(log.x_hat[t, :3], radii=0.04, colors=[[200, 0, 200]]))
+        if z is not None:
+            rec.log("demo/world/tube", rr.Boxes3D(centers=log.x_bar[t, :3] + (z[0, :3] + z[1, :3]) / 2,
+                                                  half_sizes=(z[1, :3] - z[0, :3]) / 2, colors=[[255, 160, 0]]))
+        for k, name in enumerate(("roll_cmd", "pitch_cmd", "thrust")):
+            rec.log(f"demo/controller/u/{name}", rr.Scalars(float(log.u[t, k])))
+        rec.log("demo/controller/solve_ms", rr.Scalars(float(log.solve_ms[t])))
+    return [rrb.Horizontal(rrb.Spatial3DView(origin="demo/world", name="trajectory, x̄* and tube"),
+                           rrb.Vertical(rrb.Spatial2DView(origin="demo/camera", name="onboard camera"),
+                                        rrb.TimeSeriesView(origin="demo/controller", name="controller")),
+                           name="demo")]

@@ -175,3 +175,23 @@ def _report(out, results, rows, x_des, design) -> None:
                      f"{100 * r['expert_success_rate']:.0f} % |")
     lines += ["", "![rollouts](rollouts.png)", "", "![success and episode length](bars.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
+
+
+def view(rec, art: Artifact) -> list:
+    """The rollouts per environment (top view, student against expert) and the per-episode errors."""
+    import numpy as np
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rows = art.json("episodes.json")
+    for i, r in enumerate(rows):
+        base = f"evaluate/{r['env'].replace('+', '_')}/episode{i:02d}"
+        xy = np.array(r["xy"])
+        rec.log(f"{base}/student", rr.LineStrips2D([xy], colors=[[0, 170, 0] if r["success"] else [220, 0, 0]]),
+                static=True)
+        rec.log(f"{base}/expert", rr.LineStrips2D([np.array(r["expert_xy"])], colors=[[120, 120, 120]]), static=True)
+        rec.set_time("episode", sequence=i)
+        rec.log(f"evaluate/errors/{r['env'].replace('+', '_')}/rmse_xy_m", rr.Scalars(float(np.hypot(*r["rmse_m"][:2]))))
+    envs = sorted({r["env"].replace("+", "_") for r in rows})
+    return [rrb.Horizontal(*[rrb.Spatial2DView(origin=f"evaluate/{e}", name=f"{e}: top view") for e in envs],
+                           rrb.TimeSeriesView(origin="evaluate/errors", name="errors per episode"), name="evaluate")]

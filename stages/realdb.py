@@ -65,3 +65,25 @@ def _plot_counts(path, counts, x_bar) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def view(rec, art: Artifact) -> list:
+    """Per step: how many real observations lie inside the tube, and the first of them."""
+    import numpy as np
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from tubenerf_flow.logs.rerun_view import log_rgb
+
+    db = np.load(art.path / "realdb.npz")
+    ptr = db["cand_ptr"]
+    for t in range(len(ptr) - 1):
+        rec.set_time("step", sequence=t)
+        rec.log("realdb/inside", rr.Scalars(float(ptr[t + 1] - ptr[t])))
+        sel = db["cand_idx"][ptr[t]:ptr[t + 1]]
+        rec.log("realdb/states", rr.Points3D(db["x_hat"][sel, :3], radii=0.03, colors=[[0, 200, 0]]))
+        if len(sel):
+            log_rgb(rec, "realdb/first", db["images"][sel[0]])
+    return [rrb.Horizontal(rrb.TimeSeriesView(origin="realdb/inside", name="real views inside the tube"),
+                           rrb.Spatial3DView(origin="realdb/states"), rrb.Spatial2DView(origin="realdb/first"),
+                           name="realdb")]

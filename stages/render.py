@@ -54,7 +54,7 @@ def _load(nerf_path: str, device: str):
 
     from tubenerf_flow.nerf.io import load_field
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    torch.set_num_threads(1)  # one thread per worker: identical results whatever the executor
     return load_field(nerf_path, device)
 
 
@@ -134,3 +134,30 @@ def run(ctx: Context, params: Params, realdb: Artifact, tube: Artifact, nerf: Ar
     ctx.metrics.update(n_synthetic=n_syn, n_real_total=n_all - n_syn, n_real_max_per_step=int(counts.max(initial=0)),
                        samples=n_all,
                        images_per_s=round(n_syn / seconds, 2) if n_syn else 0.0, render_s=round(seconds, 2))
+
+
+def view(rec, art: Artifact) -> list:
+    """The sampled states inside the tube with their images and actions, per step."""
+    import numpy as np
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from tubenerf_flow.logs.rerun_view import log_rgb
+
+    index = art.json("index.json")
+    for sh in index["shards"][:1]:
+        s = np.load(art.path / sh["file"])
+        for t in np.unique(s["step"])[:40]:
+            m = s["step"] == t
+            rec.set_time("step", sequence=int(t))
+            colors = np.where(s["source"][m, None] == 1, [[0, 200, 0]], [[255, 80, 0]])
+            rec.log("render/states", rr.Points3D(s["x"][m, :3], colors=colors, radii=0.03))
+            rec.log("render/actions", rr.Arrows3D(origins=s["x"][m, :3],
+                                                  vectors=np.c_[s["u"][m, 1], -s["u"][m, 0], 0.1 * s["u"][m, 2]]))
+            first = np.flatnonzero(m)[:4]
+            for j, i in enumerate(first):
+                log_rgb(rec, f"render/images/{j}", s["images"][i])
+    return [rrb.Horizontal(rrb.Spatial3DView(origin="render", contents=["render/states", "render/actions"],
+                                             name="states in the tube (green real, orange synthetic)"),
+                           rrb.Grid(*[rrb.Spatial2DView(origin=f"render/images/{j}") for j in range(4)]),
+                           name="render")]

@@ -1,0 +1,159 @@
+"""The whole graph on the tiny profile, end to end, with the real libraries (PyBullet, COLMAP,
+MCAP, OSQP, torch, Rerun): one run shared by the tests of this module, each asserting a real
+outcome of one stage or of the engine on the real stages.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+STAGES = ["tube", "demo", "colmap", "align", "nerf", "realdb", "render", "randomize", "train", "evaluate"]
+
+
+def cli(store: Path, *args: str, timeout: float = 1500) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO), TUBENERF_STORE=str(store))
+    return subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO, env=env)
+
+
+def show(store: Path, stage: str, *sel: str) -> dict:
+    r = cli(store, "show", stage, "--json", "--profile", "tiny", *sel)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Path:
+    store = tmp_path_factory.mktemp("store")
+    r = cli(store, "run", "evaluate", "--profile", "tiny", "--json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    ran = {json.loads(line)["stage"] for line in r.stdout.splitlines() if '"ran"' in line}
+    assert ran == set(STAGES), ran
+    return store
+
+
+def test_demo_logs_a_flight_that_tracks(store):
+    m = show(store, "demo")["metrics"]
+    assert m["violations"] == 0 and m["steps"] == 80 and m["images"] >= 80
+    assert max(m["rmse_m"]) < 0.5
+
+
+def test_colmap_registers_the_tiny_frames_and_align_is_metric(store):
+    c, a = show(store, "colmap")["metrics"], show(store, "align")["metrics"]
+    assert c["registered"] == c["frames"] == 20 and c["reproj_px"] < 1.0
+    assert a["ate_gt_rmse_m"] < 0.15 and 0.05 < a["scale"] < 20
+
+
+def test_realdb_returns_exactly_the_observations_inside_the_tube(store):
+    from tubenerf_flow.control.tube import TubeDesign
+
+    db = np.load(Path(show(store, "realdb")["output_path"]) / "realdb.npz")
+    design = TubeDesign.from_json(json.loads((Path(show(store, "tube")["output_path"]) / "tube.json").read_text()))
+    ptr = db["cand_ptr"]
+    for t in range(len(ptr) - 1):
+        got = set(db["cand_idx"][ptr[t]:ptr[t + 1]].tolist())
+        dev = db["x_hat"].astype(float) - db["x_bar"][t].astype(float)
+        truth = set(np.flatnonzero(np.all((dev >= design.z.lo - 1e-6) & (dev <= design.z.hi + 1e-6), 1)).tolist())
+        assert got == truth, t  # only inside, and all of them (render caps them with eps_bar)
+
+
+def test_render_samples_lie_in_the_tube_with_actions_in_U(store):
+    from tubenerf_flow.control.tube import TubeDesign
+
+    r = show(store, "render")
+    n_samples, eps = r["params"]["n_samples"], r["params"]["eps_bar"]
+    design = TubeDesign.from_json(json.loads((Path(show(store, "tube")["output_path"]) / "tube.json").read_text()))
+    db = np.load(Path(show(store, "realdb")["output_path"]) / "realdb.npz")
+    out = Path(r["output_path"])
+    index = json.loads((out / "index.json").read_text())
+    per_step = {}
+    for sh in index["shards"]:
+        s = np.load(out / sh["file"])
+        for t in np.unique(s["step"]):
+            m = s["step"] == t
+            syn = m & (s["source"] == 2)
+            dev = s["x"][syn].astype(float) - db["x_bar"][t]
+            assert np.all((dev >= design.z.lo - 1e-5) & (dev <= design.z.hi + 1e-5)), t
+            assert np.all((s["u"][m] >= design.u.lo - 1e-5) & (s["u"][m] <= design.u.hi + 1e-5)), t
+            per_step[int(t)] = (int(np.sum(m & (s["source"] == 1))), int(np.sum(syn)))
+    assert sorted(per_step) == list(range(len(db["x_bar"])))
+    for t, (n_real, n_syn) in per_step.items():
+        assert n_real <= eps * n_samples + 1e-9 and n_real + n_syn == n_samples
+
+
+def test_train_exports_onnx_that_matches_torch(store):
+    m = show(store, "train")["metrics"]
+    assert m["onnx_max_abs_diff"] <= 1e-4 and m["epochs"] >= 1 and np.isfinite(m["val_loss"])
+    out = Path(show(store, "train")["output_path"])
+    assert (out / "policy.onnx").stat().st_size > 10_000 and (out / "curves.png").exists()
+
+
+def test_evaluate_metrics_are_finite_and_training_helps(store):
+    res = show(store, "evaluate")["metrics"]["results"]
+    assert {r["env"] for r in res} == {"noise", "noise+wind"}
+    for r in res:
+        for k in ("success_rate", "episode_length_mean", "expert_gap"):
+            assert np.isfinite(r[k]), (k, r)
+        assert all(np.isfinite(r["rmse_m"]))
+    noise = next(r for r in res if r["env"] == "noise")
+    # the trained policy tracks the tiny episode far better than an untrained one of the same shape
+    assert np.hypot(*noise["rmse_m"][:2]) < np.hypot(*noise["untrained_rmse_m"][:2])
+    out = Path(show(store, "evaluate")["output_path"])
+    assert "| method | env |" in (out / "report.md").read_text()
+
+
+def _states(store, *sel):
+    r = cli(store, "status", "evaluate", "--json", "--profile", "tiny", *sel)
+    return {json.loads(line)["stage"]: json.loads(line)["state"] for line in r.stdout.splitlines()}
+
+
+def test_a_param_reruns_only_its_stage_and_what_depends_on_it(store):
+    st = _states(store, "-s", "randomize.seed=1")
+    assert {s for s, v in st.items() if v != "fresh"} == {"randomize", "train", "evaluate"}
+    st = _states(store, "-s", "render.n_samples=6")
+    assert {s for s, v in st.items() if v != "fresh"} == {"render", "randomize", "train", "evaluate"}
+    st = _states(store, "-s", "colmap.overlap=5")
+    assert {s for s, v in st.items() if v != "fresh"} == {"colmap", "align", "nerf", "render", "randomize", "train",
+                                                         "evaluate"}
+    assert _states(store) == {s: "fresh" for s in STAGES}
+
+
+def test_view_writes_every_stage_into_one_recording(store, tmp_path):
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "all.rrd"
+    r = cli(store, "view", "--profile", "tiny", "--out", str(rrd))
+    assert r.returncode == 0, r.stderr
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream():
+        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    for stage in STAGES:
+        assert any(p.startswith(f"/{stage}/") for p in rows), stage
+    assert rows["/demo/camera/image"] == 80  # one onboard image per demo step
+    assert rows["/colmap/points"] >= 1 and any(p.startswith("/colmap/cameras/") for p in rows)
+
+
+def test_view_names_what_is_not_built(tmp_path):
+    r = cli(tmp_path / "empty", "view", "demo", "--profile", "tiny")
+    assert r.returncode == 2 and "not built: demo" in r.stderr and "tubenerf-flow run demo --profile tiny" in r.stderr
+
+
+def test_ray_executor_builds_identical_artifacts(store):
+    """A local Ray (2 CPUs) fans out render shards and evaluation rollouts; digests must match."""
+    import ray  # noqa: F401 - installed by `make test` (requirements-dev.txt); a missing Ray is a failure
+
+    before = {s: show(store, s)["output_digest"] for s in ("render", "evaluate")}
+    r = cli(store, "run", "evaluate", "--profile", "tiny", "--executor", "ray", "--force", "render",
+            "--force", "evaluate", "--json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    ran = {json.loads(line)["stage"] for line in r.stdout.splitlines() if '"ran"' in line}
+    assert ran == {"render", "evaluate"}  # identical render output: early cutoff spares randomize and train
+    assert {s: show(store, s)["output_digest"] for s in ("render", "evaluate")} == before
