@@ -57,7 +57,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     from tubenerf_flow.camera import Camera
     from tubenerf_flow.logs.demo_log import decode_jpeg
     from tubenerf_flow.nerf.field import scene_box
-    from tubenerf_flow.nerf.io import save_field
+    from tubenerf_flow.nerf.io import save
     from tubenerf_flow.nerf.render import psnr, render, ssim
     from tubenerf_flow.nerf.train import NerfConfig, fit
 
@@ -79,7 +79,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     field = fit(images[~hold], T[~hold], cam, box, cfg, device=ctx.device,
                 time_budget_s=params.time_budget_s or None, progress=progress)
     train_s = time.perf_counter() - t0
-    save_field(field, ctx.out, cam, box, cfg)
+    save(field, ctx.out, cam, cfg)
     small = cam.scaled(128, 96)
     h_w = (cam.height * params.train_width // cam.width, params.train_width)
     train_cam = cam.scaled(h_w[1], h_w[0])

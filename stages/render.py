@@ -52,10 +52,10 @@ def inputs(params: Params) -> list[str]:
 def _load(nerf_path: str, device: str):
     import torch
 
-    from tubenerf_flow.nerf.io import load_field
+    from tubenerf_flow.nerf.io import load
 
     torch.set_num_threads(1)  # one thread per worker: identical results whatever the executor
-    return load_field(nerf_path, device)
+    return load(nerf_path, device)
 
 
 def _render_shard(field, job: dict) -> dict:

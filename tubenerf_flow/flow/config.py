@@ -2,7 +2,7 @@
 
 Precedence, lowest first: the ``Params`` defaults, ``[profiles.<name>.<stage>]``, then
 ``-s`` overrides. A preset (``[presets."train.method".tn100-bc]``) is a bundle of other
-keys that a value switches on; explicit ``-s`` keys win over it. A comma list in ``-s``
+keys that a value switches on, sitting just below whoever chose the value (see ``_presets``). A comma list in ``-s``
 (``-s train.method=bc,tn100-bc``) is a sweep: one variant per value (cartesian product
 over several swept keys); variants share every artifact whose key they have in common.
 """
@@ -182,7 +182,10 @@ class Resolver:
                 values.setdefault(stage, {})[key] = coerce(val, f.type, f"{where_t} {key}")
         return values
 
-    def _presets(self, values: dict[str, dict[str, Any]], explicit: set[tuple[str, str]]) -> None:
+    def _presets(self, values: dict[str, dict[str, Any]], profile_keys: set, cli_keys: set) -> None:
+        """Switch on the bundle of each preset selector's current value. A bundle sits just below
+        the source that chose the value: a value from the defaults or the profile does not override
+        the profile's own keys; a value from ``-s`` overrides the profile but not other ``-s`` keys."""
         for selector, options in self.config.section("presets").items():
             stage, key = selector.split(".", 1)
             f = self._field(stage, key, f"{self.config.path.name} [presets.\"{selector}\"]")
@@ -190,11 +193,12 @@ class Resolver:
             bundle = options.get(str(current))
             if bundle is None:
                 continue
+            protected = cli_keys if (stage, key) in cli_keys else cli_keys | profile_keys
             for target, table in bundle.items():
                 for k, v in table.items():
                     where = f"{self.config.path.name} [presets.\"{selector}\".{current}.{target}]"
                     tf = self._field(target, k, where)
-                    if (target, k) not in explicit:
+                    if (target, k) not in protected:
                         values.setdefault(target, {})[k] = coerce(v, tf.type, f"{where} {k}")
 
     def variants(self, profile: str, overrides: list[str]) -> list[Variant]:
@@ -210,7 +214,7 @@ class Resolver:
             values = {s: dict(kv) for s, kv in base.items()}
             for stage, key, v in combo:
                 values.setdefault(stage, {})[key] = v
-            self._presets(values, {(s, k) for s, k, _ in combo})
+            self._presets(values, {(s, k) for s, kv in base.items() for k in kv}, {(s, k) for s, k, _ in combo})
             label = " ".join(f"{s}.{k}={v}" for (s, k, v) in combo if any(a[0][:2] == (s, k) for a in swept))
             out.append(Variant(label, self._instantiate(values), values))
         return out
