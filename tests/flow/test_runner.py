@@ -110,3 +110,17 @@ def test_gc_frees_unreachable(toy):
 def test_dag_lists_edges(toy):
     r = toy.cli("dag", "--dot")
     assert '"a" -> "b"' in r.stdout and '"h" -> "i"' in r.stdout
+
+
+def test_preset_sits_below_whoever_chose_the_value(toy):
+    cfg = toy.root / "pipeline.toml"
+    cfg.write_text(cfg.read_text() + "\n[profiles.p.e]\nn = 5\n\n[profiles.p.i]\nmode = \"double\"\n")
+    # the profile chose the method: its own e.n wins over the preset's
+    toy.cli("run", "e", "--json", "--profile", "p")
+    assert json.loads(toy.cli("show", "e", "--json", "--profile", "p").stdout)["params"]["n"] == 5
+    # -s chose the method: the preset wins over the profile, an explicit -s wins over both
+    st = {e["stage"]: e for e in toy.cli("status", "e", "--json", "--profile", "p", "-s", "i.mode=double").events}
+    assert st["e"]["reasons"] == ["params.e.n 5→2"]
+    st = {e["stage"]: e for e in toy.cli("status", "e", "--json", "--profile", "p", "-s", "i.mode=double",
+                                          "-s", "e.n=5").events}
+    assert st["e"]["state"] == "fresh"
