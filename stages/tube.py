@@ -15,16 +15,22 @@ class Params:
     """W̄: disturbance force as a fraction of the weight used for the tube (paper: 20 %)."""
     v_3sigma: tuple[float, ...] = (0.6, 0.6, 0.4, 0.2, 0.2, 0.2, 0.05, 0.05)
     """V: 3σ sensing noise on [px, py, pz, vx, vy, vz, roll, pitch] (m, m/s, rad; paper Sec. V)."""
-    q_diag: tuple[float, ...] = (2.0, 2.0, 4.0, 1.0, 1.0, 1.0, 0.5, 0.5)
-    """Diagonal of the state weight Q."""
-    r_diag: tuple[float, ...] = (40.0, 40.0, 3.0)
+    q_diag: tuple[float, ...] = (4.0, 4.0, 8.0, 1.0, 1.0, 1.0, 5.0, 5.0)
+    """Diagonal of the state weight Q (see control.tube.TubeConfig.q_diag for the trade-off)."""
+    r_diag: tuple[float, ...] = (40.0, 40.0, 1.0)
     """Diagonal of the input weight R."""
     observer_pole_rad_s: float = 30.0
     """Continuous-time poles of A − LC (rad/s; paper: 30)."""
-    flight_lo_m: tuple[float, ...] = (-5.0, -3.0, 0.3)
-    """Lower corner of the flight space X (m)."""
-    flight_hi_m: tuple[float, ...] = (5.0, 3.0, 3.0)
+    flight_lo_m: tuple[float, ...] = (-6.2, -5.0, 0.3)
+    """Lower corner of the flight space X (m); the world's scene keeps tall objects out of it."""
+    flight_hi_m: tuple[float, ...] = (6.2, 5.0, 4.5)
     """Upper corner of the flight space X (m)."""
+    w_hold_steps_mean: float = 1.0
+    """Mean steps a sampled W̄ direction is held in the Monte Carlo (1: i.i.d., the paper's sampling)."""
+    initial_set: str = "s_ctrl"
+    """Initial constraint x̂ ∈ x̄_0 ⊕ S_init: "s_ctrl" (the paper's [0 I]S, Z = [I I]S) or "z_minus_s_est"."""
+    input_tightening: str = "samples"
+    """[0 K]S of Ū = U ⊖ [0 K]S: "samples" (box of K ξ_ctrl over the Monte Carlo) or "box" (K times the box S_init)."""
     vel_max_ms: tuple[float, ...] = (4.5, 4.5, 2.0)
     """Velocity limits |v| (m/s)."""
     tilt_max_rad: float = 0.7
@@ -43,6 +49,12 @@ class Params:
             raise ValueError(f"q_diag needs 8 and r_diag 3 values, got {len(self.q_diag)} and {len(self.r_diag)}")
         if not 0 <= self.w_bar_weight_frac < 1:
             raise ValueError(f"w_bar_weight_frac must be in [0, 1), got {self.w_bar_weight_frac}")
+        if self.initial_set not in ("s_ctrl", "z_minus_s_est"):
+            raise ValueError(f'initial_set must be "s_ctrl" or "z_minus_s_est", got {self.initial_set!r}')
+        if self.input_tightening not in ("samples", "box"):
+            raise ValueError(f'input_tightening must be "samples" or "box", got {self.input_tightening!r}')
+        if not self.w_hold_steps_mean >= 1:
+            raise ValueError(f"w_hold_steps_mean must be >= 1, got {self.w_hold_steps_mean}")
         if self.mc_trajectories < 10 or self.mc_steps < 10:
             raise ValueError(f"mc_trajectories and mc_steps must be >= 10, got {self.mc_trajectories}, {self.mc_steps}")
 
@@ -64,3 +76,14 @@ def run(ctx: Context, params: Params) -> None:
     ctx.metrics["tube_halfwidth"] = [round(float(v), 4) for v in design.z.half_width]
     ctx.metrics["mc_trajectories"] = params.mc_trajectories
     ctx.metrics["u_bar_halfwidth"] = [round(float(v), 4) for v in design.u_bar.half_width]
+
+
+def view(rec, art) -> list:
+    """The tube cross-section Z (half-widths per state) and the tightened input box Ū."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec.log("tube/z_halfwidth", rr.BarChart(art.metrics["tube_halfwidth"]), static=True)
+    rec.log("tube/u_bar_halfwidth", rr.BarChart(art.metrics["u_bar_halfwidth"]), static=True)
+    return [rrb.BarChartView(origin="tube/z_halfwidth", name="Z half-widths [p, v, roll, pitch]"),
+            rrb.BarChartView(origin="tube/u_bar_halfwidth", name="Ū half-widths")]

@@ -49,9 +49,9 @@ def test_start_outside_the_flight_space_raises_with_the_step(design):
     ref = extend_reference(reference("T2", x_bar=design.x_bar), N)
     expert = Expert(design, ref)
     x_hat = ref[0].copy()
-    x_hat[2] = 3.4
+    x_hat[2] = 4.4  # X ⊖ [I 0] S ends at 4.5 − 0.42 m
     expert.reset(x_hat)
-    with pytest.raises(InfeasibleMPCError, match=r"step 0: x̂ pz=3.400 m is outside"):
+    with pytest.raises(InfeasibleMPCError, match=r"step 0: x̂ pz=4.400 m is outside"):
         expert.act(0, x_hat)
 
 

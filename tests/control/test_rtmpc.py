@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 
 from tubenerf_flow.control.errors import InfeasibleMPCError
+from tubenerf_flow.control.expert import Expert
 from tubenerf_flow.control.rtmpc import MPCConfig, RTMPC, CvxpyRTMPC, ancillary, saturate
+from tubenerf_flow.control.simulate import rollout, sample_wind_ms2
 from tubenerf_flow.control.trajectories import extend_reference, reference
 
 N = 30
@@ -30,7 +32,10 @@ def rel(a, b):
 
 
 def test_osqp_agrees_with_cvxpy_oracle_on_random_instances(design, ref, rng):
-    osqp_mpc = RTMPC(design, MPCConfig(horizon=N))
+    """Same QP as the oracle: random x̂ near the faces of X̄ ⊕ S_init make many constraints active
+    (OSQP then needs ~150 iterations), so this solves to 1e-8; the default tolerances are checked
+    in closed loop below and by benchmarks/expert.py."""
+    osqp_mpc = RTMPC(design, MPCConfig(horizon=N, eps_abs=1e-8, eps_rel=1e-8, max_iter=20000))
     oracle = CvxpyRTMPC(design, N, parametric=True, solver="CLARABEL")
     compared = 0
     for t, x_hat in random_instances(design, ref, rng, 14):
@@ -49,6 +54,28 @@ def test_osqp_agrees_with_cvxpy_oracle_on_random_instances(design, ref, rng):
         u_b = ancillary(design, b.u_bar[0], b.x_bar[0], x_hat)
         assert rel(u_a, u_b) < 1e-4
     assert compared >= 10
+
+
+def test_default_tolerances_agree_with_the_oracle_in_closed_loop(design, ref, rng):
+    """The expert's own warm-started solves along T1 (noise and a constant wind) stay within
+    1e-3 relative of CVXPY/Clarabel on ū*_0, in a few dozen iterations."""
+    expert = Expert(design, ref)
+    oracle = CvxpyRTMPC(design, N, parametric=True)
+    worst, iters = 0.0, []
+    solve = expert.mpc.solve
+
+    def checked(x_hat, window, step=0):
+        sol = solve(x_hat, window, step)
+        nonlocal worst
+        worst = max(worst, rel(sol.u_bar[0], oracle.solve(x_hat, window).u_bar[0]))
+        iters.append(sol.iterations)
+        return sol
+
+    expert.mpc.solve = checked
+    wind = sample_wind_ms2(rng, 60, mode="constant")
+    rollout(expert, ref[0] + rng.uniform(-0.1, 0.1, 8), rng, wind_ms2=wind, n_steps=60)
+    assert worst < 1e-3
+    assert np.mean(iters) < 40
 
 
 def test_rebuilt_and_dpp_cvxpy_agree(design, ref, rng):

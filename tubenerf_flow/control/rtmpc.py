@@ -9,12 +9,33 @@ At every step t the QP
 is solved and the input is u_t = ū*_0 + K (x̂_t − x̄*_0), saturated to U (eq. ancillary_controller).
 
 :class:`RTMPC` builds the sparse OSQP matrices once; a step only writes the linear cost q (the
-reference window) and the bounds of the initial-state rows, then warm-starts OSQP.
+reference window) and the bounds of x̄_0, then warm-starts OSQP from its previous iterates.
 :class:`CvxpyRTMPC` states the same problem in CVXPY, rebuilt every step or with DPP
 parameters, and serves as the reference oracle and the timing baseline.
 
 Decision vector z = [x̄_0, …, x̄_N, ū_0, …, ū_{N−1}] (8 (N+1) + 3 N), constraint rows:
-dynamics (8 N, equalities), state boxes (8 (N+1)), input boxes (3 N), initial tube (8).
+dynamics (8 N, equalities), state boxes (8 (N+1)), input boxes (3 N). The initial tube and
+x̄_0 ∈ X̄ are both boxes on x̄_0, so they share the first 8 state rows:
+max(X̄.lo, x̂ − S_init.hi) ≤ x̄_0 ≤ min(X̄.hi, x̂ − S_init.lo).
+
+Solver settings, measured by replaying 600–900 recorded closed-loop steps (T1 with wind, T1, T2)
+against the CVXPY/Clarabel oracle:
+
+* OSQP's own warm start (it keeps its iterates x, z, y between solves) is the best start; an
+  explicit start from the shifted previous primal and dual took more iterations (32 vs 19),
+  because ``warm_start`` resets z = A x and the dual of the active rows is large.
+* A condensed formulation (98 variables, dense state rows), with or without the LQR
+  pre-stabilization ū = K x̄ + c and whitened to an identity Hessian, took 80–130 iterations.
+* eps_abs 1e-6 with eps_rel 1e-5 and a check every 3 iterations: 15 iterations, ū*_0 within
+  4e-4 relative (‖u‖ floored at 0.01) of the oracle; eps 3e-6: 19 iterations, 2e-4; eps 1e-5:
+  16, 1.0e-3 (too close). Polishing costs a KKT factorization (0.18 ms, as much as the iterations).
+* rho = 2 needs no rho update in a whole episode (each update refactors the KKT matrix).
+* Dropping the state boxes of x̄_1..x̄_N (and checking them afterwards) saved nothing: the
+  iterations cost, not the rows (10.8 µs an iteration, 12 µs a solve besides).
+* The initial set S_init = Z ⊖ [I 0] S of the alternative tube (``TubeConfig.initial_set``)
+  pins x̄_0 near x̂ and keeps that constraint active: 30–38 iterations.
+* A step calls the compiled solver object directly when it is there (osqp 1.x), which saves
+  35 µs of the 60 µs that the Python wrapper spends per solve.
 """
 
 from __future__ import annotations
@@ -43,25 +64,25 @@ class MPCConfig:
     horizon: int = 30
     """N: prediction steps (the paper's 30 at Ts = 0.1 s, i.e. 3 s)."""
     eps_abs: float = 1e-6
-    """OSQP absolute tolerance (1e-6 keeps ū*_0 within ~2e-5 absolute of the CVXPY/Clarabel oracle)."""
-    eps_rel: float = 1e-6
-    """OSQP relative tolerance."""
+    """OSQP absolute tolerance."""
+    eps_rel: float = 1e-5
+    """OSQP relative tolerance (with eps_abs 1e-6: ū*_0 within 4e-4 relative of the CVXPY/Clarabel
+    oracle on 900 recorded steps, 15 iterations; 1e-5 for both: 1.0e-3, too close; 3e-6: 2e-4, 19)."""
     max_iter: int = 4000
-    """OSQP iteration cap; reaching it raises :class:`InfeasibleMPCError`."""
+    """OSQP iteration cap; a solve that reaches it is retried once from a cold start with 10× the
+    cap, then raises :class:`InfeasibleMPCError`."""
     polish: bool = False
-    """Refine the ADMM solution on the active set: exact to ~1e-6, but costs a KKT factorization (~0.17 ms here)."""
+    """Refine the ADMM solution on the active set: exact to ~1e-9, but costs a KKT factorization (~0.18 ms here)."""
     warm_start: bool = True
-    """Start OSQP from the previous step's solution."""
-    shift_warm_start: bool = False
-    """Shift the previous primal and dual solution one step before warm-starting (else reuse as is)."""
-    rho: float = 10.0
-    """OSQP initial ADMM step size rho (10 took ~35 % fewer iterations than OSQP's 0.1 on T1)."""
+    """Start OSQP from its previous iterates (primal x, z and dual y of the last step)."""
+    rho: float = 2.0
+    """OSQP initial ADMM step size rho (2 needed 20 iterations, at most 25, without any update)."""
     adaptive_rho: bool = True
-    """Let OSQP adapt rho (each change refactors the KKT matrix)."""
+    """Let OSQP adapt rho (each change refactors the KKT matrix; with rho = 2 it seldom changes)."""
     adaptive_rho_interval: int = 25
     """OSQP rho update period (iterations); a fixed period keeps timings reproducible."""
-    check_termination: int = 5
-    """Check the OSQP stopping criteria every this many iterations."""
+    check_termination: int = 3
+    """Check the OSQP stopping criteria every this many iterations (1 and 2 cost more in checks than they save)."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -71,6 +92,8 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{name} must be in (0, 1), got {getattr(self, name)!r}")
         if self.max_iter < 10:
             raise ValueError(f"MPCConfig.max_iter must be >= 10, got {self.max_iter!r}")
+        if not (np.isfinite(self.rho) and self.rho > 0):
+            raise ValueError(f"MPCConfig.rho must be positive, got {self.rho!r}")
 
 
 @dataclass(frozen=True)
@@ -110,7 +133,7 @@ def saturate(u_box: Box, u: np.ndarray) -> np.ndarray:
 
 
 class RTMPC:
-    """eq. ofrtmpc solved by OSQP on matrices built once; per step only q, l, u change."""
+    """eq. ofrtmpc solved by OSQP on matrices built once; per step only q and the x̄_0 bounds change."""
 
     def __init__(self, design: TubeDesign, config: MPCConfig = MPCConfig()):
         self.design, self.config = design, config
@@ -121,6 +144,8 @@ class RTMPC:
         h, a_mat, self._l, self._u = _qp_matrices(design, n)
         self._rows = _RowLayout(n)
         self._q = np.zeros(self.nz)
+        self._q_diag2 = -2.0 * np.diag(design.q)  # (8,): q_i = −2 Q x^des_i when Q is diagonal
+        self._q_is_diag = bool(np.count_nonzero(design.q - np.diag(np.diag(design.q))) == 0)
         self._solver = osqp.OSQP()
         self._solver.setup(
             h, self._q, a_mat, self._l, self._u,
@@ -129,54 +154,87 @@ class RTMPC:
             rho=config.rho, adaptive_rho=config.adaptive_rho, adaptive_rho_interval=config.adaptive_rho_interval,
             check_termination=config.check_termination,
         )
-        self._qstack = np.stack([design.q] * n + [design.p])  # (N+1, 8, 8)
-        self._z_prev: np.ndarray | None = None
-        self._y_prev: np.ndarray | None = None
+        # osqp 1.x keeps the compiled solver in ``_solver``; calling it directly skips the wrapper's
+        # per-call copies (35 µs a step). Fall back to the public API where it is absent.
+        ext = getattr(self._solver, "_solver", None)
+        self._ext = ext if all(hasattr(ext, a) for a in ("update_data_vec", "solve", "info", "solution")) else None
+        self._p2 = -2.0 * design.p
 
     def reset(self) -> None:
         """Forget the warm start (call at the start of an episode and after a failure)."""
-        self._z_prev = None
-        self._y_prev = None
         self._solver.warm_start(x=np.zeros(self.nz), y=np.zeros(self._rows.total))
+
+    def _write_data(self, x_hat: np.ndarray, x_des: np.ndarray) -> bool:
+        """Write q and the x̄_0 bounds; False when x̂ lies outside X̄ ⊕ S_init (no x̄_0 exists)."""
+        n, d = self.n, self.design
+        # linear cost: ½ zᵀ H z + qᵀ z with H = 2 blkdiag(Q…, P, R…), q_i = −2 Q_i x^des_i
+        if self._q_is_diag:
+            self._q[: NX * n] = (x_des[:n] * self._q_diag2).ravel()
+        else:
+            self._q[: NX * n] = (-2.0 * x_des[:n] @ d.q.T).ravel()
+        self._q[NX * n : self._iu] = self._p2 @ x_des[n]
+        r0 = self._rows.state
+        lo0 = np.maximum(d.x_bar.lo, x_hat - d.s_init.hi)
+        hi0 = np.minimum(d.x_bar.hi, x_hat - d.s_init.lo)
+        if np.any(lo0 > hi0 + 1e-9):
+            return False
+        self._l[r0 : r0 + NX] = np.minimum(lo0, hi0)  # x̂ on a face of X̄ ⊕ S_init: rounding may cross
+        self._u[r0 : r0 + NX] = hi0
+        return True
+
+    def _solve_once(self) -> tuple[int, str, int, np.ndarray, np.ndarray]:
+        """(status_val, status, iterations, x, y) of one OSQP solve on the current data."""
+        if self._ext is not None:
+            self._ext.update_data_vec(q=self._q, l=self._l, u=self._u)
+            self._ext.solve()
+            info, sol = self._ext.info, self._ext.solution
+            return info.status_val, info.status, info.iter, sol.x, sol.y
+        self._solver.update(q=self._q, l=self._l, u=self._u)
+        res = self._solver.solve(raise_error=False)
+        return res.info.status_val, res.info.status, res.info.iter, res.x, res.y
 
     def solve(self, x_hat: np.ndarray, x_des: np.ndarray, step: int = 0) -> MPCSolution:
         """Solve eq. ofrtmpc for estimate x̂_t (8,) and reference window x_des (N+1, 8).
 
-        Raises :class:`InfeasibleMPCError` naming ``step`` and the binding constraint when OSQP
-        reports infeasibility or does not converge; never returns NaN. OSQP's "solved
+        Raises :class:`InfeasibleMPCError` naming ``step`` and the binding constraint when x̂ lies
+        outside X̄ ⊕ S_init, when OSQP reports infeasibility, or when it does not converge even
+        after one cold restart with 10× ``max_iter``; never returns NaN. OSQP's "solved
         inaccurate" (tolerances met only loosely, before max_iter) is accepted.
         """
         x_des = _as_horizon(x_des, self.n)
         x_hat = np.asarray(x_hat, dtype=float)
         t0 = time.perf_counter()
-        # linear cost: ½ zᵀ H z + qᵀ z with H = 2 blkdiag(Q…, P, R…), q_i = −2 Q_i x^des_i
-        self._q[: self._iu] = -2.0 * np.einsum("kij,kj->ki", self._qstack, x_des).ravel()
-        r0 = self._rows.init
-        self._l[r0 : r0 + NX] = x_hat - self.design.s_init.hi
-        self._u[r0 : r0 + NX] = x_hat - self.design.s_init.lo
-        self._solver.update(q=self._q, l=self._l, u=self._u)
-        if self.config.warm_start and self.config.shift_warm_start and self._z_prev is not None:
-            self._solver.warm_start(x=self._z_prev, y=self._y_prev)
-        res = self._solver.solve(raise_error=False)
-        solve_ms = 1e3 * (time.perf_counter() - t0)
-        if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE) or not np.all(
-            np.isfinite(res.x)
-        ):
+        if not self._write_data(x_hat, x_des):
             self.reset()
-            raise diagnose_infeasibility(self.design, self.n, x_hat, step, res.info.status, getattr(res, "prim_inf_cert", None))
-        z = res.x
-        if self.config.shift_warm_start:
-            n = self.n
-            self._z_prev = _shift_blocks(z, [(n + 1, NX), (n, NU)])
-            self._y_prev = _shift_blocks(res.y, [(n, NX), (n + 1, NX), (n, NU), (1, NX)])
+            raise diagnose_infeasibility(self.design, self.n, x_hat, step, "x̂ outside X̄ ⊕ S_init", None)
+        status_val, status, iters, z, y = self._solve_once()
+        if not _solved(status_val, z):  # a cold start with more iterations before giving up
+            self.reset()
+            self._solver.update_settings(max_iter=10 * self.config.max_iter)
+            status_val, status, more, z, y = self._solve_once()
+            self._solver.update_settings(max_iter=self.config.max_iter)
+            iters += more
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        if not _solved(status_val, z):
+            self.reset()
+            primal_infeasible = status_val in (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+                                               osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+            raise diagnose_infeasibility(self.design, self.n, x_hat, step, status, y if primal_infeasible else None,
+                                         primal_infeasible=primal_infeasible)
         x_bar = z[: self._iu].reshape(self.n + 1, NX)
         u_bar = z[self._iu :].reshape(self.n, NU)
-        return MPCSolution(x_bar=x_bar.copy(), u_bar=u_bar.copy(), solve_ms=solve_ms, iterations=int(res.info.iter))
+        return MPCSolution(x_bar=x_bar.copy(), u_bar=u_bar.copy(), solve_ms=solve_ms, iterations=int(iters))
+
+
+def _solved(status_val: int, z: np.ndarray) -> bool:
+    return status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE) and bool(
+        np.all(np.isfinite(z)))
 
 
 @dataclass(frozen=True)
 class _RowLayout:
-    """Row offsets of the constraint blocks."""
+    """Row offsets of the constraint blocks: dynamics, state boxes (x̄_0's rows carry the
+    initial tube), input boxes."""
 
     n: int
 
@@ -189,16 +247,12 @@ class _RowLayout:
         return NX * self.n + NX * (self.n + 1)
 
     @property
-    def init(self) -> int:
-        return self.inp + NU * self.n
-
-    @property
     def total(self) -> int:
-        return self.init + NX
+        return self.inp + NU * self.n
 
 
 def _qp_matrices(design: TubeDesign, n: int) -> tuple[sp.csc_matrix, sp.csc_matrix, np.ndarray, np.ndarray]:
-    """(H (nz, nz), A (m, nz), l (m,), u (m,)) of the QP; the initial-tube rows are left open."""
+    """(H (nz, nz), A (m, nz), l (m,), u (m,)) of the QP; x̄_0's rows hold X̄ until a step writes the initial tube."""
     h = 2.0 * sp.block_diag([design.q] * n + [design.p] + [design.r] * n, format="csc")
     # dynamics −A x̄_i + x̄_{i+1} − B ū_i = 0
     ax = sp.kron(sp.eye(n + 1), -sp.eye(NX)) + sp.kron(sp.eye(n + 1, k=-1), design.a)
@@ -206,36 +260,22 @@ def _qp_matrices(design: TubeDesign, n: int) -> tuple[sp.csc_matrix, sp.csc_matr
     bu = sp.kron(sp.eye(n), -design.b)
     a_dyn = sp.hstack([ax, bu])
     nz = NX * (n + 1) + NU * n
-    a_box = sp.eye(nz)
-    a_init = sp.hstack([sp.eye(NX), sp.csc_matrix((NX, nz - NX))])
-    a_mat = sp.vstack([a_dyn, a_box, a_init], format="csc")
-    lo = np.concatenate(
-        [np.zeros(NX * n), np.tile(design.x_bar.lo, n), design.x_bar_n.lo, np.tile(design.u_bar.lo, n), np.full(NX, -np.inf)]
-    )
-    hi = np.concatenate(
-        [np.zeros(NX * n), np.tile(design.x_bar.hi, n), design.x_bar_n.hi, np.tile(design.u_bar.hi, n), np.full(NX, np.inf)]
-    )
+    a_mat = sp.vstack([a_dyn, sp.eye(nz)], format="csc")
+    lo = np.concatenate([np.zeros(NX * n), np.tile(design.x_bar.lo, n), design.x_bar_n.lo, np.tile(design.u_bar.lo, n)])
+    hi = np.concatenate([np.zeros(NX * n), np.tile(design.x_bar.hi, n), design.x_bar_n.hi, np.tile(design.u_bar.hi, n)])
     return h, a_mat, lo, hi
 
 
-def _shift_blocks(v: np.ndarray, sizes: list[tuple[int, int]]) -> np.ndarray:
-    """Shift each (count, width) block of v one step earlier, repeating its last entry."""
-    out, k = [], 0
-    for count, width in sizes:
-        b = v[k : k + count * width].reshape(count, width)
-        out.append(np.vstack([b[1:], b[-1:]]).ravel() if count > 1 else b.ravel())
-        k += count * width
-    return np.concatenate(out)
-
-
 def diagnose_infeasibility(
-    design: TubeDesign, n: int, x_hat: np.ndarray, step: int, status: str, cert: np.ndarray | None
+    design: TubeDesign, n: int, x_hat: np.ndarray, step: int, status: str, cert: np.ndarray | None,
+    primal_infeasible: bool = True,
 ) -> InfeasibleMPCError:
     """Name the constraint that makes eq. ofrtmpc infeasible at ``step``.
 
     First the initial-tube constraint is checked component-wise: x̂_t must lie in
-    X̄ ⊕ S_init. Otherwise the OSQP primal-infeasibility certificate y is read: the state or
-    input bounds with the two largest |y| are reported as binding.
+    X̄ ⊕ S_init. Otherwise, for a solver that proved infeasibility (``primal_infeasible``), the
+    primal-infeasibility certificate y is read: the state or input bounds with the two largest |y|
+    are reported as binding; a solver that merely stopped (iteration cap) is reported as such.
     """
     lo = design.x_bar.lo + design.s_init.lo
     hi = design.x_bar.hi + design.s_init.hi
@@ -252,15 +292,15 @@ def diagnose_infeasibility(
             )
     rows = _RowLayout(n)
     binding = f"solver status '{status}'"
-    if cert is not None and np.all(np.isfinite(cert)) and np.any(cert != 0):
-        binding = _binding_from_certificate(np.abs(np.asarray(cert)), rows)
-    elif status not in ("primal infeasible", "primal infeasible inaccurate"):
+    if not primal_infeasible:
         return InfeasibleMPCError(
             step,
             binding,
-            f"step {step}: OSQP did not solve the RTMPC QP ({binding}); raise MPCConfig.max_iter or check the "
-            "reference for NaN or huge values",
+            f"step {step}: OSQP did not solve the RTMPC QP ({binding}, also after a cold restart); raise "
+            "MPCConfig.max_iter or check the reference for NaN or huge values",
         )
+    if cert is not None and np.all(np.isfinite(cert)) and np.any(cert != 0):
+        binding = _binding_from_certificate(np.abs(np.asarray(cert)), rows)
     return InfeasibleMPCError(
         step,
         binding,
@@ -274,18 +314,18 @@ def _binding_from_certificate(y: np.ndarray, rows: _RowLayout) -> str:
     """Name the (at most two) constraint groups with the largest certificate weight.
 
     Groups are one per state or input component (summed over the horizon) and one per
-    initial-tube component; dynamics rows are in every certificate and are not named.
+    component of x̄_0, whose rows carry both X̄ and the initial tube x̂ ∈ x̄_0 ⊕ S_init;
+    dynamics rows are in every certificate and are not named.
     """
     n = rows.n
     state = y[rows.state : rows.inp].reshape(n + 1, NX)
-    inp = y[rows.inp : rows.init].reshape(n, NU)
-    init = y[rows.init : rows.total]
+    inp = y[rows.inp : rows.total].reshape(n, NU)
     groups: list[tuple[float, str]] = []
     for c in range(NX):
-        groups.append((float(init[c]), f"x̂ ∈ x̄_0 ⊕ S_init ({STATE_NAMES[c]})"))
-        if state[:, c].any():
-            i = int(np.argmax(state[:, c]))
-            groups.append((float(state[:, c].sum()), f"x̄_i {STATE_NAMES[c]} ∈ X̄ ({_UNITS[c]}, mostly i={i})"))
+        groups.append((float(state[0, c]), f"x̂ ∈ x̄_0 ⊕ S_init, x̄_0 ∈ X̄ ({STATE_NAMES[c]})"))
+        if state[1:, c].any():
+            i = 1 + int(np.argmax(state[1:, c]))
+            groups.append((float(state[1:, c].sum()), f"x̄_i {STATE_NAMES[c]} ∈ X̄ ({_UNITS[c]}, mostly i={i})"))
     for c in range(NU):
         if inp[:, c].any():
             i = int(np.argmax(inp[:, c]))

@@ -59,7 +59,7 @@ def lemniscate(
     peak_speed_ms: float = 3.15,
     half_size_xy_m: tuple[float, float] = (3.5, 0.9),
     centre_xy_m: tuple[float, float] = (0.0, 0.0),
-    height_m: float = 1.6,
+    height_m: float = 2.4,
     ramp_s: float = 5.0,
     gravity_ms2: float = GRAVITY_MS2,
 ) -> np.ndarray:
@@ -85,9 +85,9 @@ def circle(
     duration_s: float = 30.0,
     ts_s: float = 0.1,
     peak_speed_ms: float = 2.0,
-    radius_m: float = 1.5,
+    radius_m: float = 2.0,
     centre_xy_m: tuple[float, float] = (0.0, 0.0),
-    height_m: float = 1.6,
+    height_m: float = 2.4,
     ramp_s: float = 5.0,
     gravity_ms2: float = GRAVITY_MS2,
 ) -> np.ndarray:

@@ -8,27 +8,33 @@ Paper Sec. IV-A ("Tube and robust constraints") and Sec. V ("Output Feedback RTM
     Z = [I I] S,   X̄ = X ⊖ Z,   Ū = U ⊖ [0 K] S                                     (eq. tube)
 
 S is the outer axis-aligned bounding box of Monte-Carlo trajectories of ξ (the paper's
-"Computing S"). Two choices depart from a literal reading and are documented on :class:`TubeConfig`:
+"Computing S"). The initial constraint of eq. ofrtmpc is the paper's x̂_t ∈ x̄_0 ⊕ [0 I] S
+(``initial_set="s_ctrl"``, the default). Two images of S are taken on the *samples* rather
+than on the box S, and are documented on :class:`TubeConfig`:
 
-* Z is the bounding box of the *samples* of ξ_est + ξ_ctrl = x − x̄*, not the box sum
+* Z is the bounding box of the samples of ξ_est + ξ_ctrl = x − x̄*, not the box sum
   S_est ⊕ S_ctrl (which is what [I I] S gives for a box S): the two errors are strongly
   anti-correlated (the estimate follows the noisy measurement, the nominal state follows the true
   one), so the box sum would over-tighten X by roughly the measurement noise (0.6 m in x, y).
-* That sample box is only a valid cross-section if the MPC cannot re-centre x̄*_0 anywhere in
-  x̂ − [0 I] S: it does (most visibly on roll and pitch, which are cheap in the cost), and then
-  x − x̄*_0 leaves Z at most steps. So the initial constraint of eq. ofrtmpc uses
-  S_init = Z ⊖ [I 0] S, grown to contain 0 (``initial_set="z_minus_s_est"``), and the final
-  Z = [I 0] S ⊕ S_init ⊇ the sample box: x − x̄*_0 = ξ_est + (x̂ − x̄*_0) lies in Z whenever
-  ξ_est ∈ S_est, by construction (:func:`consistent_initial_set`). ``initial_set="s_ctrl"`` is the
-  paper-literal [0 I] S. In both cases Ū = U ⊖ K S_init (outer box of the linear map), which
-  bounds the ancillary correction K (x̂ − x̄*_0) exactly.
+* [0 K] S, the ancillary correction K (x̂ − x̄*), is the bounding box of the samples of K ξ_ctrl
+  (``input_tightening="samples"``): the box image K S_ctrl adds the extremes of position,
+  velocity and tilt errors as if they occurred together and leaves no tilt for the nominal
+  (measured: |K S_ctrl| = 0.81 rad of the 0.7 rad tilt limit, the samples 0.45 rad).
+
+``initial_set="z_minus_s_est"`` is the alternative S_init = Z ⊖ [I 0] S (grown to contain 0) with
+Z = [I 0] S ⊕ S_init, which keeps x − x̄*_0 ∈ Z by construction (:func:`consistent_initial_set`)
+but pins x̄*_0 to within a few centimetres of x̂ in position: the QP then has an active initial
+constraint at almost every step (OSQP needed 30–38 iterations instead of 15–20) and becomes
+infeasible as soon as x̂ comes within [I 0] S (0.62 m) of a face of X.
 
 The process-noise prior W̄ is a force of ``w_bar_weight_frac`` × weight in a uniformly random
 direction on the sphere (the bounding box of a linear system driven by a ball is reached by
 sequences on its boundary). ``w_hold_steps_mean`` = 1 draws a new direction every step, as the
 paper samples instances of the uncertainty; a larger value holds each direction for a geometric
-number of steps and so models persistent wind, at the cost of a much larger tube. V is uniform
-in its box, independently at every step.
+number of steps and so models persistent wind, at the cost of a much larger tube (measured with
+the default gains and a direction held for the whole 100 steps: Z = 1.9 m in x, y and Ū = ±0.11 rad of
+tilt, too little for the nominal to fly T1 or T2). V is uniform in its box, independently at
+every step.
 """
 
 from __future__ import annotations
@@ -57,15 +63,21 @@ def _positive(name: str, value: float) -> None:
 class TubeConfig:
     """Everything the tube design reads: model, constraint sets, uncertainty priors, weights.
 
-    The flight space X is a 10 m × 6 m × 3 m room centred on the origin in x, y
-    (x ∈ [−5, 5], y ∈ [−3, 3]) with z ∈ [0.3, 3.0] m above the floor.
+    The flight space X is a 12.4 m × 10 m box centred on the origin in x, y
+    (x ∈ [−6.2, 6.2], y ∈ [−5, 5]) with z ∈ [0.3, 4.5] m above the floor, inside the
+    world's 22 m × 18 m × 6 m room (:class:`tubenerf_flow.world.scene.SceneConfig` keeps tall
+    objects out of it). It is this large because a proportional ancillary controller with the
+    paper's noise cannot hold a constant wind of 19 % of the weight closer than about 1.2 m
+    (0.19 g / K_px with K_px = 0.27 rad/m, plus the tilt feedback and the observer's velocity bias):
+    the references (T1 reaches x = ±3.5 m, T2 y = ±2 m) need that much room beyond the 0.62 m of
+    [I 0] S that x̂ must keep from every face (X̄ ⊕ [0 I] S = X ⊖ [I 0] S).
     """
 
     model: MultirotorModel = field(default_factory=MultirotorModel)
     """Hover-linearized multirotor (A, B at Ts)."""
-    flight_lo_m: tuple[float, float, float] = (-5.0, -3.0, 0.3)
+    flight_lo_m: tuple[float, float, float] = (-6.2, -5.0, 0.3)
     """Lower corner of the flight-space box X_p (m, world frame)."""
-    flight_hi_m: tuple[float, float, float] = (5.0, 3.0, 3.0)
+    flight_hi_m: tuple[float, float, float] = (6.2, 5.0, 4.5)
     """Upper corner of the flight-space box X_p (m, world frame)."""
     vel_max_ms: tuple[float, float, float] = (4.5, 4.5, 2.0)
     """Velocity limits |v_i| <= vel_max (m/s)."""
@@ -81,15 +93,22 @@ class TubeConfig:
     """Mean number of steps a sampled W̄ direction is held (geometric) in the Monte Carlo; 1 = i.i.d."""
     v_3sigma: tuple[float, ...] = V_3SIGMA_PAPER
     """V: half-widths 3σ of the measurement noise on [px, py, pz, vx, vy, vz, roll, pitch]."""
-    q_diag: tuple[float, ...] = (2.0, 2.0, 30.0, 1.0, 1.0, 2.0, 0.5, 0.5)
-    """Diagonal of the state weight Q (eq. ofrtmpc): low on x, y (their 3σ noise is 0.6 m, and the gain
-    turns it into tilt commands), high on z (a stiff altitude loop halves the z tube, 0.54 m vs 1.0 m)."""
+    q_diag: tuple[float, ...] = (4.0, 4.0, 8.0, 1.0, 1.0, 1.0, 5.0, 5.0)
+    """Diagonal of the state weight Q (eq. ofrtmpc). x, y: q/r = 0.1 gives K_px = 0.27 rad/m, the
+    stiffest gain whose noise image K ξ_ctrl (0.6 m 3σ in x̂) still leaves ±0.25 rad of tilt to Ū;
+    twice as soft (0.05) lags T1 by 0.21 m in y and drifts 1.65 m in a 19 % wind. Roll, pitch: 5
+    makes the nominal follow the reference tilts despite ‖ū‖_R (T1 RMSE y 0.21 → 0.16 m on the
+    model). z: 8 keeps K ξ_ctrl on thrust (noise 0.4 m 3σ) inside the ±4.9 m/s² of U."""
     r_diag: tuple[float, ...] = (40.0, 40.0, 1.0)
     """Diagonal of the input weight R (eq. ofrtmpc)."""
     observer_pole_rad_s: float = 30.0
     """Continuous-time observer poles (rad/s); A − L C gets all eigenvalues at exp(−pole Ts)."""
-    initial_set: str = "z_minus_s_est"
-    """S_init of the initial constraint x̂ ∈ x̄_0 ⊕ S_init: "z_minus_s_est" (Z ⊖ [I 0]S, keeps x − x̄* in Z) or "s_ctrl" ([0 I]S, paper-literal)."""
+    initial_set: str = "s_ctrl"
+    """S_init of the initial constraint x̂ ∈ x̄_0 ⊕ S_init: "s_ctrl" ([0 I]S, the paper's) or
+    "z_minus_s_est" (Z ⊖ [I 0]S, keeps x − x̄* in Z by construction; see the module doc)."""
+    input_tightening: str = "samples"
+    """How [0 K] S of Ū = U ⊖ [0 K] S is taken: "samples" (bounding box of K ξ_ctrl over the Monte
+    Carlo) or "box" (the outer box of K S_init, the linear map of the box)."""
     mc_trajectories: int = 5000
     """Monte-Carlo trajectories of eq. error."""
     mc_steps: int = 100
@@ -117,6 +136,8 @@ class TubeConfig:
             raise ValueError(f"TubeConfig.r_diag must be {NU} positive numbers, got {self.r_diag!r}")
         if self.initial_set not in ("z_minus_s_est", "s_ctrl"):
             raise ValueError(f'TubeConfig.initial_set must be "z_minus_s_est" or "s_ctrl", got {self.initial_set!r}')
+        if self.input_tightening not in ("samples", "box"):
+            raise ValueError(f'TubeConfig.input_tightening must be "samples" or "box", got {self.input_tightening!r}')
         if self.mc_trajectories < 10 or self.mc_steps < 10:
             raise ValueError(
                 f"TubeConfig needs mc_trajectories >= 10 and mc_steps >= 10, got {self.mc_trajectories}, {self.mc_steps}"
@@ -228,6 +249,8 @@ class TubeSamples:
     """Outer box of ξ = [ξ_est; ξ_ctrl] over all trajectories and steps, (16,)."""
     z: Box
     """Outer box of ξ_est + ξ_ctrl = x − x̄* over the same samples, (8,)."""
+    k_ctrl: Box
+    """Outer box of the ancillary correction K ξ_ctrl over the same samples, (3,)."""
     n_samples: int
     """Number of ξ samples (trajectories × steps)."""
 
@@ -242,12 +265,14 @@ def monte_carlo_tube(
     n_traj: int,
     n_steps: int,
     rng: np.random.Generator,
+    k: np.ndarray | None = None,
 ) -> TubeSamples:
     """Simulate eq. error from ξ_0 = 0 with δ_t = [w_t − L v_t; L v_t], w_t = G a_w.
 
-    a_xi: (16, 16); g: (8, 3) disturbance map; l_gain: (8, 8). Vectorized over trajectories;
-    only running minima and maxima of ξ are kept (the wind sequences, n_traj × n_steps × 3, are
-    drawn up front).
+    a_xi: (16, 16); g: (8, 3) disturbance map; l_gain: (8, 8); k: (3, 8) ancillary gain whose
+    image K ξ_ctrl is boxed too (None: that box is left at the point 0).
+    Vectorized over trajectories; only running minima and maxima are kept (the wind sequences,
+    n_traj × n_steps × 3, are drawn up front).
     """
     nx = g.shape[0]
     winds = sample_wind_accel(rng, n_traj, n_steps, w_accel_ms2, w_hold_steps_mean)
@@ -256,6 +281,8 @@ def monte_carlo_tube(
     hi = np.zeros(2 * nx)
     zlo = np.zeros(nx)
     zhi = np.zeros(nx)
+    nu = 0 if k is None else k.shape[0]
+    klo, khi = np.zeros(nu), np.zeros(nu)
     a_xi_t = a_xi.T
     for t in range(n_steps):
         v = rng.uniform(v_box.lo, v_box.hi, size=(n_traj, nx))
@@ -267,7 +294,11 @@ def monte_carlo_tube(
         tot = xi[:, :nx] + xi[:, nx:]
         np.minimum(zlo, tot.min(axis=0), out=zlo)
         np.maximum(zhi, tot.max(axis=0), out=zhi)
-    return TubeSamples(s=Box(lo, hi), z=Box(zlo, zhi), n_samples=n_traj * n_steps)
+        if k is not None:
+            kx = xi[:, nx:] @ k.T
+            np.minimum(klo, kx.min(axis=0), out=klo)
+            np.maximum(khi, kx.max(axis=0), out=khi)
+    return TubeSamples(s=Box(lo, hi), z=Box(zlo, zhi), k_ctrl=Box(klo, khi), n_samples=n_traj * n_steps)
 
 
 _ARRAYS = ("a", "b", "c", "g", "k", "l", "p", "q", "r")
@@ -309,7 +340,7 @@ class TubeDesign:
     u: Box
     """U, input constraints (3,)."""
     u_bar: Box
-    """Ū = U ⊖ K S_init (3,)."""
+    """Ū = U ⊖ [0 K] S (3,): the box of K ξ_ctrl samples, or K S_init (``input_tightening``)."""
     x_bar_n: Box
     """X̄_N, terminal set of eq. ofrtmpc (here X̄)."""
     v: Box
@@ -396,7 +427,7 @@ def consistent_initial_set(z_samples: Box, s_est: Box) -> tuple[Box, Box]:
 
 
 def design_tube(cfg: TubeConfig) -> TubeDesign:
-    """K, P by LQR; L by pole placement; S, Z by Monte Carlo; X̄ = X ⊖ Z, Ū = U ⊖ K S_init (eq. tube).
+    """K, P by LQR; L by pole placement; S, Z by Monte Carlo; X̄ = X ⊖ Z, Ū = U ⊖ [0 K] S (eq. tube).
 
     Raises :class:`EmptySetError` if X̄, Ū or S_init is empty and :class:`UnstableDesignError`
     if A + B K or A − L C is not Schur stable.
@@ -409,19 +440,19 @@ def design_tube(cfg: TubeConfig) -> TubeDesign:
     l_gain = observer_gain(a, c, cfg.observer_pole_rad_s, cfg.model.ts_s)
     samples = monte_carlo_tube(
         error_dynamics(a, b, c, k, l_gain), g, l_gain, cfg.w_bar_accel_ms2(), cfg.w_hold_steps_mean,
-        cfg.noise_box(), cfg.mc_trajectories, cfg.mc_steps, np.random.default_rng(cfg.seed),
+        cfg.noise_box(), cfg.mc_trajectories, cfg.mc_steps, np.random.default_rng(cfg.seed), k=k,
     )
     s_est, s_ctrl = samples.s.select(slice(0, NX)), samples.s.select(slice(NX, 2 * NX))
     if cfg.initial_set == "z_minus_s_est":
         s_init, z = consistent_initial_set(samples.z, s_est)
-    else:
-        s_init, z = s_ctrl, samples.z
+    else:  # the paper: x̂ ∈ x̄_0 ⊕ [0 I] S and Z = [I I] S = S_est ⊕ S_ctrl
+        s_init, z = s_ctrl, s_est.minkowski(s_ctrl)
     x_box, u_box = cfg.state_box(), cfg.input_box()
     x_bar = x_box.pontryagin(z)
-    k_s = s_init.linear_map(k)
+    k_s = samples.k_ctrl if cfg.input_tightening == "samples" else s_init.linear_map(k)
     u_bar = u_box.pontryagin(k_s)
     _check_nonempty("X̄ = X ⊖ Z", x_bar, x_box, z, STATE_NAMES)
-    _check_nonempty("Ū = U ⊖ K S_init", u_bar, u_box, k_s, INPUT_NAMES)
+    _check_nonempty("Ū = U ⊖ [0 K] S", u_bar, u_box, k_s, INPUT_NAMES)
     return TubeDesign(
         a=a, b=b, c=c, g=g, k=k, l=l_gain, p=p, q=q, r=r,
         s=samples.s, z=z, s_init=s_init, x=x_box, x_bar=x_bar, u=u_box, u_bar=u_bar, x_bar_n=x_bar,

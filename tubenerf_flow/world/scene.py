@@ -1,6 +1,6 @@
 """A procedural indoor scene, generated from a seed: floor, walls, ceiling and objects.
 
-The flight space is a box of about x ∈ [-5, 5], y ∈ [-3, 3], z ∈ [0.3, 3] m; the camera looks
+The flight space is a box of x ∈ [-6.2, 6.2], y ∈ [-5, 5], z ∈ [0.3, 4.5] m (the expert's X); the camera looks
 along body +x (yaw 0), 45° down, with a 90° horizontal field of view, tilting with roll and
 pitch. The room is therefore closed (floor, four walls, ceiling) and reaches well beyond the
 flight space, furthest ahead (+x), so that every view from inside the tube sees scene and never
@@ -50,11 +50,12 @@ class SceneConfig:
     """Height of the walls and of the ceiling (m)."""
     ceiling: bool = True
     """Close the room with a ceiling (False lets views that look up see the white background)."""
-    flight_lo_m: tuple[float, float, float] = (-5.0, -3.0, 0.3)
+    flight_lo_m: tuple[float, float, float] = (-6.2, -5.0, 0.3)
     """Lower corner of the flight space (m): no object taller than ``low_object_max_m`` inside
     its footprint grown by ``keepout_margin_m``."""
-    flight_hi_m: tuple[float, float, float] = (5.0, 3.0, 3.0)
-    """Upper corner of the flight space (m)."""
+    flight_hi_m: tuple[float, float, float] = (6.2, 5.0, 4.5)
+    """Upper corner of the flight space (m); the default is the expert's X
+    (``control.tube.TubeConfig.flight_lo_m``/``flight_hi_m``)."""
     keepout_margin_m: float = 0.7
     """Horizontal clearance between the flight space and any tall object (m)."""
     low_object_max_m: float = 0.15
