@@ -73,7 +73,6 @@ class Context:
     emit: Callable[[dict], None] = lambda event: None
     log: Any = None
     """A logging.Logger whose records go to the stage log."""
-    rerun: Any = None
 
     def progress(self, it: Iterable | None = None, total: int | None = None, desc: str = "") -> Iterator:
         return Progress(self.emit, self.stage)(it, total, desc)

@@ -51,11 +51,11 @@ def main(spec_path: str, fd: int) -> int:
         executor = make_executor(spec["executor"])
         ctx = Context(stage=spec["stage"], out=Path(spec["out"]), device=spec["device"], executor=executor,
                       emit=emit, log=logging.getLogger(f"stage.{spec['stage']}"))
-        if spec.get("rerun"):
-            ctx.rerun = _rerun_stream(spec["stage"], spec["rerun"])
         logging.getLogger(f"stage.{spec['stage']}").info("running with params %s", spec["params"])
         stage.run(ctx, params, **inputs)
         result = {"status": "ok", "metrics": json.loads(json.dumps(ctx.metrics, default=_plain))}
+        if spec.get("rerun"):
+            _stream_to_viewer(stage, spec, result["metrics"])
     except StageError as e:
         result = {"status": "bad_input", "message": str(e)}
         traceback.print_exc()
@@ -82,12 +82,27 @@ def _plain(o):
     raise TypeError(f"metric of type {type(o).__name__} is not JSON")
 
 
-def _rerun_stream(stage: str, addr: str):
-    import rerun as rr
+def _stream_to_viewer(stage, spec: dict, metrics: dict) -> None:
+    """Log the finished output through the stage's ``view`` hook to a listening Rerun viewer.
+    A viewer that is not there costs a warning in the log, never the stage."""
+    import importlib
 
-    rec = rr.RecordingStream(application_id="tubenerf-flow", recording_id=f"run-{stage}")
-    rec.connect_grpc(addr)
-    return rec
+    from tubenerf_flow.flow.api import Artifact
+
+    hook = getattr(importlib.import_module(f"stages.{spec['stage']}"), "view", None)
+    if hook is None:
+        return
+    try:
+        import rerun as rr
+
+        rec = rr.RecordingStream(application_id="tubenerf-flow", recording_id="tubenerf-flow-run")
+        rec.connect_grpc(spec["rerun"])
+        hook(rec, Artifact(spec["stage"], Path(spec["out"]), "", spec["params"], metrics))
+        rec.flush()
+        rec.disconnect()
+    except Exception as e:  # noqa: BLE001 - streaming is best effort
+        logging.getLogger("tubenerf_flow.rerun").warning("could not stream to the Rerun viewer at %s: %s",
+                                                         spec["rerun"], e)
 
 
 if __name__ == "__main__":
