@@ -1,0 +1,366 @@
+"""The radiance field: a sparse voxel grid of density and colour, an occupancy grid, a background.
+
+Representation (in the spirit of DirectVoxGO and Plenoxels, in plain PyTorch):
+
+* Features live on the vertices of a regular grid of voxel size ``voxel_m`` spanning the scene
+  box. Only the vertices near occupied space are *allocated*: a dense int32 ``index`` maps a
+  vertex to a row of the parameter ``table`` (R, 4); row 0 is a frozen "empty" row. Each row
+  holds [raw density, 3 colour logits] fused, so one gather serves both (the cost of
+  ``grid_sample`` grows with the channel count; a row gather costs the same for 1 or 4).
+* Trilinear interpolation of the raw values, then the activations (post-activation, which
+  keeps surfaces sharp inside a voxel):
+
+      sigma(x) = softplus(raw(x) + shift) / v0        (density, 1/m)
+      c(x)     = sigmoid(rgb_logits(x))               (colour in [0, 1])
+
+  ``v0`` is the coarsest voxel size, fixed for the life of the field, so a raw value means the
+  same density at every level of the coarse-to-fine schedule (no rescaling at upsampling).
+* Volume rendering (Mildenhall et al., eq. 3), with sample spacing delta_i:
+
+      alpha_i = 1 - exp(-sigma_i delta_i),   T_i = exp(-sum_{j<i} sigma_j delta_j),
+      C(r) = sum_i T_i alpha_i c_i + T_N c_bg(d)
+
+  where ``c_bg`` is a learned low-resolution environment colour per direction, seen by rays
+  that leave the box.
+* An occupancy grid of cells (``occ_cell_m``) marks where samples are worth evaluating, and its
+  Euclidean distance transform lets a ray jump across free space (sphere tracing) before a short
+  window of samples is taken; only the occupied samples of a window are evaluated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.ndimage as ndi
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tubenerf_flow.nerf.rays import Rays
+
+SQRT3 = math.sqrt(3.0)
+N_CHANNELS = 4  # raw density + RGB logits
+
+
+class NerfError(ValueError):
+    """Bad input to the NeRF library (shapes, box, configuration); the message names the fix."""
+
+
+@dataclass(frozen=True)
+class SceneBox:
+    """Axis-aligned box of the reconstructed volume in the robot world frame, m."""
+
+    lo: tuple[float, float, float]
+    """Minimum corner (x, y, z), m."""
+    hi: tuple[float, float, float]
+    """Maximum corner (x, y, z), m."""
+
+    def __post_init__(self) -> None:
+        if len(self.lo) != 3 or len(self.hi) != 3:
+            raise NerfError(f"SceneBox needs 3-vectors, got lo={self.lo!r} hi={self.hi!r}")
+        if not all(h > l for l, h in zip(self.lo, self.hi)):
+            raise NerfError(f"SceneBox.hi must exceed lo on every axis, got lo={self.lo!r} hi={self.hi!r}")
+
+    @property
+    def size_m(self) -> np.ndarray:
+        """(3,) edge lengths, m."""
+        return np.asarray(self.hi) - np.asarray(self.lo)
+
+    def to_json(self) -> dict:
+        return {"lo": list(self.lo), "hi": list(self.hi)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "SceneBox":
+        return cls(tuple(float(v) for v in d["lo"]), tuple(float(v) for v in d["hi"]))
+
+
+def scene_box(cam_centres: np.ndarray, points: np.ndarray | None, margin_m: float = 0.2,
+              quantile: float = 0.005) -> SceneBox:
+    """The box to reconstruct: camera centres (N, 3) and sparse points (M, 3), plus a margin.
+
+    With points (e.g. COLMAP's sparse model in the robot frame), the box spans the cameras and
+    the [quantile, 1 - quantile] range of the points on each axis (a few stray triangulations
+    must not blow up the grid), grown by ``margin_m``. Without points it spans the cameras grown
+    by ``margin_m``, so pass a margin that reaches the floor and walls (e.g. the flight height).
+    """
+    c = np.asarray(cam_centres, dtype=float).reshape(-1, 3)
+    if len(c) == 0:
+        raise NerfError("scene_box needs at least one camera centre, got an empty array")
+    if margin_m < 0:
+        raise NerfError(f"scene_box margin_m must be >= 0, got {margin_m!r}")
+    lo, hi = c.min(0), c.max(0)
+    if points is not None and len(points):
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        lo = np.minimum(lo, np.quantile(pts, quantile, axis=0))
+        hi = np.maximum(hi, np.quantile(pts, 1 - quantile, axis=0))
+    lo, hi = lo - margin_m, hi + margin_m
+    hi = np.maximum(hi, lo + 1e-3)
+    return SceneBox(tuple(float(v) for v in lo), tuple(float(v) for v in hi))
+
+
+def ray_box(rays: Rays, lo: torch.Tensor, hi: torch.Tensor, near_m: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slab intersection of R rays with the box: (t_near (R,), t_far (R,)), t in metres.
+
+    Rays that miss the box get t_far <= t_near. ``near_m`` clips the start (camera near plane).
+    """
+    inv = 1.0 / torch.where(rays.dirs.abs() < 1e-9, torch.full_like(rays.dirs, 1e-9), rays.dirs)
+    t0 = (lo - rays.origins) * inv
+    t1 = (hi - rays.origins) * inv
+    t_near = torch.minimum(t0, t1).amax(-1).clamp(min=near_m)
+    t_far = torch.maximum(t0, t1).amin(-1)
+    return t_near, t_far
+
+
+class _GatherTrilinear(torch.autograd.Function):
+    """out (S, C) = sum_k w[s, k] table[rows[s, k]]; backward scatters into a dense grad."""
+
+    @staticmethod
+    def forward(ctx, table: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        s = rows.shape[0]
+        f = table.index_select(0, rows.reshape(-1)).view(s, 8, table.shape[1])
+        ctx.save_for_backward(rows, weights)
+        ctx.n_rows = table.shape[0]
+        return torch.bmm(weights.unsqueeze(1), f).squeeze(1)
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        rows, weights = ctx.saved_tensors
+        contrib = (weights.unsqueeze(-1) * grad_out.unsqueeze(1)).reshape(-1, grad_out.shape[1])
+        grad = torch.zeros(ctx.n_rows, grad_out.shape[1], dtype=grad_out.dtype, device=grad_out.device)
+        grad.index_add_(0, rows.reshape(-1), contrib)
+        return grad, None, None
+
+
+class _GatherRows(torch.autograd.Function):
+    """out (S, C) = table[rows]; backward scatters with index_add_ (much cheaper than index_put_)."""
+
+    @staticmethod
+    def forward(ctx, table: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(rows)
+        ctx.n_rows = table.shape[0]
+        return table.index_select(0, rows)
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        (rows,) = ctx.saved_tensors
+        grad = torch.zeros(ctx.n_rows, grad_out.shape[1], dtype=grad_out.dtype, device=grad_out.device)
+        grad.index_add_(0, rows, grad_out)
+        return grad, None
+
+
+def gather_rows(table: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """Rows (S, C) of a parameter table (N, C) at rows: (S,) int64, differentiable w.r.t. the table."""
+    return _GatherRows.apply(table, rows)
+
+
+def _corner_weights(frac: torch.Tensor) -> torch.Tensor:
+    """Trilinear weights (S, 8) of fractional positions frac: (S, 3), corner order (dx, dy, dz) x-major."""
+    fx, fy, fz = frac.unbind(-1)
+    gx, gy, gz = 1 - fx, 1 - fy, 1 - fz
+    wxy = torch.stack([gx * gy, gx * fy, fx * gy, fx * fy], dim=-1)
+    wz = torch.stack([gz, fz], dim=-1)
+    return (wxy.unsqueeze(-1) * wz.unsqueeze(1)).reshape(-1, 8)
+
+
+class Field(nn.Module):
+    """Sparse-voxel radiance field over a :class:`SceneBox` (see the module docstring).
+
+    Build one with :meth:`dense` (every vertex allocated, the first level) or
+    :meth:`upsampled` (the next level of the coarse-to-fine schedule).
+    """
+
+    def __init__(self, box: SceneBox, voxel_m: float, v0_m: float, density_shift: float,
+                 occ_cell_m: float, vertices: torch.Tensor, table: torch.Tensor,
+                 env_hw: tuple[int, int] = (8, 16), step_m: float | None = None, window: int = 16):
+        super().__init__()
+        self.box = box
+        self.voxel_m = float(voxel_m)
+        self.v0_m = float(v0_m)
+        self.density_shift = float(density_shift)
+        self.occ_cell_m = float(occ_cell_m)
+        size = box.size_m
+        self.vert_shape = tuple(int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in size)
+        self.occ_shape = tuple(max(1, int(math.ceil(s / occ_cell_m - 1e-6))) for s in size)
+        self.fit_report: dict = {}
+        """Filled by :func:`tubenerf_flow.nerf.train.fit`: per level steps, seconds, samples per ray..."""
+        self.step_m = 0.5 * self.voxel_m if step_m is None else float(step_m)
+        self.window = int(window)
+        if vertices.numel() + 1 != table.shape[0]:
+            raise NerfError(f"{vertices.numel()} allocated vertices need {vertices.numel() + 1} table rows, "
+                            f"got {table.shape[0]}")
+        dev = table.device
+        self.register_buffer("lo", torch.tensor(box.lo, dtype=torch.float32, device=dev))
+        self.register_buffer("hi", torch.tensor(box.hi, dtype=torch.float32, device=dev))
+        self.register_buffer("vertices", vertices.to(device=dev, dtype=torch.int64))
+        self.register_buffer("index", torch.zeros(0, dtype=torch.int32, device=dev), persistent=False)
+        self.rebuild_index()
+        self.table = nn.Parameter(table.float())
+        self.env = nn.Parameter(torch.zeros(1, 3, *env_hw))
+        self.register_buffer("occ_max", torch.tensor([n - 1 for n in self.occ_shape], dtype=torch.float32,
+                                                     device=dev), persistent=False)
+        occ = torch.ones(self.occ_shape, dtype=torch.bool, device=table.device)
+        self.register_buffer("occupancy", occ)
+        self.register_buffer("distance", torch.zeros(self.occ_shape, dtype=torch.float32, device=table.device),
+                             persistent=False)
+        ny, nz = self.vert_shape[1], self.vert_shape[2]
+        self.register_buffer("vert_max", torch.tensor([n - 1.0001 for n in self.vert_shape], dtype=torch.float32,
+                                                      device=dev), persistent=False)
+        offsets = [dx * ny * nz + dy * nz + dz for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
+        self.register_buffer("corner_offsets", torch.tensor(offsets, dtype=torch.int64, device=table.device),
+                             persistent=False)
+
+    # --- construction -----------------------------------------------------------------------
+    @staticmethod
+    def shift_for_alpha(alpha_init: float, step_m: float, v0_m: float) -> float:
+        """``shift`` such that a raw density of 0 gives opacity ``alpha_init`` over ``step_m``."""
+        s = -math.log1p(-alpha_init) * v0_m / step_m
+        return float(math.log(math.expm1(s)))
+
+    @classmethod
+    def dense(cls, box: SceneBox, voxel_m: float, occ_cell_m: float, alpha_init: float, step_m: float,
+              device: str | torch.device = "cpu", env_hw: tuple[int, int] = (8, 16)) -> "Field":
+        """Every vertex allocated, raw values 0 (grey, opacity ``alpha_init`` per step)."""
+        shape = [int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in box.size_m]
+        n = math.prod(shape)
+        vertices = torch.arange(n, dtype=torch.int64, device=device)
+        table = torch.zeros(n + 1, N_CHANNELS, device=device)
+        shift = cls.shift_for_alpha(alpha_init, step_m, voxel_m)
+        field = cls(box, voxel_m, voxel_m, shift, occ_cell_m, vertices, table, env_hw, step_m)
+        field.reset_empty_row()
+        return field
+
+    @torch.no_grad()
+    def upsampled(self, voxel_m: float, occ_cell_m: float | None = None) -> "Field":
+        """The next level: vertices at ``voxel_m`` allocated near occupied cells, values resampled.
+
+        A vertex is allocated when the occupancy cell containing it, dilated by one cell, is
+        occupied; its raw values are this field's trilinear interpolation there.
+        """
+        occ_cell_m = self.occ_cell_m if occ_cell_m is None else occ_cell_m
+        dev = self.table.device
+        shape = [int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in self.box.size_m]
+        occ = self.occupancy
+        if occ_cell_m != self.occ_cell_m:
+            occ = self._resampled_occupancy(occ_cell_m)
+        dil = F.max_pool3d(occ[None, None].float(), 3, 1, 1)[0, 0] > 0
+        occ_shape = dil.shape
+        axes = [torch.arange(n, device=dev, dtype=torch.float32) * voxel_m for n in shape]
+        cells = [torch.clamp((a / occ_cell_m).long(), 0, m - 1) for a, m in zip(axes, occ_shape)]
+        keep = dil[cells[0][:, None, None], cells[1][None, :, None], cells[2][None, None, :]].reshape(-1)
+        vertices = torch.nonzero(keep).squeeze(-1)
+        n_rows = vertices.numel()
+        table = torch.zeros(n_rows + 1, N_CHANNELS, device=dev)
+        ny, nz = shape[1], shape[2]
+        for s in range(0, n_rows, 1 << 18):
+            v = vertices[s:s + (1 << 18)]
+            ijk = torch.stack([v // (ny * nz), (v // nz) % ny, v % nz], -1).float()
+            table[1 + s:1 + s + v.numel()] = self.raw(ijk * voxel_m + self.lo)
+        step_m = self.step_m * voxel_m / self.voxel_m
+        field = Field(self.box, voxel_m, self.v0_m, self.density_shift, occ_cell_m, vertices, table,
+                      tuple(self.env.shape[2:]), step_m, self.window)
+        field.env.data.copy_(self.env.data)
+        field.set_occupancy(occ)
+        field.reset_empty_row()
+        return field.to(dev)
+
+    def _resampled_occupancy(self, occ_cell_m: float) -> torch.Tensor:
+        shape = [max(1, int(math.ceil(s / occ_cell_m - 1e-6))) for s in self.box.size_m]
+        dev = self.occupancy.device
+        centres = [(torch.arange(n, device=dev, dtype=torch.float32) + 0.5) * occ_cell_m for n in shape]
+        idx = [torch.clamp((c / self.occ_cell_m).long(), 0, m - 1) for c, m in zip(centres, self.occ_shape)]
+        return self.occupancy[idx[0][:, None, None], idx[1][None, :, None], idx[2][None, None, :]]
+
+    @torch.no_grad()
+    def rebuild_index(self) -> None:
+        """Dense vertex -> row map (int32, 0 = unallocated) from the sorted allocated ``vertices``."""
+        n = math.prod(self.vert_shape)
+        if self.vertices.numel() and int(self.vertices[-1]) >= n:
+            raise NerfError(f"allocated vertex {int(self.vertices[-1])} outside a grid of {n} vertices")
+        index = torch.zeros(n, dtype=torch.int32, device=self.vertices.device)
+        index[self.vertices] = torch.arange(1, self.vertices.numel() + 1, dtype=torch.int32,
+                                            device=self.vertices.device)
+        self.index = index
+
+    @torch.no_grad()
+    def reset_empty_row(self) -> None:
+        """Row 0 stands for unallocated vertices: no density (raw -1e3 ~ sigma 0), grey."""
+        self.table[0] = 0.0
+        self.table[0, 0] = -1e3
+
+    @torch.no_grad()
+    def set_occupancy(self, occ: torch.Tensor) -> None:
+        """Replace the occupancy grid (bool, occ_shape) and recompute its distance transform."""
+        if tuple(occ.shape) != self.occ_shape:
+            raise NerfError(f"occupancy shape {tuple(occ.shape)} != {self.occ_shape}")
+        self.occupancy.copy_(occ)
+        free = (~occ).cpu().numpy()
+        if free.all():
+            dist = np.full(free.shape, 1e4, dtype=np.float32)
+        else:
+            dist = ndi.distance_transform_edt(free).astype(np.float32)
+        self.distance.copy_(torch.from_numpy(dist))
+
+    # --- queries ----------------------------------------------------------------------------
+    def _rows_weights(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        u = torch.minimum(((pts - self.lo) / self.voxel_m).clamp(min=0.0), self.vert_max)
+        _, ny, nz = self.vert_shape
+        i0 = u.floor()
+        w = _corner_weights(u - i0)
+        i0 = i0.long()
+        base = (i0[:, 0] * ny + i0[:, 1]) * nz + i0[:, 2]
+        rows = self.index[base.unsqueeze(1) + self.corner_offsets].long()
+        return rows, w
+
+    def raw(self, pts: torch.Tensor) -> torch.Tensor:
+        """Interpolated raw values (S, 4) at world points pts: (S, 3)."""
+        rows, w = self._rows_weights(pts)
+        return _GatherTrilinear.apply(self.table, rows, w)
+
+    def sigma_rgb(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Density sigma (S,) in 1/m and colour (S, 3) in [0, 1] at pts: (S, 3)."""
+        r = self.raw(pts)
+        return F.softplus(r[:, 0] + self.density_shift) / self.v0_m, torch.sigmoid(r[:, 1:])
+
+    def background(self, dirs: torch.Tensor) -> torch.Tensor:
+        """Environment colour (R, 3) seen along unit directions dirs: (R, 3) leaving the box."""
+        az = torch.atan2(dirs[:, 1], dirs[:, 0]) / math.pi
+        el = torch.asin(dirs[:, 2].clamp(-1, 1)) / (math.pi / 2)
+        grid = torch.stack([az, -el], -1).view(1, -1, 1, 2)
+        c = F.grid_sample(self.env, grid, mode="bilinear", padding_mode="border", align_corners=True)
+        return torch.sigmoid(c[0, :, :, 0].T)
+
+    def cell_of(self, pts: torch.Tensor) -> torch.Tensor:
+        """Flat occupancy-cell index (...,) of world points (..., 3) (clamped into the grid)."""
+        c = torch.minimum(((pts - self.lo) / self.occ_cell_m).clamp(min=0.0), self.occ_max).long()
+        _, oy, oz = self.occ_shape
+        return (c[..., 0] * oy + c[..., 1]) * oz + c[..., 2]
+
+    @property
+    def n_rows(self) -> int:
+        """Allocated vertices (excluding the empty row)."""
+        return self.table.shape[0] - 1
+
+    def meta(self) -> dict:
+        """What :meth:`from_meta` needs to rebuild an empty field of the same shapes (JSON)."""
+        return {"box": self.box.to_json(), "voxel_m": self.voxel_m, "v0_m": self.v0_m,
+                "density_shift": self.density_shift, "occ_cell_m": self.occ_cell_m,
+                "n_rows": self.n_rows, "env_hw": list(self.env.shape[2:]), "step_m": self.step_m,
+                "window": self.window}
+
+    @classmethod
+    def from_meta(cls, meta: dict, device: str | torch.device = "cpu") -> "Field":
+        """An empty field of the shapes in ``meta``; fill it with ``load_state_dict`` then
+        :meth:`after_load`."""
+        box = SceneBox.from_json(meta["box"])
+        n = int(meta["n_rows"])
+        vertices = torch.arange(n, dtype=torch.int64, device=device)
+        table = torch.zeros(n + 1, N_CHANNELS, device=device)
+        return cls(box, meta["voxel_m"], meta["v0_m"], meta["density_shift"], meta["occ_cell_m"], vertices,
+                   table, tuple(meta["env_hw"]), meta["step_m"], meta["window"])
+
+    def after_load(self) -> None:
+        """Rebuild the derived buffers (vertex index, distance field) after ``load_state_dict``."""
+        self.rebuild_index()
+        self.set_occupancy(self.occupancy.clone())

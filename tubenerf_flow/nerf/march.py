@@ -1,0 +1,224 @@
+"""Ray marching with empty-space skipping: sphere tracing through the occupancy distance field,
+then short windows of equally spaced samples of which only the occupied ones are evaluated.
+
+Each ray alternates two moves until it leaves the box (or, when rendering, until its
+transmittance T drops below ``t_min``: early ray termination):
+
+1. *jump*: from t, step by the free distance ``(d(p) - sqrt(3)) * occ_cell_m`` read from the
+   Euclidean distance transform of the occupancy grid (d in cells between cell centres, so the
+   sqrt(3) covers the point's and the occupied cell's extent), never less than one sample step,
+   stopping at the first occupied cell;
+2. *window*: take ``window`` samples t + (k + offset) * step_m, k = 0..window-1, evaluate the
+   field only where the sample's cell is occupied, and composite them (the module docstring of
+   :mod:`tubenerf_flow.nerf.field` has the equations).
+
+Transmittance is the exponential of an exclusive cumulative sum of sigma * delta (stable, and
+differentiable through ``cumsum``), never a product of (1 - alpha).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from tubenerf_flow.nerf.field import SQRT3, Field, ray_box
+from tubenerf_flow.nerf.rays import Rays
+
+
+@dataclass(frozen=True)
+class MarchSettings:
+    """How rays are sampled."""
+
+    step_m: float
+    """Spacing of samples along a ray, m (about half a voxel)."""
+    window: int = 16
+    """Samples taken after each jump."""
+    near_m: float = 0.05
+    """Samples start this far from the camera, m."""
+    max_jumps: int = 8
+    """Jump iterations before each window; a ray not yet at an occupied cell then takes its window
+    where it is (its samples are checked for occupancy anyway), so this only trades jump
+    iterations for windows on rays that graze surfaces."""
+    t_min: float = 1e-3
+    """Rendering stops a ray when its transmittance falls below this (early termination)."""
+    max_samples: int = 256
+    """Training: at most this many sample slots per ray (windows x window)."""
+
+
+def jump(field: Field, rays: Rays, t: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor,
+         s: MarchSettings) -> torch.Tensor:
+    """Advance t (R,) in place for the rays idx: (A,) to their next occupied cell (or past t_end)."""
+    dist_flat = field.distance.view(-1)
+    cell_m = field.occ_cell_m
+    for _ in range(s.max_jumps):
+        if idx.numel() == 0:
+            break
+        ti = t[idx]
+        p = rays.origins[idx] + ti.unsqueeze(-1) * rays.dirs[idx]
+        dist = dist_flat[field.cell_of(p)]
+        free = dist > 0
+        tn = ti + ((dist - SQRT3) * cell_m).clamp(min=s.step_m)
+        t[idx] = torch.where(free, tn, ti)
+        idx = idx[free & (tn < t_end[idx])]
+    return t
+
+
+def _window(field: Field, rays: Rays, idx: torch.Tensor, t: torch.Tensor, t_end: torch.Tensor,
+            offsets: torch.Tensor, s: MarchSettings):
+    """Window sample positions for rays idx: ts (A, K), points (A, K, 3), occupied mask (A, K)."""
+    ts = t[idx].unsqueeze(-1) + offsets * s.step_m
+    pts = rays.origins[idx].unsqueeze(1) + ts.unsqueeze(-1) * rays.dirs[idx].unsqueeze(1)
+    occ = field.occupancy.view(-1)[field.cell_of(pts)] & (ts < t_end[idx].unsqueeze(-1))
+    return ts, pts, occ
+
+
+@torch.no_grad()
+def render_rays(field: Field, rays: Rays, s: MarchSettings,
+                on_weights: Callable[[torch.Tensor, torch.Tensor], None] | None = None) -> torch.Tensor:
+    """Colour (R, 3) in [0, 1] of R rays; deterministic (samples at the window's half steps).
+
+    ``on_weights(points (S, 3), weights (S,))`` sees the compositing weight T_i alpha_i of every
+    evaluated sample (used to rebuild the occupancy grid from training rays).
+    """
+    n = rays.origins.shape[0]
+    dev = rays.origins.device
+    t, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
+    trans = torch.ones(n, device=dev)
+    rgb = torch.zeros(n, 3, device=dev)
+    offsets = torch.arange(s.window, device=dev, dtype=torch.float32) + 0.5
+    idx = torch.nonzero(t < t_end).squeeze(-1)
+    while idx.numel():
+        jump(field, rays, t, t_end, idx, s)
+        idx = idx[t[idx] < t_end[idx]]
+        if idx.numel() == 0:
+            break
+        ts, pts, occ = _window(field, rays, idx, t, t_end, offsets, s)
+        sel = occ.nonzero(as_tuple=True)
+        sd = torch.zeros_like(ts)
+        col = torch.zeros(*ts.shape, 3, device=dev)
+        if sel[0].numel():
+            sigma, c = field.sigma_rgb(pts[sel])
+            sd[sel] = sigma * s.step_m
+            col[sel] = c
+        cum = torch.cumsum(sd, dim=1)
+        t_in = trans[idx].unsqueeze(-1) * torch.exp(-(cum - sd))
+        w = t_in * (1 - torch.exp(-sd))
+        rgb[idx] += (w.unsqueeze(-1) * col).sum(1)
+        if on_weights is not None and sel[0].numel():
+            on_weights(pts[sel], w[sel])
+        trans[idx] = t_in[:, -1] * torch.exp(-sd[:, -1])
+        t[idx] = t[idx] + s.window * s.step_m
+        idx = idx[(trans[idx] > s.t_min) & (t[idx] < t_end[idx])]
+    return rgb + trans.unsqueeze(-1) * field.background(rays.dirs)
+
+
+@dataclass
+class Samples:
+    """Training samples of R rays, packed ray-major (each ray's samples contiguous, t increasing)."""
+
+    ray: torch.Tensor
+    """(S,) ray of each sample, non-decreasing."""
+    t: torch.Tensor
+    """(S,) distance along the ray, m."""
+    first: torch.Tensor
+    """(S,) index of the first sample of the same ray."""
+
+
+@torch.no_grad()
+def train_samples(field: Field, rays: Rays, s: MarchSettings, jitter: torch.Tensor) -> Samples:
+    """Occupied samples of R rays for a training step (no density evaluation, no termination).
+
+    ``jitter`` (R,) in [0, 1) shifts each ray's sample grid (stratified sampling).
+    """
+    dev = rays.origins.device
+    t, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
+    t = t + jitter * s.step_m
+    offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
+    n_rounds = max(1, s.max_samples // s.window)
+    idx = torch.nonzero(t < t_end).squeeze(-1)
+    rays_l, ts_l = [], []
+    for _ in range(n_rounds):
+        jump(field, rays, t, t_end, idx, s)
+        idx = idx[t[idx] < t_end[idx]]
+        if idx.numel() == 0:
+            break
+        ts, _, occ = _window(field, rays, idx, t, t_end, offsets, s)
+        a, k = occ.nonzero(as_tuple=True)
+        rays_l.append(idx[a])
+        ts_l.append(ts[a, k])
+        t[idx] = t[idx] + s.window * s.step_m
+        idx = idx[t[idx] < t_end[idx]]
+    if not rays_l:
+        e = torch.zeros(0, dtype=torch.long, device=dev)
+        return Samples(e, torch.zeros(0, device=dev), e)
+    ray, ts = torch.cat(rays_l), torch.cat(ts_l)
+    # Rounds are appended in order, and within a round samples are ray-major with t increasing:
+    # a stable sort by ray gives ray-major order with t increasing along each ray.
+    ray, order = torch.sort(ray, stable=True)
+    return Samples(ray, ts[order], segment_first(ray))
+
+
+def segment_first(ray: torch.Tensor) -> torch.Tensor:
+    """(S,) index of the first element of each element's run in a non-decreasing ray: (S,)."""
+    if ray.numel() == 0:
+        return ray.clone()
+    pos = torch.arange(ray.numel(), device=ray.device)
+    starts = torch.ones_like(ray, dtype=torch.bool)
+    starts[1:] = ray[1:] != ray[:-1]
+    return torch.cummax(torch.where(starts, pos, torch.zeros_like(pos)), dim=0).values
+
+
+def exclusive_segment_cumsum(x: torch.Tensor, first: torch.Tensor) -> torch.Tensor:
+    """sum_{j < i, same segment} x_j for packed segments x: (S,) (float64 accumulation)."""
+    cs = torch.cumsum(x.double(), dim=0)
+    excl = cs - x.double()
+    return (excl - excl[first]).to(x.dtype)
+
+
+@dataclass
+class Composite:
+    """Differentiable composite of a training batch."""
+
+    rgb: torch.Tensor
+    """(R, 3) rendered colour."""
+    weights: torch.Tensor
+    """(S,) T_i alpha_i of each sample."""
+    sigma: torch.Tensor
+    """(S,) density of each sample, 1/m."""
+    colors: torch.Tensor
+    """(S, 3) colour of each sample."""
+    points: torch.Tensor
+    """(S, 3) sample positions, m."""
+
+
+def composite_samples(field: Field, rays: Rays, smp: Samples, step_m: float) -> Composite:
+    """Evaluate the field at the samples and composite them, with gradients (eq. 3)."""
+    n = rays.origins.shape[0]
+    dev = rays.origins.device
+    pts = rays.origins[smp.ray] + smp.t.unsqueeze(-1) * rays.dirs[smp.ray]
+    sigma, colors = field.sigma_rgb(pts)
+    sd = sigma * step_m
+    trans_in = torch.exp(-exclusive_segment_cumsum(sd, smp.first))
+    w = trans_in * (1 - torch.exp(-sd))
+    rgb = torch.zeros(n, 3, device=dev).index_add(0, smp.ray, w.unsqueeze(-1) * colors)
+    tau = torch.zeros(n, device=dev).index_add(0, smp.ray, sd)
+    rgb = rgb + torch.exp(-tau).unsqueeze(-1) * field.background(rays.dirs)
+    return Composite(rgb, w, sigma, colors, pts)
+
+
+def distortion_loss(w: torch.Tensor, t: torch.Tensor, first: torch.Tensor, n_rays: int,
+                    step_m: float) -> torch.Tensor:
+    """Mip-NeRF 360's distortion loss, summed per ray and averaged over n_rays.
+
+    For packed samples (weights w: (S,), distances t: (S,) increasing within each ray segment),
+    L = sum_{i,j} w_i w_j |t_i - t_j| + 1/3 sum_i w_i^2 delta, computed in O(S) with segment
+    cumulative sums (DirectVoxGO v2): sum_{i,j} = 2 sum_i w_i (t_i W_{<i} - S_{<i}) with
+    W_{<i} = sum_{j<i} w_j and S_{<i} = sum_{j<i} w_j t_j. Distances in metres (loss per metre).
+    """
+    w_before = exclusive_segment_cumsum(w, first)
+    wt_before = exclusive_segment_cumsum(w * t, first)
+    inter = 2 * (w * (t * w_before - wt_before)).sum()
+    intra = (w * w).sum() * step_m / 3
+    return (inter + intra) / max(1, n_rays)

@@ -1,0 +1,303 @@
+"""Fitting the radiance field to posed frames: coarse-to-fine, occupancy-skipped, regularized.
+
+Schedule (DirectVoxGO's coarse-to-fine with Plenoxels-style sparse allocation):
+
+1. a dense grid at ``voxel_m[0]`` with every occupancy cell open;
+2. every ``occ_every`` steps and at the end of each level, the occupancy grid is rebuilt from
+   the training rays themselves: a cell stays open only if some training ray gives one of its
+   samples a compositing weight T_i alpha_i above ``occ_threshold`` (this removes free space,
+   floaters that no ray needs, and everything hidden behind surfaces);
+3. the next level allocates vertices at ``voxel_m[l]`` only near open cells and starts from the
+   trilinear resampling of the previous one.
+
+Loss per batch of rays r with pixel colour C_gt(r):
+
+    L = mean_r |C(r) - C_gt(r)|^2 + w_dist L_dist + w_tv_sigma TV(raw sigma) + w_tv_rgb TV(rgb logits)
+        + w_sparsity mean_i alpha_i
+
+with mip-NeRF 360's distortion loss L_dist (compact weights: surface-first rendering works),
+and the total variation TV over a random subset of allocated vertices and their +x, +y, +z
+neighbours.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field as dc_field
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+
+from tubenerf_flow.camera import Camera
+from tubenerf_flow.nerf.field import Field, NerfError, SceneBox, gather_rows
+from tubenerf_flow.nerf.march import (MarchSettings, composite_samples, distortion_loss, render_rays,
+                                      train_samples)
+from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays
+
+ProgressFn = Callable[[int, int, float], None]
+
+
+@dataclass(frozen=True)
+class NerfConfig:
+    """How the field is fitted (every field is checked in ``__post_init__``)."""
+
+    voxel_m: tuple[float, ...] = (0.128, 0.064, 0.032)
+    """Voxel size of each coarse-to-fine level, m (decreasing)."""
+    steps: tuple[int, ...] = (300, 1200, 4000)
+    """Optimizer steps of each level (same length as voxel_m)."""
+    occ_cell_m: float = 0.064
+    """Occupancy-grid cell size, m (empty-space skipping granularity)."""
+    step_ratio: float = 0.5
+    """Sample spacing along a ray, in voxels of the current level."""
+    window: int = 16
+    """Samples per window after each jump through free space."""
+    batch_rays: int = 4096
+    """Rays per optimizer step."""
+    lr: float = 0.1
+    """Adam learning rate of the voxel values (raw density and colour logits)."""
+    lr_env: float = 0.05
+    """Adam learning rate of the background environment map."""
+    lr_decay: float = 0.1
+    """Learning rate at the end of a level, as a fraction of the start (exponential decay)."""
+    alpha_init: float = 1e-4
+    """Opacity of one sample step of the initial, empty field."""
+    occ_threshold: float = 0.01
+    """A cell stays occupied if a training ray gives one of its samples at least this weight."""
+    occ_every: int = 600
+    """Rebuild the occupancy grid every this many steps (and at the end of each level)."""
+    occ_sweep_stride: int = 2
+    """The rebuild renders every this-many-th pixel (in x and y) of the training frames."""
+    weight_distortion: float = 1e-3
+    """Weight of the distortion loss (per metre)."""
+    weight_tv_density: float = 1e-4
+    """Weight of the total variation of the raw density."""
+    weight_tv_color: float = 1e-4
+    """Weight of the total variation of the colour logits."""
+    weight_sparsity: float = 1e-4
+    """Weight of the mean sample opacity (pushes unneeded density to zero)."""
+    tv_vertices: int = 32768
+    """Vertices drawn at random per step for the TV terms."""
+    near_m: float = 0.05
+    """Samples start this far from the camera, m."""
+    max_train_samples: int = 256
+    """Sample slots per training ray (a bound on the work of very long rays)."""
+    train_width: int | None = 128
+    """Training resolution (width, px; height keeps the aspect); None trains on the images as given."""
+    env_hw: tuple[int, int] = (8, 16)
+    """Resolution (elevation, azimuth) of the learned background colour map."""
+    seed: int = 0
+    """Seed of ray batches and sample jitter (fits are bit-identical for a seed on CPU)."""
+    progress_every: int = 50
+    """Steps between calls of the progress callback."""
+
+    def __post_init__(self) -> None:
+        if not self.voxel_m or any(v <= 0 for v in self.voxel_m):
+            raise NerfError(f"NerfConfig.voxel_m must be positive sizes, got {self.voxel_m!r}")
+        if any(b > a for a, b in zip(self.voxel_m, self.voxel_m[1:])):
+            raise NerfError(f"NerfConfig.voxel_m must decrease level by level, got {self.voxel_m!r}")
+        if len(self.steps) != len(self.voxel_m) or any(s < 0 for s in self.steps):
+            raise NerfError(f"NerfConfig.steps needs one count >= 0 per level of voxel_m={self.voxel_m!r}, "
+                            f"got {self.steps!r}")
+        for name in ("occ_cell_m", "step_ratio", "lr", "lr_env", "lr_decay", "alpha_init", "near_m"):
+            if not getattr(self, name) > 0:
+                raise NerfError(f"NerfConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.alpha_init < 1:
+            raise NerfError(f"NerfConfig.alpha_init must be in (0, 1), got {self.alpha_init!r}")
+        if not 0 <= self.occ_threshold < 1:
+            raise NerfError(f"NerfConfig.occ_threshold must be in [0, 1), got {self.occ_threshold!r}")
+        for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices",
+                     "max_train_samples", "progress_every"):
+            if not getattr(self, name) >= 1:
+                raise NerfError(f"NerfConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("weight_distortion", "weight_tv_density", "weight_tv_color", "weight_sparsity"):
+            if getattr(self, name) < 0:
+                raise NerfError(f"NerfConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.train_width is not None and self.train_width < 8:
+            raise NerfError(f"NerfConfig.train_width must be >= 8 px or None, got {self.train_width!r}")
+        if len(self.env_hw) != 2 or min(self.env_hw) < 2:
+            raise NerfError(f"NerfConfig.env_hw must be two sizes >= 2, got {self.env_hw!r}")
+
+    def to_json(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "NerfConfig":
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+@dataclass
+class TrainData:
+    """Every training pixel as a ray with its colour, on the training device."""
+
+    rays: Rays
+    """N*H*W rays, frame-major then row-major."""
+    colors: torch.Tensor
+    """(N*H*W, 3) pixel colours in [0, 1]."""
+    camera: Camera
+    """The camera at the training resolution."""
+    n_frames: int
+    """N."""
+
+
+def prepare_data(images: np.ndarray, c2w: np.ndarray, camera: Camera, train_width: int | None,
+                 device: str | torch.device) -> TrainData:
+    """Resize (area filter) the frames to the training resolution and cast every pixel's ray."""
+    images = np.asarray(images)
+    c2w = np.asarray(c2w, dtype=np.float64)
+    if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
+        raise NerfError(f"images must be (N, H, W, 3) uint8, got {images.shape} {images.dtype}")
+    if c2w.shape != (images.shape[0], 4, 4):
+        raise NerfError(f"c2w must be ({images.shape[0]}, 4, 4) camera-to-world poses, got {c2w.shape}")
+    if images.shape[1:3] != (camera.height, camera.width):
+        raise NerfError(f"images are {images.shape[2]}x{images.shape[1]} but the camera is "
+                        f"{camera.width}x{camera.height}: pass the camera the frames were taken with")
+    if train_width is not None and train_width != camera.width:
+        h = int(round(camera.height * train_width / camera.width))
+        images = np.stack([cv2.resize(im, (train_width, h), interpolation=cv2.INTER_AREA) for im in images])
+        camera = camera.scaled(train_width, h)
+    dirs_c = camera_directions(camera, device)
+    rays = world_rays(dirs_c, torch.as_tensor(c2w, dtype=torch.float32, device=device))
+    colors = torch.as_tensor(images, device=device).reshape(-1, 3).float() / 255.0
+    return TrainData(rays, colors, camera, images.shape[0])
+
+
+def _subset(rays: Rays, idx: torch.Tensor) -> Rays:
+    return Rays(rays.origins[idx], rays.dirs[idx])
+
+
+def tv_loss(field: Field, gen: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Squared differences (density, colour) between random vertices and their +x/+y/+z neighbours."""
+    dev = field.table.device
+    rows = torch.randint(1, field.n_rows + 1, (min(n, field.n_rows),), generator=gen, device="cpu").to(dev)
+    v = field.vertices[rows - 1]
+    nx, ny, nz = field.vert_shape
+    coords = (v // (ny * nz), (v // nz) % ny, v % nz)
+    strides = (ny * nz, nz, 1)
+    sizes = (nx, ny, nz)
+    f0 = gather_rows(field.table, rows)
+    d_sig, d_rgb = f0.new_zeros(()), f0.new_zeros(())
+    for c, st, sz in zip(coords, strides, sizes):
+        nb = field.index[(v + st).clamp(max=field.index.numel() - 1)].long()
+        ok = ((c < sz - 1) & (nb > 0)).float()
+        diff = (gather_rows(field.table, nb) - f0) ** 2
+        denom = ok.sum().clamp(min=1)
+        d_sig = d_sig + (diff[:, 0] * ok).sum() / denom
+        d_rgb = d_rgb + (diff[:, 1:].mean(-1) * ok).sum() / denom
+    return d_sig, d_rgb
+
+
+@torch.no_grad()
+def rebuild_occupancy(field: Field, data: TrainData, config: NerfConfig, chunk_rays: int = 1 << 16) -> float:
+    """Keep the cells where a training ray puts weight >= occ_threshold; returns the open fraction."""
+    cam = data.camera
+    s = config.occ_sweep_stride
+    sub = torch.zeros(cam.height, cam.width, dtype=torch.bool)
+    sub[s // 2::s, s // 2::s] = True
+    pix = torch.nonzero(sub.reshape(-1)).squeeze(-1)
+    idx = (torch.arange(data.n_frames)[:, None] * (cam.height * cam.width) + pix[None]).reshape(-1)
+    idx = idx.to(field.table.device)
+    maxw = torch.zeros(field.occupancy.numel(), device=field.table.device)
+    settings = MarchSettings(step_m=field.step_m, window=field.window, near_m=config.near_m, t_min=1e-4)
+
+    def on_weights(pts: torch.Tensor, w: torch.Tensor) -> None:
+        maxw.scatter_reduce_(0, field.cell_of(pts), w, reduce="amax")
+
+    for b in range(0, idx.numel(), chunk_rays):
+        render_rays(field, _subset(data.rays, idx[b:b + chunk_rays]), settings, on_weights)
+    occ = (maxw.view(field.occ_shape) >= config.occ_threshold) & field.occupancy
+    if occ.any():
+        field.set_occupancy(occ)
+    return float(field.occupancy.float().mean())
+
+
+@dataclass
+class _Level:
+    index: int
+    steps: int
+    deadline: float
+
+
+def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Level, gen: torch.Generator,
+                 step0: int, total: int, progress: ProgressFn | None) -> tuple[int, float, float]:
+    """Optimize one level; returns (steps done, last photometric loss, mean samples per ray)."""
+    opt = torch.optim.Adam([{"params": [field.table], "lr": config.lr},
+                            {"params": [field.env], "lr": config.lr_env}],
+                           betas=(0.9, 0.99), eps=1e-15, fused=True)
+    base_lrs = [config.lr, config.lr_env]
+    settings = MarchSettings(step_m=field.step_m, window=field.window, near_m=config.near_m,
+                             max_samples=config.max_train_samples)
+    n_rays = data.colors.shape[0]
+    dev = field.table.device
+    loss_v, done, n_samples = float("nan"), 0, 0
+    for it in range(level.steps):
+        if time.monotonic() > level.deadline:
+            break
+        decay = config.lr_decay ** (it / max(1, level.steps))
+        for g, lr in zip(opt.param_groups, base_lrs):
+            g["lr"] = lr * decay
+        idx = torch.randint(0, n_rays, (config.batch_rays,), generator=gen).to(dev)
+        jitter = torch.rand(config.batch_rays, generator=gen).to(dev)
+        rays = _subset(data.rays, idx)
+        smp = train_samples(field, rays, settings, jitter)
+        n_samples += smp.ray.numel()
+        comp = composite_samples(field, rays, smp, field.step_m)
+        loss = ((comp.rgb - data.colors[idx]) ** 2).mean()
+        loss_v = float(loss.detach())
+        if config.weight_distortion > 0:
+            loss = loss + config.weight_distortion * distortion_loss(comp.weights, smp.t, smp.first,
+                                                                     config.batch_rays, field.step_m)
+        if config.weight_sparsity > 0 and comp.sigma.numel():
+            loss = loss + config.weight_sparsity * (1 - torch.exp(-comp.sigma * field.step_m)).mean()
+        if config.weight_tv_density > 0 or config.weight_tv_color > 0:
+            tv_s, tv_c = tv_loss(field, gen, config.tv_vertices)
+            loss = loss + config.weight_tv_density * tv_s + config.weight_tv_color * tv_c
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        field.reset_empty_row()
+        done = it + 1
+        if progress is not None and (step0 + done) % config.progress_every == 0:
+            progress(step0 + done, total, loss_v)
+        if done % config.occ_every == 0 and done < level.steps:
+            rebuild_occupancy(field, data, config)
+    return done, loss_v, n_samples / max(1, done * config.batch_rays)
+
+
+def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, config: NerfConfig = NerfConfig(),
+        device: str | torch.device = "cpu", time_budget_s: float | None = None,
+        progress: ProgressFn | None = None) -> Field:
+    """Fit a field to frames images: (N, H, W, 3) uint8 taken at c2w: (N, 4, 4) T_IC (OpenCV camera,
+    robot world frame) by ``camera`` (with its distortion), inside ``box``.
+
+    ``time_budget_s`` caps the wall time (each level gets a share proportional to its steps; a
+    budgeted fit is no longer bit-reproducible). ``progress(step, total, loss)`` is called every
+    ``config.progress_every`` steps.
+    """
+    t_start = time.monotonic()
+    gen = torch.Generator().manual_seed(config.seed)
+    data = prepare_data(images, c2w, camera, config.train_width, device)
+    v0 = config.voxel_m[0]
+    field = Field.dense(box, v0, config.occ_cell_m, config.alpha_init, config.step_ratio * v0, device,
+                        config.env_hw)
+    field.window = config.window
+    total = sum(config.steps)
+    budget = math.inf if time_budget_s is None else float(time_budget_s)
+    step0 = 0
+    report: dict[str, list] = {k: [] for k in ("voxel_m", "steps", "seconds", "loss", "samples_per_ray",
+                                               "occupancy", "rows")}
+    for li, (vox, steps) in enumerate(zip(config.voxel_m, config.steps)):
+        t_level = time.monotonic()
+        if li > 0:
+            field = field.upsampled(vox)
+        share = sum(config.steps[:li + 1]) / max(1, total)
+        level = _Level(li, steps, t_start + budget * share)
+        done, loss, spr = _train_level(field, data, config, level, gen, step0, total, progress)
+        step0 += done
+        occ = rebuild_occupancy(field, data, config)
+        for k, v in zip(report, (vox, done, time.monotonic() - t_level, loss, spr, occ, field.n_rows)):
+            report[k].append(v)
+    field.fit_report = report
+    return field
