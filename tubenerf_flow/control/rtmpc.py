@@ -30,8 +30,9 @@ against the CVXPY/Clarabel oracle:
   4e-4 relative (‖u‖ floored at 0.01) of the oracle; eps 3e-6: 19 iterations, 2e-4; eps 1e-5:
   16, 1.0e-3 (too close). Polishing costs a KKT factorization (0.18 ms, as much as the iterations).
 * rho = 2 needs no rho update in a whole episode (each update refactors the KKT matrix).
-* Dropping the state boxes of x̄_1..x̄_N (and checking them afterwards) saved nothing: the
-  iterations cost, not the rows (10.8 µs an iteration, 12 µs a solve besides).
+* A solve costs ~25 µs + 8.5 µs an iteration + 12 µs a termination check. Dropping the state
+  boxes of x̄_1..x̄_N (and checking them afterwards) only saves 1 µs an iteration: the KKT
+  solve of the 338 variables and 240 dynamics rows costs, not the box rows.
 * The initial set S_init = Z ⊖ [I 0] S of the alternative tube (``TubeConfig.initial_set``)
   pins x̄_0 near x̂ and keeps that constraint active: 30–38 iterations.
 * A step calls the compiled solver object directly when it is there (osqp 1.x), which saves
@@ -82,7 +83,9 @@ class MPCConfig:
     adaptive_rho_interval: int = 25
     """OSQP rho update period (iterations); a fixed period keeps timings reproducible."""
     check_termination: int = 3
-    """Check the OSQP stopping criteria every this many iterations (1 and 2 cost more in checks than they save)."""
+    """Check the OSQP stopping criteria every this many iterations: a check costs ~12 µs, more than an
+    iteration (8.5 µs), and 3 stops closest to the ~14 iterations the tolerances need (5: 2 steps of
+    900 beyond 1e-3 of the oracle; 6, 7: more iterations)."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -159,6 +162,11 @@ class RTMPC:
         ext = getattr(self._solver, "_solver", None)
         self._ext = ext if all(hasattr(ext, a) for a in ("update_data_vec", "solve", "info", "solution")) else None
         self._p2 = -2.0 * design.p
+        # views into q, l, u that a step writes in place
+        self._q_states = self._q[: NX * n].reshape(n, NX)
+        self._q_terminal = self._q[NX * n : self._iu]
+        r0 = self._rows.state
+        self._l0, self._u0 = self._l[r0 : r0 + NX], self._u[r0 : r0 + NX]
 
     def reset(self) -> None:
         """Forget the warm start (call at the start of an episode and after a failure)."""
@@ -169,17 +177,18 @@ class RTMPC:
         n, d = self.n, self.design
         # linear cost: ½ zᵀ H z + qᵀ z with H = 2 blkdiag(Q…, P, R…), q_i = −2 Q_i x^des_i
         if self._q_is_diag:
-            self._q[: NX * n] = (x_des[:n] * self._q_diag2).ravel()
+            np.multiply(x_des[:n], self._q_diag2, out=self._q_states)
         else:
-            self._q[: NX * n] = (-2.0 * x_des[:n] @ d.q.T).ravel()
-        self._q[NX * n : self._iu] = self._p2 @ x_des[n]
-        r0 = self._rows.state
-        lo0 = np.maximum(d.x_bar.lo, x_hat - d.s_init.hi)
-        hi0 = np.minimum(d.x_bar.hi, x_hat - d.s_init.lo)
+            np.matmul(x_des[:n], -2.0 * d.q.T, out=self._q_states)
+        np.matmul(self._p2, x_des[n], out=self._q_terminal)
+        lo0, hi0 = self._l0, self._u0
+        np.subtract(x_hat, d.s_init.hi, out=lo0)
+        np.maximum(lo0, d.x_bar.lo, out=lo0)
+        np.subtract(x_hat, d.s_init.lo, out=hi0)
+        np.minimum(hi0, d.x_bar.hi, out=hi0)
         if np.any(lo0 > hi0 + 1e-9):
             return False
-        self._l[r0 : r0 + NX] = np.minimum(lo0, hi0)  # x̂ on a face of X̄ ⊕ S_init: rounding may cross
-        self._u[r0 : r0 + NX] = hi0
+        np.minimum(lo0, hi0, out=lo0)  # x̂ on a face of X̄ ⊕ S_init: rounding may cross
         return True
 
     def _solve_once(self) -> tuple[int, str, int, np.ndarray, np.ndarray]:
