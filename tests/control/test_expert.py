@@ -62,3 +62,17 @@ def test_reference_must_cover_the_horizon(design):
     assert expert.n_steps == 300
     with pytest.raises(RuntimeError, match="reset"):
         expert.act(0, np.zeros(8))
+
+
+@pytest.mark.parametrize("name", ["T1", "T2"])
+def test_expert_survives_a_constant_wind_at_the_top_of_the_target_range(design, name):
+    """Sensing noise and a constant force of 19 % of the weight along each axis direction (the
+    worst case of W_T for the flight-space faces): 300 steps, no infeasible QP, x_t ∈ X, and the
+    true state stays in the tube x̄*_t ⊕ Z although the wind never changes direction."""
+    ref = reference(name, x_bar=design.x_bar)
+    for k, direction in enumerate(np.vstack([np.eye(3), -np.eye(3)])):
+        rng = np.random.default_rng(100 + k)
+        wind = np.repeat((0.19 * 9.81 * direction)[None], 300, axis=0)
+        log = rollout(Expert(design, extend_reference(ref, N)), ref[0] + rng.uniform(-0.1, 0.1, 8), rng, wind_ms2=wind)
+        assert design.x.contains(log.x).all()
+        assert design.z.contains(log.x[:-1] - log.x_bar).mean() >= 0.99

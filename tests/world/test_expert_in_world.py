@@ -44,3 +44,16 @@ def test_expert_tracks_t1_in_the_world_as_on_its_model(client, design, noise_sca
     dev = r.xs[:-1] - np.array([s.x_bar for s in r.infos])
     inside = np.all((dev >= design.z.lo) & (dev <= design.z.hi), axis=1)
     assert inside.mean() > 0.97
+
+
+def test_expert_holds_t1_in_a_constant_wind_in_the_world(client, design):
+    """The paper's target domain at its worst: sensing noise and a constant 19 % of the weight
+    pushing along +x, where T1 comes closest to the faces of X."""
+    x_des = extend_reference(reference("T1", design.x_bar), 30)
+    world = World(MultirotorParams(), client)
+    wind_n = np.array([0.19 * MultirotorParams().weight_n, 0.0, 0.0])
+    r = fly(world, expert_controller(Expert(design, x_des)), x_des, 300, np.random.default_rng(3), noise_scale=1.0,
+            wind_force_n=wind_n, state_lo=design.x.lo, state_hi=design.x.hi, stop_on=(InfeasibleMPCError,))
+    assert r.success, r.violation
+    dev = r.xs[:-1] - np.array([s.x_bar for s in r.infos])
+    assert np.all((dev >= design.z.lo) & (dev <= design.z.hi), axis=1).mean() > 0.97

@@ -1,7 +1,7 @@
 """Reference trajectories X^des of the paper's tasks, as (T+1, 8) state sequences at Ts.
 
 T1: figure-eight (lemniscate of Gerono), peak speed 3.15 m/s, 30 s.
-T2: circle, peak speed 2.0 m/s, 30 s.
+T2: circle of radius 2 m, peak speed 2.0 m/s, 30 s.
 
 Both start and end in hover: the phase rate θ̇(t) = ω s(t) ramps up and down with a quintic
 smoothstep over ``ramp_s``, so the expert is feasible from x_0 ~ x^des_0 + U(−0.1, 0.1)⁸.
@@ -10,10 +10,12 @@ follow the hover-linearized model (eq. linearized_dynamics, drag neglected):
 pitch = a_x / g, roll = −a_y / g.
 
 The defaults fit the tightened flight space X̄ of the default :class:`~tubenerf_flow.control.tube.TubeConfig`
-(about x ∈ [−4.1, 4.1] m, y ∈ [−2.0, 2.0] m, z ∈ [0.76, 2.46] m) with room to spare: the QP is
-feasible only while the *estimate* x̂ lies in X̄ ⊕ S_init = X ⊖ [I 0]S, and x̂ carries up to
-0.6 m of camera noise, so a reference that runs along the edge of X̄ fails at the first large
-noise sample (measured: the circle at r = 1.95 m failed 1 run in 10; at 1.5 m none of 20).
+(about x ∈ [−4.26, 4.25] m, y ∈ [−3.06, 3.09] m, z ∈ [1.69, 3.11] m; both fly at 2.4 m) and the
+nominal's tilt budget Ū (±0.18–0.22 rad; T1 needs up to 0.25 rad of tilt command at its turns,
+T2 at r = 2 m 0.21 rad). The QP is feasible only while the *estimate* x̂ lies in
+X̄ ⊕ S_init = X ⊖ [I 0]S, and x̂ carries up to 0.6 m of camera noise plus, in a constant wind of
+19 % of the weight, about 1.3 m of offset (0.85 m in z), so the references keep that far from
+the faces of X.
 """
 
 from __future__ import annotations

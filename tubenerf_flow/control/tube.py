@@ -8,33 +8,36 @@ Paper Sec. IV-A ("Tube and robust constraints") and Sec. V ("Output Feedback RTM
     Z = [I I] S,   X̄ = X ⊖ Z,   Ū = U ⊖ [0 K] S                                     (eq. tube)
 
 S is the outer axis-aligned bounding box of Monte-Carlo trajectories of ξ (the paper's
-"Computing S"). The initial constraint of eq. ofrtmpc is the paper's x̂_t ∈ x̄_0 ⊕ [0 I] S
-(``initial_set="s_ctrl"``, the default). Two images of S are taken on the *samples* rather
-than on the box S, and are documented on :class:`TubeConfig`:
+"Computing S"). By default (``initial_set="s_ctrl"``) the sets are the paper's: the initial
+constraint of eq. ofrtmpc is x̂_t ∈ x̄_0 ⊕ [0 I] S and Z = [I I] S = S_est ⊕ S_ctrl, so
+x − x̄*_0 = ξ_est + (x̂ − x̄*_0) lies in Z whenever ξ_est ∈ S_est, wherever the QP puts x̄*_0 in
+x̂ ⊖ S_ctrl; and the estimates the QP accepts are X̄ ⊕ S_ctrl = X ⊖ S_est. One image departs from
+a literal reading:
 
-* Z is the bounding box of the samples of ξ_est + ξ_ctrl = x − x̄*, not the box sum
-  S_est ⊕ S_ctrl (which is what [I I] S gives for a box S): the two errors are strongly
-  anti-correlated (the estimate follows the noisy measurement, the nominal state follows the true
-  one), so the box sum would over-tighten X by roughly the measurement noise (0.6 m in x, y).
 * [0 K] S, the ancillary correction K (x̂ − x̄*), is the bounding box of the samples of K ξ_ctrl
-  (``input_tightening="samples"``): the box image K S_ctrl adds the extremes of position,
-  velocity and tilt errors as if they occurred together and leaves no tilt for the nominal
-  (measured: |K S_ctrl| = 0.81 rad of the 0.7 rad tilt limit, the samples 0.45 rad).
+  (``input_tightening="samples"``), not the box K S_ctrl of the linear map: that box adds the
+  extremes of the position, velocity and tilt errors as if they occurred together and leaves no
+  tilt for the nominal (measured with the defaults: |K| S_ctrl = 0.89 rad of the 0.7 rad tilt
+  limit; the samples reach 0.48–0.52 rad, leaving Ū = ±0.18–0.22 rad). The applied input is
+  saturated to U in any case (:func:`tubenerf_flow.control.rtmpc.ancillary`).
 
-``initial_set="z_minus_s_est"`` is the alternative S_init = Z ⊖ [I 0] S (grown to contain 0) with
-Z = [I 0] S ⊕ S_init, which keeps x − x̄*_0 ∈ Z by construction (:func:`consistent_initial_set`)
-but pins x̄*_0 to within a few centimetres of x̂ in position: the QP then has an active initial
-constraint at almost every step (OSQP needed 30–38 iterations instead of 15–20) and becomes
-infeasible as soon as x̂ comes within [I 0] S (0.62 m) of a face of X.
+``initial_set="z_minus_s_est"`` is the alternative of an earlier design: Z is the bounding box
+of the samples of ξ_est + ξ_ctrl (0.80 m in x, y instead of 1.95 m: the two errors are strongly
+anti-correlated), S_init = Z ⊖ [I 0] S grown to contain 0, and Z = [I 0] S ⊕ S_init, which keeps
+x − x̄*_0 ∈ Z by construction (:func:`consistent_initial_set`). It pins x̄*_0 to within 0.18 m of
+x̂ in position, so the initial constraint is active at almost every step (OSQP needs 30–38
+iterations instead of 15) and the nominal jumps with the sensing noise; the estimates the QP
+accepts are X ⊖ S_est, as with the default.
 
 The process-noise prior W̄ is a force of ``w_bar_weight_frac`` × weight in a uniformly random
 direction on the sphere (the bounding box of a linear system driven by a ball is reached by
 sequences on its boundary). ``w_hold_steps_mean`` = 1 draws a new direction every step, as the
 paper samples instances of the uncertainty; a larger value holds each direction for a geometric
 number of steps and so models persistent wind, at the cost of a much larger tube (measured with
-the default gains and a direction held for the whole 100 steps: Z = 1.9 m in x, y and Ū = ±0.11 rad of
-tilt, too little for the nominal to fly T1 or T2). V is uniform in its box, independently at
-every step.
+the default gains and each direction held for the whole 100 steps: Z = 2.7 m in x, y, X̄ too
+narrow for T1 (x ∈ [−3.46, 3.48]) and Ū = ±0.13–0.16 rad of tilt). The default keeps the paper's
+i.i.d. sampling and gives the room to the constant wind through X instead (:class:`TubeConfig`).
+V is uniform in its box, independently at every step.
 """
 
 from __future__ import annotations
@@ -67,10 +70,12 @@ class TubeConfig:
     (x ∈ [−6.2, 6.2], y ∈ [−5, 5]) with z ∈ [0.3, 4.5] m above the floor, inside the
     world's 22 m × 18 m × 6 m room (:class:`tubenerf_flow.world.scene.SceneConfig` keeps tall
     objects out of it). It is this large because a proportional ancillary controller with the
-    paper's noise cannot hold a constant wind of 19 % of the weight closer than about 1.2 m
-    (0.19 g / K_px with K_px = 0.27 rad/m, plus the tilt feedback and the observer's velocity bias):
-    the references (T1 reaches x = ±3.5 m, T2 y = ±2 m) need that much room beyond the 0.62 m of
-    [I 0] S that x̂ must keep from every face (X̄ ⊕ [0 I] S = X ⊖ [I 0] S).
+    paper's noise cannot hold a constant wind of 19 % of the weight closer than about 1.3 m
+    (0.19 g / K_px with K_px = 0.27 rad/m, plus the tilt feedback and the observer's velocity bias,
+    measured 0.85 m in z): the references (T1 reaches x = ±3.5 m, T2 y = ±2 m, both at 2.4 m)
+    need that much room beyond the 0.62 m (0.42 m in z) of [I 0] S that x̂ must keep from every
+    face (X̄ ⊕ [0 I] S = X ⊖ [I 0] S). The earlier design (X = [−5, 5] × [−3, 3] × [0.3, 3], K_px =
+    0.20 rad/m) became infeasible in 8 of 20 constant-wind episodes of T1 and of T2 (linear model).
     """
 
     model: MultirotorModel = field(default_factory=MultirotorModel)
@@ -94,11 +99,12 @@ class TubeConfig:
     v_3sigma: tuple[float, ...] = V_3SIGMA_PAPER
     """V: half-widths 3σ of the measurement noise on [px, py, pz, vx, vy, vz, roll, pitch]."""
     q_diag: tuple[float, ...] = (4.0, 4.0, 8.0, 1.0, 1.0, 1.0, 5.0, 5.0)
-    """Diagonal of the state weight Q (eq. ofrtmpc). x, y: q/r = 0.1 gives K_px = 0.27 rad/m, the
-    stiffest gain whose noise image K ξ_ctrl (0.6 m 3σ in x̂) still leaves ±0.25 rad of tilt to Ū;
-    twice as soft (0.05) lags T1 by 0.21 m in y and drifts 1.65 m in a 19 % wind. Roll, pitch: 5
-    makes the nominal follow the reference tilts despite ‖ū‖_R (T1 RMSE y 0.21 → 0.16 m on the
-    model). z: 8 keeps K ξ_ctrl on thrust (noise 0.4 m 3σ) inside the ±4.9 m/s² of U."""
+    """Diagonal of the state weight Q (eq. ofrtmpc). x, y: q/r = 0.1 gives K_px = 0.27 rad/m; the
+    noise image K ξ_ctrl (0.6 m 3σ in x̂) then takes 0.5 of the 0.7 rad of tilt, and the offset in a
+    constant 19 % wind is 1.3 m (K_px · offset ≈ 0.4 rad for every q/r: stiffer leaves no Ū, softer
+    drifts further; q/r = 0.05 drifts 1.65 m and lags T1 by 0.21 m in y). Roll, pitch: 5 makes the
+    nominal follow the reference tilts despite ‖ū‖_R (T1 RMSE y 0.21 → 0.16 m on the model) and
+    hardly changes K. z: 8 keeps K ξ_ctrl on thrust (noise 0.4 m 3σ) inside the ±4.9 m/s² of U."""
     r_diag: tuple[float, ...] = (40.0, 40.0, 1.0)
     """Diagonal of the input weight R (eq. ofrtmpc)."""
     observer_pole_rad_s: float = 30.0
