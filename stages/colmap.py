@@ -28,7 +28,9 @@ class Params:
     camera_model: Literal["OPENCV", "PINHOLE", "SIMPLE_RADIAL", "RADIAL"] = "OPENCV"
     """COLMAP camera model; OPENCV is the paper's RADTAN."""
     use_calibration_prior: bool = True
-    """Start from the MCAP's camera calibration (refined by COLMAP)."""
+    """Start from the MCAP's camera calibration."""
+    refine_intrinsics: bool = True
+    """Let bundle adjustment refine focal length and distortion (False keeps the calibration)."""
     max_features: int = 4096
     """SIFT features per image."""
     min_registered_ratio: float = 0.9
@@ -45,6 +47,8 @@ class Params:
             raise ValueError(f"overlap must be >= 1, got {self.overlap}")
         if not 0 < self.min_registered_ratio <= 1:
             raise ValueError(f"min_registered_ratio must be in (0, 1], got {self.min_registered_ratio}")
+        if not self.refine_intrinsics and not self.use_calibration_prior:
+            raise ValueError("refine_intrinsics=false needs use_calibration_prior=true (there is nothing to keep)")
         if self.loop_detection and not self.vocab_tree_path:
             raise ValueError("loop_detection needs vocab_tree_path: a COLMAP vocabulary-tree file")
 
@@ -65,7 +69,8 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
                          sequential_overlap=params.overlap, loop_detection=params.loop_detection,
                          vocab_tree_path=params.vocab_tree_path or None,
                          min_registered_ratio=params.min_registered_ratio, num_threads=params.threads,
-                         seed=params.seed, keep_database=False)
+                         seed=params.seed, keep_database=False, refine_focal_length=params.refine_intrinsics,
+                         refine_distortion=params.refine_intrinsics)
     with tempfile.TemporaryDirectory() as tmp:
         files = []
         for i in pick:

@@ -48,7 +48,7 @@ def test_demo_logs_a_flight_that_tracks(store):
 
 def test_colmap_registers_the_tiny_frames_and_align_is_metric(store):
     c, a = show(store, "colmap")["metrics"], show(store, "align")["metrics"]
-    assert c["registered"] == c["frames"] == 20 and c["reproj_px"] < 1.0
+    assert c["registered"] == c["frames"] == 24 and c["reproj_px"] < 1.0
     assert a["ate_gt_rmse_m"] < 0.15 and 0.05 < a["scale"] < 20
 
 
