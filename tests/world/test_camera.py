@@ -12,8 +12,8 @@ from tubenerf_flow.world.camera import (RenderSettings, default_camera, opengl_p
                                         render, render_batch, render_with_mask)
 from tubenerf_flow.world.errors import RenderError
 
-FLIGHT_LO = np.array([-5.0, -3.0, 0.3])
-FLIGHT_HI = np.array([5.0, 3.0, 3.0])
+FLIGHT_LO = np.array([-6.2, -5.0, 0.3])
+FLIGHT_HI = np.array([6.2, 5.0, 4.5])
 
 
 def _T_IC(x: np.ndarray) -> np.ndarray:
