@@ -104,8 +104,11 @@ def test_evaluate_metrics_are_finite_and_training_helps(store):
             assert np.isfinite(r[k]), (k, r)
         assert all(np.isfinite(r["rmse_m"]))
     noise = next(r for r in res if r["env"] == "noise")
-    # the trained policy tracks the tiny episode far better than an untrained one of the same shape
-    assert np.hypot(*noise["rmse_m"][:2]) < np.hypot(*noise["untrained_rmse_m"][:2])
+    # the trained policy flies the tiny episode further than an untrained one of the same shape
+    # (or, when both finish it, closer to the reference)
+    trained, untrained = noise["episode_length_mean"], noise["untrained_episode_length_mean"]
+    assert trained > untrained or (trained == untrained and
+                                   np.hypot(*noise["rmse_m"][:2]) < np.hypot(*noise["untrained_rmse_m"][:2]))
     out = Path(show(store, "evaluate")["output_path"])
     assert "| method | env |" in (out / "report.md").read_text()
 
