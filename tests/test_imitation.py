@@ -1,0 +1,156 @@
+"""The NeRF-camera simulator and the data collection beyond BC (tubenerf_flow.imitation), on real
+components: a tube designed by the control library, a NeRF fitted for a few seconds on frames of
+the built-in PyBullet world, the RTMPC expert, and a small student trained by the policy library.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tubenerf_flow.control.expert import Expert
+from tubenerf_flow.control.tube import TubeConfig, design_tube
+from tubenerf_flow.frames import O_OTHER_IDX, T_IB
+from tubenerf_flow.imitation import (METHODS, AugmentConfig, CollectConfig, ImitationError, collect,
+                                     combine_trainsets, open_nerf_sim, parse_method, reference_from_windows,
+                                     rollout_samples, write_round)
+from tubenerf_flow.nerf.field import scene_box
+from tubenerf_flow.nerf.render import render
+from tubenerf_flow.nerf.train import NerfConfig, fit
+from tubenerf_flow.policy.dataset import ShardDataset, load_shard, read_index
+from tubenerf_flow.policy.net import StudentConfig
+from tubenerf_flow.policy.train import TrainConfig, train_student
+from tubenerf_flow.sim import WorldSpec, open_world, task_reference
+from tubenerf_flow.world.params import MultirotorParams
+
+STEPS = 8
+HW = (48, 64)
+
+
+@pytest.fixture(scope="module")
+def env():
+    """Tube, an 8-step task reference, and a NeRF fitted to 20 world frames along T1 (64x48)."""
+    torch.set_num_threads(2)
+    design = design_tube(TubeConfig(mc_trajectories=500, mc_steps=60, seed=0))
+    spec = WorldSpec(map_width=HW[1])
+    cam = spec.mapping_camera()
+    full = task_reference(design, "T1")
+    with open_world(spec) as world:
+        shoot = world.renderer(cam)
+        poses = np.stack([T_IB(x) @ spec.T_BC for x in full[:300:15]])
+        images = np.stack([shoot(T) for T in poses])
+    field = fit(images, poses, cam, scene_box(poses[:, :3, 3], None, margin_m=2.0),
+                NerfConfig(voxel_m=(0.4,), steps=(25,), occ_cell_m=0.4, train_width=None, batch_rays=1024, occ_every=25))
+    field.requires_grad_(False)
+    return {"design": design, "x_des": task_reference(design, "T1", steps=STEPS), "field": field, "camera": cam,
+            "T_BC": spec.T_BC}
+
+
+@pytest.fixture(scope="module")
+def sim(env):
+    with open_nerf_sim(env["field"], env["camera"], env["T_BC"], HW) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def expert_demo(env, sim):
+    return collect(sim, env["design"], env["x_des"], parse_method("bc"), CollectConfig(steps=STEPS), seed=3)
+
+
+@pytest.fixture(scope="module")
+def student(env, sim, expert_demo, tmp_path_factory):
+    """A small student trained one epoch on the expert's demonstration in the simulator."""
+    folder = tmp_path_factory.mktemp("sets") / "demo"
+    write_round(folder, sim, env["design"], [expert_demo], 0, env["x_des"].shape[0] - STEPS, None, 2, (0,))
+    cfg = StudentConfig(arch="small", image_hw=HW, horizon_points=read_index(folder).horizon, horizon_stride=5)
+    return folder, train_student(folder, cfg, TrainConfig(max_epochs=1, val_every=0)).model
+
+
+def test_methods_parse_into_who_flies_and_what_robustifies():
+    assert [parse_method(m).student_flies for m in METHODS] == [False, True, False, True, False, False, True, True]
+    assert [m for m in METHODS if parse_method(m).wind] == ["dr-bc", "dr-dagger"]
+    assert [m for m in METHODS if parse_method(m).aggregates] == ["bc", "dagger", "dr-bc", "dr-dagger"]
+    assert {parse_method(m).paper_demos_per_round for m in METHODS if m.startswith("tn")} == {1}
+    with pytest.raises(ImitationError, match="tn100-dagger"):
+        parse_method("tn-dagger")
+
+
+def test_reference_from_windows_rebuilds_the_task_reference(env):
+    x_des, n = env["x_des"], 30
+    windows = np.stack([x_des[t:t + n + 1] for t in range(STEPS)])
+    np.testing.assert_array_equal(reference_from_windows(windows), x_des)
+
+
+def test_simulator_renders_the_nerf_at_the_visited_poses(env, sim, expert_demo):
+    r = expert_demo
+    assert r.success and r.images.shape == (STEPS, *HW, 3) and r.images.dtype == np.uint8
+    np.testing.assert_allclose(r.T_ICs, r.T_IBs[:STEPS] @ env["T_BC"], atol=1e-12)  # the true poses flown
+    again = render(env["field"], r.T_ICs[[0, STEPS - 1]], env["camera"].scaled(HW[1], HW[0]))
+    np.testing.assert_array_equal(again, r.images[[0, STEPS - 1]])
+    assert r.images.std() > 2.0  # an image of the scene, not a constant fill
+    assert np.abs(r.images[0].astype(int) - r.images[-1]).mean() > 0.5  # the view moves with the vehicle
+
+
+def test_dagger_rollout_is_flown_by_the_student_and_labelled_by_the_expert(env, sim, student, tmp_path):
+    folder0, model = student
+    from tubenerf_flow.policy.controller import StudentController
+
+    policy = StudentController(model)
+    r = collect(sim, env["design"], env["x_des"], parse_method("dagger"), CollectConfig(steps=STEPS), seed=4,
+                student=policy)
+    n = len(r.infos)
+    assert n >= 3
+    d, n_h = env["design"], model.config.horizon_points
+    replay = Expert(d, env["x_des"])
+    for t in range(n):
+        o = r.o_bars[t]
+        # the student flew: u_t is its output on the rendered image
+        u_student = policy(r.images[t], env["x_des"][t:t + n_h], o[list(O_OTHER_IDX)])
+        np.testing.assert_allclose(r.us[t], u_student, atol=1e-6)
+        # the label is Expert.act on the same estimate and measurement
+        replay.reset(r.infos[t].x_hat)
+        np.testing.assert_allclose(r.infos[t].u, replay.act(t, o).u, atol=1e-9)
+        if t + 1 < n:  # the observer runs on the applied (student's) input
+            x = r.infos[t].x_hat
+            np.testing.assert_allclose(r.infos[t + 1].x_hat, d.a @ x + d.b @ r.us[t] + d.l @ (o - d.c @ x), atol=1e-9)
+    assert not np.allclose(r.us[:n], [s.u for s in r.infos])  # labels are the expert's, not the student's
+    # one DAgger round: the new samples carry the expert's labels and aggregate with the old set
+    counts = write_round(tmp_path / "round2", sim, d, [r], 1, n_h, None, 2, (0, 2))
+    assert counts == {"samples": n, "demo_samples": n, "real_samples": 0, "synthetic_samples": 0}
+    new = read_index(tmp_path / "round2")
+    rows = np.concatenate([load_shard(new.folder, f)["u"] for f, _ in new.shards])
+    steps = np.concatenate([load_shard(new.folder, f)["step"] for f, _ in new.shards])
+    np.testing.assert_allclose(rows, np.array([s.u for s in r.infos])[steps], atol=1e-6)
+    both = combine_trainsets([folder0, tmp_path / "round2"], tmp_path / "all")
+    assert len(ShardDataset(both, "all")) == read_index(folder0).n + n
+    res = train_student(both, model.config, TrainConfig(max_epochs=1, val_every=0), init_state=model.state_dict())
+    assert res.n_train == read_index(folder0).n + n
+
+
+def test_dr_collection_flies_under_wind_from_W_T(env, sim, expert_demo):
+    dr = collect(sim, env["design"], env["x_des"], parse_method("dr-bc"), CollectConfig(steps=STEPS), seed=3)
+    assert expert_demo.wind_force_n is None and dr.wind_force_n is not None
+    frac = np.linalg.norm(dr.wind_force_n) / (MultirotorParams().mass_kg * MultirotorParams().gravity_ms2)
+    assert 0.10 <= frac <= 0.19
+    np.testing.assert_array_equal(dr.x0, expert_demo.x0)  # same seed: same x0 and noise, only the wind differs
+    np.testing.assert_array_equal(dr.o_bars[0], expert_demo.o_bars[0])
+    n = min(dr.episode_length, expert_demo.episode_length)
+    assert np.abs(dr.xs[1:n + 1, :6] - expert_demo.xs[1:n + 1, :6]).max() > 1e-3
+
+
+def test_tube_guided_augmentation_of_a_rollout(env, sim, expert_demo, tmp_path):
+    d = env["design"]
+    cfg = AugmentConfig(n_samples=3, eps_bar=0.34)
+    counts = write_round(tmp_path / "tn", sim, d, [expert_demo], 1, env["x_des"].shape[0] - STEPS, cfg, 2, (0, 5))
+    assert counts["samples"] == STEPS * (1 + 3) and counts["demo_samples"] == STEPS
+    assert counts["real_samples"] <= STEPS * 1  # ⌊ε̄ N_samples⌋ = 1 real view per step at most
+    idx = read_index(tmp_path / "tn")
+    s = {k: np.concatenate([load_shard(idx.folder, f)[k] for f, _ in idx.shards]) for k in ("x", "u", "source", "step", "images")}
+    base = rollout_samples(expert_demo, 1)
+    x_bar = np.array([i.x_bar for i in expert_demo.infos])
+    syn = s["source"] == 2
+    dev = s["x"][syn].astype(float) - x_bar[s["step"][syn]]
+    assert np.all((dev >= d.z.lo - 1e-5) & (dev <= d.z.hi + 1e-5))
+    assert np.all((s["u"] >= d.u.lo - 1e-5) & (s["u"] <= d.u.hi + 1e-5))
+    assert s["images"][syn].std() > 2.0 and len(base["u"]) == STEPS
