@@ -173,16 +173,15 @@ class Field(nn.Module):
 
     def __init__(self, box: SceneBox, voxel_m: float, v0_m: float, density_shift: float,
                  occ_cell_m: float, vertices: torch.Tensor, table: torch.Tensor,
-                 env_hw: tuple[int, int] = (8, 16), step_m: float | None = None, window: int = 16):
+                 env_hw: tuple[int, int] = (8, 16), step_m: float | None = None, window: int = 16,
+                 dist_factor: int = 1):
         super().__init__()
         self.box = box
         self.voxel_m = float(voxel_m)
         self.v0_m = float(v0_m)
         self.density_shift = float(density_shift)
-        self.occ_cell_m = float(occ_cell_m)
         size = box.size_m
         self.vert_shape = tuple(int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in size)
-        self.occ_shape = tuple(max(1, int(math.ceil(s / occ_cell_m - 1e-6))) for s in size)
         self.fit_report: dict = {}
         """Filled by :func:`tubenerf_flow.nerf.train.fit`: per level steps, seconds, samples per ray..."""
         self.step_m = 0.5 * self.voxel_m if step_m is None else float(step_m)
@@ -198,11 +197,9 @@ class Field(nn.Module):
         self.rebuild_index()
         self.table = nn.Parameter(table.float())
         self.env = nn.Parameter(torch.zeros(1, 3, *env_hw))
-        self.register_buffer("occ_max", torch.tensor([n - 1 for n in self.occ_shape], dtype=torch.float32,
-                                                     device=dev), persistent=False)
-        occ = torch.ones(self.occ_shape, dtype=torch.bool, device=table.device)
-        self.register_buffer("occupancy", occ)
-        self.register_buffer("distance", torch.zeros(self.occ_shape, dtype=torch.float32, device=table.device),
+        self._set_occupancy_geometry(occ_cell_m, dist_factor)
+        self.register_buffer("occupancy", torch.ones(self.occ_shape, dtype=torch.bool, device=dev))
+        self.register_buffer("distance", torch.zeros(self.dist_shape, dtype=torch.float32, device=dev),
                              persistent=False)
         ny, nz = self.vert_shape[1], self.vert_shape[2]
         self.register_buffer("vert_max", torch.tensor([n - 1.0001 for n in self.vert_shape], dtype=torch.float32,
@@ -210,6 +207,18 @@ class Field(nn.Module):
         offsets = [dx * ny * nz + dy * nz + dz for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
         self.register_buffer("corner_offsets", torch.tensor(offsets, dtype=torch.int64, device=table.device),
                              persistent=False)
+
+    def _set_occupancy_geometry(self, occ_cell_m: float, dist_factor: int) -> None:
+        dev = self.table.device
+        self.occ_cell_m = float(occ_cell_m)
+        self.dist_factor = int(dist_factor)
+        self.dist_cell_m = self.occ_cell_m * self.dist_factor
+        self.occ_shape = tuple(max(1, int(math.ceil(s / occ_cell_m - 1e-6))) for s in self.box.size_m)
+        self.dist_shape = tuple(int(math.ceil(n / self.dist_factor)) for n in self.occ_shape)
+        self.register_buffer("occ_max", torch.tensor([n - 1 for n in self.occ_shape], dtype=torch.float32,
+                                                     device=dev), persistent=False)
+        self.register_buffer("dist_max", torch.tensor([n - 1 for n in self.dist_shape], dtype=torch.float32,
+                                                      device=dev), persistent=False)
 
     # --- construction -----------------------------------------------------------------------
     @staticmethod
@@ -291,16 +300,38 @@ class Field(nn.Module):
 
     @torch.no_grad()
     def set_occupancy(self, occ: torch.Tensor) -> None:
-        """Replace the occupancy grid (bool, occ_shape) and recompute its distance transform."""
+        """Replace the occupancy grid (bool, occ_shape) and recompute its distance transform.
+
+        The distance grid has cells ``dist_factor`` times larger (an occupied coarse cell is one
+        holding any occupied cell), so a fine occupancy for rendering keeps a small distance grid.
+        """
         if tuple(occ.shape) != self.occ_shape:
             raise NerfError(f"occupancy shape {tuple(occ.shape)} != {self.occ_shape}")
         self.occupancy.copy_(occ)
+        if self.dist_factor > 1:
+            f = self.dist_factor
+            occ = F.max_pool3d(occ[None, None].float(), f, f, ceil_mode=True)[0, 0] > 0
         free = (~occ).cpu().numpy()
         if free.all():
             dist = np.full(free.shape, 1e4, dtype=np.float32)
         else:
             dist = ndi.distance_transform_edt(free).astype(np.float32)
         self.distance.copy_(torch.from_numpy(dist))
+
+    @torch.no_grad()
+    def refine_occupancy(self, factor: int) -> None:
+        """Split every occupancy cell into factor^3 children that inherit its state; the distance
+        grid keeps its cell size (``dist_factor`` grows by ``factor``)."""
+        if factor < 1:
+            raise NerfError(f"refine_occupancy factor must be >= 1, got {factor!r}")
+        old = self.occupancy
+        old_cell = self.occ_cell_m
+        self._set_occupancy_geometry(old_cell / factor, self.dist_factor * factor)
+        dev = old.device
+        idx = [torch.clamp(torch.arange(n, device=dev) // factor, max=m - 1) for n, m in zip(self.occ_shape, old.shape)]
+        self.occupancy = old[idx[0][:, None, None], idx[1][None, :, None], idx[2][None, None, :]].contiguous()
+        self.distance = torch.zeros(self.dist_shape, dtype=torch.float32, device=dev)
+        self.set_occupancy(self.occupancy.clone())
 
     # --- queries ----------------------------------------------------------------------------
     def _rows_weights(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -337,6 +368,12 @@ class Field(nn.Module):
         _, oy, oz = self.occ_shape
         return (c[..., 0] * oy + c[..., 1]) * oz + c[..., 2]
 
+    def dist_cell_of(self, pts: torch.Tensor) -> torch.Tensor:
+        """Flat distance-grid cell index (...,) of world points (..., 3) (clamped into the grid)."""
+        c = torch.minimum(((pts - self.lo) / self.dist_cell_m).clamp(min=0.0), self.dist_max).long()
+        _, dy, dz = self.dist_shape
+        return (c[..., 0] * dy + c[..., 1]) * dz + c[..., 2]
+
     @property
     def n_rows(self) -> int:
         """Allocated vertices (excluding the empty row)."""
@@ -347,7 +384,7 @@ class Field(nn.Module):
         return {"box": self.box.to_json(), "voxel_m": self.voxel_m, "v0_m": self.v0_m,
                 "density_shift": self.density_shift, "occ_cell_m": self.occ_cell_m,
                 "n_rows": self.n_rows, "env_hw": list(self.env.shape[2:]), "step_m": self.step_m,
-                "window": self.window}
+                "window": self.window, "dist_factor": self.dist_factor}
 
     @classmethod
     def from_meta(cls, meta: dict, device: str | torch.device = "cpu") -> "Field":
@@ -358,7 +395,7 @@ class Field(nn.Module):
         vertices = torch.arange(n, dtype=torch.int64, device=device)
         table = torch.zeros(n + 1, N_CHANNELS, device=device)
         return cls(box, meta["voxel_m"], meta["v0_m"], meta["density_shift"], meta["occ_cell_m"], vertices,
-                   table, tuple(meta["env_hw"]), meta["step_m"], meta["window"])
+                   table, tuple(meta["env_hw"]), meta["step_m"], meta["window"], meta["dist_factor"])
 
     def after_load(self) -> None:
         """Rebuild the derived buffers (vertex index, distance field) after ``load_state_dict``."""

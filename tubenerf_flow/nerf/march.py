@@ -4,12 +4,12 @@ then short windows of equally spaced samples of which only the occupied ones are
 Each ray alternates two moves until it leaves the box (or, when rendering, until its
 transmittance T drops below ``t_min``: early ray termination):
 
-1. *jump*: from t, step by the free distance ``(d(p) - sqrt(3)) * occ_cell_m`` read from the
-   Euclidean distance transform of the occupancy grid (d in cells between cell centres, so the
-   sqrt(3) covers the point's and the occupied cell's extent), never less than one sample step,
-   stopping at the first occupied cell;
-2. *window*: take ``window`` samples t + (k + offset) * step_m, k = 0..window-1, evaluate the
-   field only where the sample's cell is occupied, and composite them (the module docstring of
+1. *jump*: skip the samples within the free distance ``(d(p) - sqrt(3)) * dist_cell_m`` read
+   from the Euclidean distance transform of the occupancy grid (d in cells between cell
+   centres, so sqrt(3) covers the point's and the occupied cell's extent);
+2. *window*: take the next ``window`` samples of the ray's grid t0 + j * step_m (t0 = entry
+   point + offset: 0.5 step when rendering, a random jitter in training), evaluate the field
+   only where the sample's cell is occupied, and composite them (the module docstring of
    :mod:`tubenerf_flow.nerf.field` has the equations).
 
 Transmittance is the exponential of an exclusive cumulative sum of sigma * delta (stable, and
@@ -47,54 +47,66 @@ class MarchSettings:
     """Training: at most this many sample slots per ray (windows x window)."""
 
 
-def jump(field: Field, rays: Rays, t: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor,
-         s: MarchSettings) -> torch.Tensor:
-    """Advance t (R,) in place for the rays idx: (A,) to their next occupied cell (or past t_end)."""
+def jump(field: Field, rays: Rays, t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor,
+         s: MarchSettings) -> None:
+    """Advance the sample counters k (R,) in place for the rays idx: (A,) across free space.
+
+    Sample j of ray r sits at t0[r] + j * step_m (t0 holds the ray's offset), so a jump of n
+    samples keeps every ray on its own sample grid: a render with jumps evaluates exactly the
+    samples a plain march through the occupancy grid would. A ray stops at an occupied distance
+    cell, where the guaranteed-free run is shorter than half a window (the window's own occupancy
+    checks are then as cheap as more jumps), past t_end, or after ``max_jumps`` iterations.
+    """
     dist_flat = field.distance.view(-1)
-    cell_m = field.occ_cell_m
+    min_jump = 0.5 * s.window
     for _ in range(s.max_jumps):
         if idx.numel() == 0:
             break
-        ti = t[idx]
+        ti = t0[idx] + k[idx] * s.step_m
         p = rays.origins[idx] + ti.unsqueeze(-1) * rays.dirs[idx]
-        dist = dist_flat[field.cell_of(p)]
-        free = dist > 0
-        tn = ti + ((dist - SQRT3) * cell_m).clamp(min=s.step_m)
-        t[idx] = torch.where(free, tn, ti)
-        idx = idx[free & (tn < t_end[idx])]
-    return t
+        free_m = (dist_flat[field.dist_cell_of(p)] - SQRT3) * field.dist_cell_m
+        n = torch.floor(free_m / s.step_m)
+        go = n >= min_jump
+        k[idx] = k[idx] + torch.where(go, n, torch.zeros_like(n))
+        idx = idx[go & (ti + n * s.step_m < t_end[idx])]
 
 
-def _window(field: Field, rays: Rays, idx: torch.Tensor, t: torch.Tensor, t_end: torch.Tensor,
+def _window(field: Field, rays: Rays, idx: torch.Tensor, t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor,
             offsets: torch.Tensor, s: MarchSettings):
-    """Window sample positions for rays idx: ts (A, K), points (A, K, 3), occupied mask (A, K)."""
-    ts = t[idx].unsqueeze(-1) + offsets * s.step_m
+    """Window samples of rays idx: ts (A, K), points (A, K, 3), occupied-and-inside mask (A, K)."""
+    ts = (t0[idx] + k[idx] * s.step_m).unsqueeze(-1) + offsets * s.step_m
     pts = rays.origins[idx].unsqueeze(1) + ts.unsqueeze(-1) * rays.dirs[idx].unsqueeze(1)
     occ = field.occupancy.view(-1)[field.cell_of(pts)] & (ts < t_end[idx].unsqueeze(-1))
     return ts, pts, occ
 
 
+def _alive(t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor, step_m: float) -> torch.Tensor:
+    return idx[t0[idx] + k[idx] * step_m < t_end[idx]]
+
+
 @torch.no_grad()
 def render_rays(field: Field, rays: Rays, s: MarchSettings,
                 on_weights: Callable[[torch.Tensor, torch.Tensor], None] | None = None) -> torch.Tensor:
-    """Colour (R, 3) in [0, 1] of R rays; deterministic (samples at the window's half steps).
+    """Colour (R, 3) in [0, 1] of R rays; deterministic (samples at the middle of each step).
 
     ``on_weights(points (S, 3), weights (S,))`` sees the compositing weight T_i alpha_i of every
     evaluated sample (used to rebuild the occupancy grid from training rays).
     """
     n = rays.origins.shape[0]
     dev = rays.origins.device
-    t, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
+    t_near, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
+    t0 = t_near + 0.5 * s.step_m
+    k = torch.zeros(n, device=dev)
     trans = torch.ones(n, device=dev)
     rgb = torch.zeros(n, 3, device=dev)
-    offsets = torch.arange(s.window, device=dev, dtype=torch.float32) + 0.5
-    idx = torch.nonzero(t < t_end).squeeze(-1)
+    offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
+    idx = torch.nonzero(t0 < t_end).squeeze(-1)
     while idx.numel():
-        jump(field, rays, t, t_end, idx, s)
-        idx = idx[t[idx] < t_end[idx]]
+        jump(field, rays, t0, k, t_end, idx, s)
+        idx = _alive(t0, k, t_end, idx, s.step_m)
         if idx.numel() == 0:
             break
-        ts, pts, occ = _window(field, rays, idx, t, t_end, offsets, s)
+        ts, pts, occ = _window(field, rays, idx, t0, k, t_end, offsets, s)
         sel = occ.nonzero(as_tuple=True)
         sd = torch.zeros_like(ts)
         col = torch.zeros(*ts.shape, 3, device=dev)
@@ -109,8 +121,8 @@ def render_rays(field: Field, rays: Rays, s: MarchSettings,
         if on_weights is not None and sel[0].numel():
             on_weights(pts[sel], w[sel])
         trans[idx] = t_in[:, -1] * torch.exp(-sd[:, -1])
-        t[idx] = t[idx] + s.window * s.step_m
-        idx = idx[(trans[idx] > s.t_min) & (t[idx] < t_end[idx])]
+        k[idx] = k[idx] + s.window
+        idx = _alive(t0, k, t_end, idx[trans[idx] > s.t_min], s.step_m)
     return rgb + trans.unsqueeze(-1) * field.background(rays.dirs)
 
 
@@ -132,24 +144,26 @@ def train_samples(field: Field, rays: Rays, s: MarchSettings, jitter: torch.Tens
 
     ``jitter`` (R,) in [0, 1) shifts each ray's sample grid (stratified sampling).
     """
+    n = rays.origins.shape[0]
     dev = rays.origins.device
-    t, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
-    t = t + jitter * s.step_m
+    t_near, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
+    t0 = t_near + jitter * s.step_m
+    k = torch.zeros(n, device=dev)
     offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
     n_rounds = max(1, s.max_samples // s.window)
-    idx = torch.nonzero(t < t_end).squeeze(-1)
+    idx = torch.nonzero(t0 < t_end).squeeze(-1)
     rays_l, ts_l = [], []
     for _ in range(n_rounds):
-        jump(field, rays, t, t_end, idx, s)
-        idx = idx[t[idx] < t_end[idx]]
+        jump(field, rays, t0, k, t_end, idx, s)
+        idx = _alive(t0, k, t_end, idx, s.step_m)
         if idx.numel() == 0:
             break
-        ts, _, occ = _window(field, rays, idx, t, t_end, offsets, s)
-        a, k = occ.nonzero(as_tuple=True)
+        ts, _, occ = _window(field, rays, idx, t0, k, t_end, offsets, s)
+        a, j = occ.nonzero(as_tuple=True)
         rays_l.append(idx[a])
-        ts_l.append(ts[a, k])
-        t[idx] = t[idx] + s.window * s.step_m
-        idx = idx[t[idx] < t_end[idx]]
+        ts_l.append(ts[a, j])
+        k[idx] = k[idx] + s.window
+        idx = _alive(t0, k, t_end, idx, s.step_m)
     if not rays_l:
         e = torch.zeros(0, dtype=torch.long, device=dev)
         return Samples(e, torch.zeros(0, device=dev), e)

@@ -70,7 +70,7 @@ class NerfConfig:
     """Rebuild the occupancy grid every this many steps (and at the end of each level)."""
     occ_sweep_stride: int = 2
     """The rebuild renders every this-many-th pixel (in x and y) of the training frames."""
-    weight_distortion: float = 1e-3
+    weight_distortion: float = 1e-2
     """Weight of the distortion loss (per metre)."""
     weight_tv_density: float = 1e-4
     """Weight of the total variation of the raw density."""
@@ -86,6 +86,9 @@ class NerfConfig:
     """Sample slots per training ray (a bound on the work of very long rays)."""
     train_width: int | None = 128
     """Training resolution (width, px; height keeps the aspect); None trains on the images as given."""
+    render_occ_factor: int = 2
+    """The final occupancy grid (the one rendering skips with) has cells this many times finer
+    than occ_cell_m, pruned by a last pass over every training pixel (1 keeps occ_cell_m)."""
     env_hw: tuple[int, int] = (8, 16)
     """Resolution (elevation, azimuth) of the learned background colour map."""
     seed: int = 0
@@ -108,7 +111,7 @@ class NerfConfig:
             raise NerfError(f"NerfConfig.alpha_init must be in (0, 1), got {self.alpha_init!r}")
         if not 0 <= self.occ_threshold < 1:
             raise NerfError(f"NerfConfig.occ_threshold must be in [0, 1), got {self.occ_threshold!r}")
-        for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices",
+        for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
                      "max_train_samples", "progress_every"):
             if not getattr(self, name) >= 1:
                 raise NerfError(f"NerfConfig.{name} must be >= 1, got {getattr(self, name)!r}")
@@ -190,10 +193,15 @@ def tv_loss(field: Field, gen: torch.Generator, n: int) -> tuple[torch.Tensor, t
 
 
 @torch.no_grad()
-def rebuild_occupancy(field: Field, data: TrainData, config: NerfConfig, chunk_rays: int = 1 << 16) -> float:
-    """Keep the cells where a training ray puts weight >= occ_threshold; returns the open fraction."""
+def rebuild_occupancy(field: Field, data: TrainData, config: NerfConfig, stride: int | None = None,
+                      chunk_rays: int = 1 << 16) -> float:
+    """Keep the cells where a training ray puts weight >= occ_threshold; returns the open fraction.
+
+    The rays are those of every ``stride``-th pixel (default ``config.occ_sweep_stride``) of
+    every training frame, rendered without jitter.
+    """
     cam = data.camera
-    s = config.occ_sweep_stride
+    s = config.occ_sweep_stride if stride is None else stride
     sub = torch.zeros(cam.height, cam.width, dtype=torch.bool)
     sub[s // 2::s, s // 2::s] = True
     pix = torch.nonzero(sub.reshape(-1)).squeeze(-1)
@@ -299,5 +307,11 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
         occ = rebuild_occupancy(field, data, config)
         for k, v in zip(report, (vox, done, time.monotonic() - t_level, loss, spr, occ, field.n_rows)):
             report[k].append(v)
+    t_bake = time.monotonic()
+    if config.render_occ_factor > 1:
+        field.refine_occupancy(config.render_occ_factor)
+        rebuild_occupancy(field, data, config, stride=1)
+    report["bake_seconds"] = time.monotonic() - t_bake
+    report["render_occupancy"] = float(field.occupancy.float().mean())
     field.fit_report = report
     return field
