@@ -131,7 +131,7 @@ def view(rec, art: Artifact) -> list:
     from tubenerf_flow.policy.dataset import load_shard, read_index
 
     index = read_index(art.path)
-    s = load_shard(art.path, index.shards[0]["file"], index)
+    s = load_shard(art.path, index.shards[0][0], index)
     for i in range(min(64, len(s["step"]))):
         rec.set_time("sample", sequence=i)
         log_rgb(rec, f"randomize/examples/source{int(s['source'][i])}", s["images"][i])

@@ -32,6 +32,7 @@ class Params:
 def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact) -> None:
     import numpy as np
 
+    from tubenerf_flow.arrays import save_npz
     from tubenerf_flow.augment import policy_images, real_candidates
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.logs.mcap_io import read_demo_mcap
@@ -40,7 +41,7 @@ def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact) -> None:
     log = read_demo_mcap(demo.path / "demo.mcap")
     images = policy_images(log, params.image_width)
     ptr, idx, u = real_candidates(log.x_hat, log.x_bar, log.u_bar, design, params.seed)
-    np.savez(ctx.out / "realdb.npz", images=images, x_hat=log.x_hat.astype(np.float32),
+    save_npz(ctx.out / "realdb.npz", images=images, x_hat=log.x_hat.astype(np.float32),
              o_bar=log.o_bar.astype(np.float32), u=log.u.astype(np.float32), x_des=log.x_des.astype(np.float32),
              x_bar=log.x_bar.astype(np.float32), u_bar=log.u_bar.astype(np.float32),
              T_BC=log.T_BC, cand_ptr=ptr, cand_idx=idx, cand_u=u.astype(np.float32))

@@ -64,6 +64,7 @@ def _render_shard(field, job: dict) -> dict:
 
     import numpy as np
 
+    from tubenerf_flow.arrays import save_npz
     from tubenerf_flow.augment import n_real, o_other, sample_tube_states, synthetic_camera_poses
     from tubenerf_flow.camera import Camera
     from tubenerf_flow.control.rtmpc import ancillary
@@ -102,7 +103,7 @@ def _render_shard(field, job: dict) -> dict:
         rows["step"] += [np.full(k + n_syn, t, np.int32)]
     out = {k: np.concatenate(v) if v else None for k, v in rows.items()}
     f = f"shard-{job['shard']:05d}.npz"
-    np.savez(f"{job['out']}/{f}", **{k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in out.items()})
+    save_npz(f"{job['out']}/{f}", **{k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in out.items()})
     return {"file": f, "n": int(len(out["step"])), "n_synthetic": n_syn_total, "seconds": time.perf_counter() - t0}
 
 

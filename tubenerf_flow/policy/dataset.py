@@ -51,6 +51,7 @@ import numpy as np
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
+from tubenerf_flow.arrays import save_npz
 from tubenerf_flow.frames import NU, NX, O_OTHER_IDX
 
 FORMAT = "tubenerf-trainset/1"
@@ -162,7 +163,7 @@ class ShardWriter:
             return
         arrays = {k: np.concatenate(v) for k, v in self._buf.items()}
         name = f"shard-{len(self._shards):05d}.npz"
-        _atomic_write_bytes(self.folder / name, lambda f: np.savez(f, **arrays))
+        _atomic_write_bytes(self.folder / name, lambda f: save_npz(f, **arrays))
         self._shards.append({"file": name, "n": int(self._buffered)})
         self._buf = {k: [] for k in self._spec}
         self._buffered = 0

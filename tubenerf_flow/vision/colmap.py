@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 import pycolmap
 
+from tubenerf_flow.arrays import save_npz
 from tubenerf_flow.camera import Camera
 
 RESULT_JSON = "colmap.json"
@@ -423,7 +424,7 @@ def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | No
     sparse = workdir / SPARSE_DIR
     sparse.mkdir(parents=True)
     rec.write_binary(sparse)
-    np.savez(workdir / POINTS_NPZ, xyz=result.points_xyz, rgb=result.points_rgb,
+    save_npz(workdir / POINTS_NPZ, xyz=result.points_xyz, rgb=result.points_rgb,
              error_px=np.array([p.error for p in rec.points3D.values()], dtype=float))
     _write_json_atomic(workdir / RESULT_JSON, result.to_json())
     if not options.keep_database:

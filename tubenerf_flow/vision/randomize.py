@@ -30,7 +30,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-import cv2
 import numpy as np
 
 TRANSFORMS = ("solarize", "sharpness", "brightness", "gamma", "noise", "blur", "erase")
@@ -104,6 +103,8 @@ class RandomizeConfig:
 
 
 def _lut_apply(image: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    import cv2
+
     return cv2.LUT(image, np.clip(np.round(lut), 0, 255).astype(np.uint8))
 
 
@@ -121,6 +122,8 @@ def sharpness(image: np.ndarray, factor: float) -> np.ndarray:
 
     As in PIL, the one-pixel border is not smoothed.
     """
+    import cv2
+
     smooth = cv2.filter2D(image, -1, _SMOOTH_3X3, borderType=cv2.BORDER_REPLICATE)
     smooth[0, :], smooth[-1, :], smooth[:, 0], smooth[:, -1] = image[0, :], image[-1, :], image[:, 0], image[:, -1]
     return cv2.addWeighted(image, factor, smooth, 1.0 - factor, 0.0)
@@ -144,6 +147,8 @@ def gaussian_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> n
 
 def gaussian_blur(image: np.ndarray, sigma_px: float, kernel_px: int) -> np.ndarray:
     """Gaussian blur with standard deviation ``sigma_px`` and a kernel_px x kernel_px window."""
+    import cv2
+
     return cv2.GaussianBlur(image, (kernel_px, kernel_px), sigma_px, borderType=cv2.BORDER_REFLECT_101)
 
 
