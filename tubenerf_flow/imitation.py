@@ -277,7 +277,7 @@ def collect(sim: NerfCameraSim, design: TubeDesign, x_des: np.ndarray, method: M
     if method.student_flies:
         if student is None:
             raise ImitationError(f"method {method.name!r}: DAgger rounds need the current student policy")
-        ctl = shadow_expert_controller(student_policy_controller(student, x_des, expert.n + 1), expert)
+        ctl = shadow_expert_controller(student_policy_controller(student, x_des, student.config.horizon_points), expert)
     else:
         ctl = expert_controller(expert)
     r = sim.fly(ctl, x_des, cfg.steps, rng, design, cfg.noise_scale, wind)
@@ -294,7 +294,8 @@ def rollout_samples(rollout: Rollout, demo: int) -> dict[str, np.ndarray]:
     n = len(infos)
     if n != len(rollout.infos):
         raise ImitationError("rollout infos must all be ExpertStep labels; fly it with collect()")
-    h, w = (rollout.images.shape[1:3] if rollout.images is not None else (1, 1))
+    cam = rollout.camera
+    h, w = rollout.images.shape[1:3] if rollout.images is not None else (cam.height, cam.width)
     return {
         "images": rollout.images[:n] if n else np.zeros((0, h, w, 3), np.uint8),
         "o_other": o_other(rollout.o_bars[:n]).reshape(n, -1),
