@@ -127,7 +127,8 @@ def run(ctx: Context, params: Params, realdb: Artifact, tube: Artifact, nerf: Ar
     else:
         done = ctx.executor.map(_render_shard, jobs, setup=_load, setup_args=(str(nerf.path), ctx.device))
     seconds = time.perf_counter() - t0
-    ctx.write_json("index.json", {"format": "tubenerf-augmented/1", "shards": done, "steps": T,
+    shards = [{k: d[k] for k in ("file", "n", "n_synthetic")} for d in done]  # no timings: same bytes every run
+    ctx.write_json("index.json", {"format": "tubenerf-augmented/1", "shards": shards, "steps": T,
                                   "n_samples": params.n_samples, "eps_bar": params.eps_bar})
     n_syn = sum(d["n_synthetic"] for d in done)
     n_all = sum(d["n"] for d in done)
