@@ -9,7 +9,7 @@ from torch.utils.data import DataLoader
 from tubenerf_flow.policy.dataset import (FIELDS, ShardDataset, ShardWriter, TrainsetFormatError, load_shard,
                                           read_index)
 
-from conftest import HORIZON, HW, square_samples, write_square_set
+from squares import HORIZON, HW, square_samples, write_square_set
 
 
 def _write(folder, n=23, shard_size=5, batches=(7, 16)):

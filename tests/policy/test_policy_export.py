@@ -7,7 +7,7 @@ from tubenerf_flow.policy.controller import StudentController
 from tubenerf_flow.policy.export import OnnxExportError, OnnxPolicy, compare_onnx, export_onnx, random_inputs
 from tubenerf_flow.policy.net import Student, StudentConfig
 
-from conftest import square_samples
+from squares import square_samples
 
 
 def _with_trained_like_state(model: Student, seed: int) -> Student:

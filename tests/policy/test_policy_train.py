@@ -8,7 +8,7 @@ from tubenerf_flow.policy.dataset import ShardDataset
 from tubenerf_flow.policy.net import PolicyConfigError, StudentConfig
 from tubenerf_flow.policy.train import TrainConfig, fit_norm_stats, plot_curves, train_student
 
-from conftest import HORIZON, HW, square_samples, write_square_set
+from squares import HORIZON, HW, square_samples, write_square_set
 
 SMALL = StudentConfig(arch="small", image_hw=HW, horizon_points=HORIZON, hidden=(128, 64))
 
