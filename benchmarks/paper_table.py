@@ -98,19 +98,52 @@ def _sel(profile: str, extra: list[str], **single: object) -> list[str]:
 
 
 def run_group(g: dict, profile: str, store: str | None, jobs: int | None, timeout_s: float) -> dict[tuple[str, int], dict]:
-    """Build every variant of the group; returns {(method, seed): {"train": manifest, "evaluate": manifest} or {"error"}}."""
+    """Build every variant of the group; returns {(method, seed): {"train": manifest, "evaluate": manifest} or {"error"}}.
+
+    Manifests come from ``show --json`` per variant; where the code changed under the sweep (a
+    shared working tree), ``show`` names a newer key, so the keys the sweep itself printed are
+    read from the store instead (the train manifest's method and seed, and the evaluate manifest
+    whose train input is that train's output).
+    """
     sweep = _sel(profile, g["extra"] + [f"train.method={','.join(g['methods'])}",
                                         f"train.seed={','.join(str(s) for s in g['seeds'])}"])
     r = cli(["run", "evaluate", *sweep, "--json"] + (["-j", str(jobs)] if jobs else []), store, timeout_s)
+    built = _built_by(r.stdout, store)
+    failure = (r.stderr.strip().splitlines() or [f"run exited {r.returncode}"])[-1] if r.returncode else ""
     out = {}
     for m in g["methods"]:
         for s in g["seeds"]:
             sel = _sel(profile, g["extra"], method=m, seed=s)
             shown = {st: cli(["show", st, "--json", *sel], store, 120) for st in ("train", "evaluate")}
-            if any(x.returncode for x in shown.values()):
-                out[(m, s)] = {"error": (r.stderr.strip().splitlines() or ["?"])[-1]}
-                continue
-            out[(m, s)] = {st: json.loads(x.stdout) for st, x in shown.items()}
+            if not any(x.returncode for x in shown.values()):
+                out[(m, s)] = {st: json.loads(x.stdout) for st, x in shown.items()}
+            elif (m, s) in built:
+                out[(m, s)] = built[(m, s)]
+            else:
+                out[(m, s)] = {"error": failure or "; ".join(x.stderr.strip() for x in shown.values() if x.returncode)}
+    return out
+
+
+def _built_by(stdout: str, store: str | None) -> dict[tuple[str, int], dict]:
+    """{(method, seed): {"train", "evaluate"}} manifests of the keys a ``run --json`` printed."""
+    from tubenerf_flow.flow.store import LocalStore
+
+    st = LocalStore(Path(store or os.environ.get("TUBENERF_STORE") or REPO / "artifacts").resolve())
+    keys: dict[str, list[str]] = {"train": [], "evaluate": []}
+    for line in stdout.splitlines():
+        try:
+            ev = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if ev.get("stage") in keys and ev.get("status") in ("ran", "cached"):
+            keys[ev["stage"]].append(ev["key"])
+    trains = [m for m in (st.manifest("train", k) for k in keys["train"]) if m]
+    evals = [m for m in (st.manifest("evaluate", k) for k in keys["evaluate"]) if m]
+    out = {}
+    for t in trains:
+        e = next((e for e in evals if e["inputs"].get("train") == t["output_digest"]), None)
+        if e is not None:
+            out[(t["params"]["method"], int(t["params"]["seed"]))] = {"train": t, "evaluate": e}
     return out
 
 
