@@ -14,7 +14,8 @@ from tubenerf_flow.nerf.train import NerfConfig, fit
 
 from .room import build_room, camera_poses, figure_eight_states, room_points
 
-TINY = NerfConfig(voxel_m=(0.2, 0.1), steps=(150, 250), occ_every=150, batch_rays=2048, train_width=None, seed=0)
+TINY = NerfConfig(voxel_m=(0.2, 0.1), steps=(150, 250), occ_cell_m=0.1, occ_every=150, batch_rays=2048,
+                  train_width=None, seed=0)
 
 
 @dataclass

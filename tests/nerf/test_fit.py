@@ -42,13 +42,17 @@ def test_jumps_skip_only_empty_samples_and_few_samples_are_evaluated(flight, tin
     settings = settings_of(f)
     counted = []
     fast = render_rays(f, rays, settings, on_weights=lambda p, w: counted.append(len(w)))
-    dist = f.distance.clone()
+    dist = f.dist_padded.clone()
     try:
-        f.distance.zero_()  # no free distance anywhere: march every sample, checking occupancy
+        f.dist_padded.zero_()  # no free distance anywhere: march every sample, checking occupancy
         plain = render_rays(f, rays, settings)
     finally:
-        f.distance.copy_(dist)
+        f.dist_padded.copy_(dist)
     assert (fast - plain).abs().max() < 2e-3
+    blocks = f.blocks()  # the render cache: corner values stored per occupied cell
+    assert blocks is not None and blocks.values.shape == (int(f.occupancy.sum()), 8, 4)
+    cached = render_rays(f, rays, settings, blocks=blocks)
+    assert (cached - fast).abs().max() < 1e-4
     t0, t1 = ray_box(rays, f.lo, f.hi, settings.near_m)
     steps_through_box = float(((t1 - t0).clamp(min=0) / settings.step_m).mean())
     evaluated = sum(counted) / len(fast)

@@ -13,8 +13,9 @@ Representation (in the spirit of DirectVoxGO and Plenoxels, in plain PyTorch):
       sigma(x) = softplus(raw(x) + shift) / v0        (density, 1/m)
       c(x)     = sigmoid(rgb_logits(x))               (colour in [0, 1])
 
-  ``v0`` is the coarsest voxel size, fixed for the life of the field, so a raw value means the
-  same density at every level of the coarse-to-fine schedule (no rescaling at upsampling).
+  ``v0`` is a length fixed for the life of the field (the finest level's sample step), so a raw
+  value means the same density at every level of the coarse-to-fine schedule (no rescaling at
+  upsampling), and softplus(raw + shift) is the optical thickness of one fine step.
 * Volume rendering (Mildenhall et al., eq. 3), with sample spacing delta_i:
 
       alpha_i = 1 - exp(-sigma_i delta_i),   T_i = exp(-sum_{j<i} sigma_j delta_j),
@@ -133,6 +134,16 @@ class _GatherTrilinear(torch.autograd.Function):
         return grad, None, None
 
 
+@dataclass(frozen=True)
+class CellBlocks:
+    """Render cache of :meth:`Field.blocks`."""
+
+    cell_row: torch.Tensor
+    """(prod(occ_shape + 1),) int32 block of each occupancy cell (padded grid), -1 where empty."""
+    values: torch.Tensor
+    """(C, 8, 4) raw values at the 8 corners of each occupied cell, corner order (dx, dy, dz)."""
+
+
 class _GatherRows(torch.autograd.Function):
     """out (S, C) = table[rows]; backward scatters with index_add_ (much cheaper than index_put_)."""
 
@@ -164,6 +175,11 @@ def _corner_weights(frac: torch.Tensor) -> torch.Tensor:
     return (wxy.unsqueeze(-1) * wz.unsqueeze(1)).reshape(-1, 8)
 
 
+def _strides(shape: list[int], device: torch.device) -> torch.Tensor:
+    """Row-major strides (3,) int64 of a 3-D grid."""
+    return torch.tensor([shape[1] * shape[2], shape[2], 1], dtype=torch.int64, device=device)
+
+
 class Field(nn.Module):
     """Sparse-voxel radiance field over a :class:`SceneBox` (see the module docstring).
 
@@ -182,6 +198,8 @@ class Field(nn.Module):
         self.density_shift = float(density_shift)
         size = box.size_m
         self.vert_shape = tuple(int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in size)
+        self._blocks: CellBlocks | None = None
+        self._blocks_stamp: tuple = ()
         self.fit_report: dict = {}
         """Filled by :func:`tubenerf_flow.nerf.train.fit`: per level steps, seconds, samples per ray..."""
         self.step_m = 0.5 * self.voxel_m if step_m is None else float(step_m)
@@ -201,6 +219,9 @@ class Field(nn.Module):
         self.register_buffer("occupancy", torch.ones(self.occ_shape, dtype=torch.bool, device=dev))
         self.register_buffer("distance", torch.zeros(self.dist_shape, dtype=torch.float32, device=dev),
                              persistent=False)
+        for name in ("occ_padded", "dist_padded", "occ_strides", "dist_strides"):
+            self.register_buffer(name, torch.zeros(0, device=dev), persistent=False)
+        self.set_occupancy(self.occupancy.clone())
         ny, nz = self.vert_shape[1], self.vert_shape[2]
         self.register_buffer("vert_max", torch.tensor([n - 1.0001 for n in self.vert_shape], dtype=torch.float32,
                                                       device=dev), persistent=False)
@@ -229,25 +250,37 @@ class Field(nn.Module):
 
     @classmethod
     def dense(cls, box: SceneBox, voxel_m: float, occ_cell_m: float, alpha_init: float, step_m: float,
-              device: str | torch.device = "cpu", env_hw: tuple[int, int] = (8, 16)) -> "Field":
-        """Every vertex allocated, raw values 0 (grey, opacity ``alpha_init`` per step)."""
+              device: str | torch.device = "cpu", env_hw: tuple[int, int] = (8, 16),
+              v0_m: float | None = None) -> "Field":
+        """Every vertex allocated, raw values 0 (grey, opacity ``alpha_init`` per ``step_m``).
+
+        ``v0_m`` (default ``step_m``) is the density unit: softplus(raw + shift) is the optical
+        thickness of a path of length v0_m. Pass the finest level's sample step, so that a
+        surface opaque within one fine step needs raw values of a few units, not tens (Adam
+        moves a raw value by about the learning rate per step).
+        """
         shape = [int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in box.size_m]
         n = math.prod(shape)
         vertices = torch.arange(n, dtype=torch.int64, device=device)
         table = torch.zeros(n + 1, N_CHANNELS, device=device)
-        shift = cls.shift_for_alpha(alpha_init, step_m, voxel_m)
-        field = cls(box, voxel_m, voxel_m, shift, occ_cell_m, vertices, table, env_hw, step_m)
+        v0_m = step_m if v0_m is None else float(v0_m)
+        shift = cls.shift_for_alpha(alpha_init, step_m, v0_m)
+        field = cls(box, voxel_m, v0_m, shift, occ_cell_m, vertices, table, env_hw, step_m)
         field.reset_empty_row()
         return field
 
     @torch.no_grad()
-    def upsampled(self, voxel_m: float, occ_cell_m: float | None = None) -> "Field":
+    def upsampled(self, voxel_m: float, occ_cell_m: float | None = None,
+                  dist_cell_m: float | None = None) -> "Field":
         """The next level: vertices at ``voxel_m`` allocated near occupied cells, values resampled.
 
         A vertex is allocated when the occupancy cell containing it, dilated by one cell, is
-        occupied; its raw values are this field's trilinear interpolation there.
+        occupied; its raw values are this field's trilinear interpolation there. The occupancy
+        grid moves to ``occ_cell_m`` cells (children inherit their parent's state) and its
+        distance transform to cells of about ``dist_cell_m`` (default: the occupancy cells).
         """
         occ_cell_m = self.occ_cell_m if occ_cell_m is None else occ_cell_m
+        dist_factor = 1 if dist_cell_m is None else max(1, int(round(dist_cell_m / occ_cell_m)))
         dev = self.table.device
         shape = [int(math.ceil(s / voxel_m - 1e-6)) + 1 for s in self.box.size_m]
         occ = self.occupancy
@@ -268,7 +301,7 @@ class Field(nn.Module):
             table[1 + s:1 + s + v.numel()] = self.raw(ijk * voxel_m + self.lo)
         step_m = self.step_m * voxel_m / self.voxel_m
         field = Field(self.box, voxel_m, self.v0_m, self.density_shift, occ_cell_m, vertices, table,
-                      tuple(self.env.shape[2:]), step_m, self.window)
+                      tuple(self.env.shape[2:]), step_m, self.window, dist_factor)
         field.env.data.copy_(self.env.data)
         field.set_occupancy(occ)
         field.reset_empty_row()
@@ -317,6 +350,12 @@ class Field(nn.Module):
         else:
             dist = ndi.distance_transform_edt(free).astype(np.float32)
         self.distance.copy_(torch.from_numpy(dist))
+        # Copies padded by one cell on the high side of each axis, so that a point anywhere in the
+        # closed box maps to a cell by truncation alone (no clamping in the marching loops).
+        self.occ_padded = F.pad(self.occupancy, (0, 1, 0, 1, 0, 1)).reshape(-1)
+        self.dist_padded = F.pad(self.distance, (0, 1, 0, 1, 0, 1)).reshape(-1)
+        self.occ_strides = _strides([n + 1 for n in self.occ_shape], self.occupancy.device)
+        self.dist_strides = _strides([n + 1 for n in self.dist_shape], self.occupancy.device)
 
     @torch.no_grad()
     def refine_occupancy(self, factor: int) -> None:
@@ -351,8 +390,7 @@ class Field(nn.Module):
 
     def sigma_rgb(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Density sigma (S,) in 1/m and colour (S, 3) in [0, 1] at pts: (S, 3)."""
-        r = self.raw(pts)
-        return F.softplus(r[:, 0] + self.density_shift) / self.v0_m, torch.sigmoid(r[:, 1:])
+        return self.activate(self.raw(pts))
 
     def background(self, dirs: torch.Tensor) -> torch.Tensor:
         """Environment colour (R, 3) seen along unit directions dirs: (R, 3) leaving the box."""
@@ -367,6 +405,41 @@ class Field(nn.Module):
         c = torch.minimum(((pts - self.lo) / self.occ_cell_m).clamp(min=0.0), self.occ_max).long()
         _, oy, oz = self.occ_shape
         return (c[..., 0] * oy + c[..., 1]) * oz + c[..., 2]
+
+    @torch.no_grad()
+    def blocks(self) -> "CellBlocks | None":
+        """The render cache: the 8 corner rows of every occupied cell stored together.
+
+        Available when occupancy cells are the voxels (the finest level): a window sample's
+        occupancy lookup then also yields its corner values in one contiguous gather. Rebuilt
+        when the table or the occupancy changed since (tracked by tensor versions).
+        """
+        if abs(self.occ_cell_m - self.voxel_m) > 1e-9:
+            return None
+        stamp = (self.table._version, self.occupancy._version, id(self.table), id(self.occupancy))
+        if self._blocks is not None and self._blocks_stamp == stamp:
+            return self._blocks
+        occ = self.occupancy
+        cells = torch.nonzero(occ.reshape(-1)).squeeze(-1)
+        oy, oz = occ.shape[1], occ.shape[2]
+        i, j, k = cells // (oy * oz), (cells // oz) % oy, cells % oz
+        _, ny, nz = self.vert_shape
+        base = (i * ny + j) * nz + k
+        rows = self.index[base.unsqueeze(1) + self.corner_offsets].long()
+        values = self.table.detach()[rows]  # (C, 8, 4)
+        cell_row = torch.full([n + 1 for n in occ.shape], -1, dtype=torch.int32, device=occ.device)
+        cell_row[i, j, k] = torch.arange(cells.numel(), dtype=torch.int32, device=occ.device)
+        self._blocks = CellBlocks(cell_row.reshape(-1), values.contiguous())
+        self._blocks_stamp = stamp
+        return self._blocks
+
+    def raw_in_cells(self, blocks: "CellBlocks", rows: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
+        """Raw values (S, 4) at fractional positions frac: (S, 3) inside block rows: (S,) (no grad)."""
+        return torch.bmm(_corner_weights(frac).unsqueeze(1), blocks.values[rows]).squeeze(1)
+
+    def activate(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(sigma (S,) 1/m, colour (S, 3)) of raw values (S, 4)."""
+        return F.softplus(raw[:, 0] + self.density_shift) / self.v0_m, torch.sigmoid(raw[:, 1:])
 
     def dist_cell_of(self, pts: torch.Tensor) -> torch.Tensor:
         """Flat distance-grid cell index (...,) of world points (..., 3) (clamped into the grid)."""

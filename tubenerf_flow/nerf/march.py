@@ -23,7 +23,7 @@ from typing import Callable
 
 import torch
 
-from tubenerf_flow.nerf.field import SQRT3, Field, ray_box
+from tubenerf_flow.nerf.field import SQRT3, CellBlocks, Field, ray_box
 from tubenerf_flow.nerf.rays import Rays
 
 
@@ -47,8 +47,24 @@ class MarchSettings:
     """Training: at most this many sample slots per ray (windows x window)."""
 
 
-def jump(field: Field, rays: Rays, t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor,
-         s: MarchSettings) -> None:
+@dataclass
+class _RayCells:
+    """Per-ray affine maps from t to continuous cell coordinates: u(t) = a + t b, (R, 3) each."""
+
+    a_occ: torch.Tensor
+    b_occ: torch.Tensor
+    a_dist: torch.Tensor
+    b_dist: torch.Tensor
+
+    @classmethod
+    def of(cls, field: Field, rays: Rays) -> "_RayCells":
+        o = rays.origins - field.lo
+        return cls(o / field.occ_cell_m, rays.dirs / field.occ_cell_m,
+                   o / field.dist_cell_m, rays.dirs / field.dist_cell_m)
+
+
+def jump(field: Field, cells: _RayCells, t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor,
+         idx: torch.Tensor, s: MarchSettings) -> None:
     """Advance the sample counters k (R,) in place for the rays idx: (A,) across free space.
 
     Sample j of ray r sits at t0[r] + j * step_m (t0 holds the ray's offset), so a jump of n
@@ -57,27 +73,37 @@ def jump(field: Field, rays: Rays, t0: torch.Tensor, k: torch.Tensor, t_end: tor
     cell, where the guaranteed-free run is shorter than half a window (the window's own occupancy
     checks are then as cheap as more jumps), past t_end, or after ``max_jumps`` iterations.
     """
-    dist_flat = field.distance.view(-1)
     min_jump = 0.5 * s.window
     for _ in range(s.max_jumps):
         if idx.numel() == 0:
             break
         ti = t0[idx] + k[idx] * s.step_m
-        p = rays.origins[idx] + ti.unsqueeze(-1) * rays.dirs[idx]
-        free_m = (dist_flat[field.dist_cell_of(p)] - SQRT3) * field.dist_cell_m
+        u = torch.addcmul(cells.a_dist[idx], ti.unsqueeze(-1), cells.b_dist[idx])
+        flat = (u.long() * field.dist_strides).sum(-1)
+        free_m = (field.dist_padded[flat] - SQRT3) * field.dist_cell_m
         n = torch.floor(free_m / s.step_m)
         go = n >= min_jump
         k[idx] = k[idx] + torch.where(go, n, torch.zeros_like(n))
         idx = idx[go & (ti + n * s.step_m < t_end[idx])]
 
 
-def _window(field: Field, rays: Rays, idx: torch.Tensor, t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor,
-            offsets: torch.Tensor, s: MarchSettings):
-    """Window samples of rays idx: ts (A, K), points (A, K, 3), occupied-and-inside mask (A, K)."""
+def _window_cells(field: Field, cells: _RayCells, idx: torch.Tensor, t0: torch.Tensor, k: torch.Tensor,
+                  t_end: torch.Tensor, offsets: torch.Tensor, s: MarchSettings):
+    """Window samples of rays idx: ts (A, K), cell coordinates u (A, K, 3), their integer part
+    (A, K, 3), flat padded cell index (A, K) and the inside mask (A, K)."""
     ts = (t0[idx] + k[idx] * s.step_m).unsqueeze(-1) + offsets * s.step_m
-    pts = rays.origins[idx].unsqueeze(1) + ts.unsqueeze(-1) * rays.dirs[idx].unsqueeze(1)
-    occ = field.occupancy.view(-1)[field.cell_of(pts)] & (ts < t_end[idx].unsqueeze(-1))
-    return ts, pts, occ
+    te = t_end[idx].unsqueeze(-1)
+    tc = torch.minimum(ts, te)  # keeps every point in the closed box: truncation finds its cell
+    u = torch.addcmul(cells.a_occ[idx].unsqueeze(1), tc.unsqueeze(-1), cells.b_occ[idx].unsqueeze(1))
+    ui = u.long()
+    return ts, u, ui, (ui * field.occ_strides).sum(-1), ts < te
+
+
+def _window(field: Field, cells: _RayCells, idx: torch.Tensor, t0: torch.Tensor, k: torch.Tensor,
+            t_end: torch.Tensor, offsets: torch.Tensor, s: MarchSettings) -> tuple[torch.Tensor, torch.Tensor]:
+    """The next window of rays idx: distances ts (A, K) and the occupied-and-inside mask (A, K)."""
+    ts, _, _, flat, inside = _window_cells(field, cells, idx, t0, k, t_end, offsets, s)
+    return ts, field.occ_padded[flat] & inside
 
 
 def _alive(t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor, step_m: float) -> torch.Tensor:
@@ -86,41 +112,54 @@ def _alive(t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor, idx: torch.Te
 
 @torch.no_grad()
 def render_rays(field: Field, rays: Rays, s: MarchSettings,
-                on_weights: Callable[[torch.Tensor, torch.Tensor], None] | None = None) -> torch.Tensor:
+                on_weights: Callable[[torch.Tensor, torch.Tensor], None] | None = None,
+                blocks: CellBlocks | None = None) -> torch.Tensor:
     """Colour (R, 3) in [0, 1] of R rays; deterministic (samples at the middle of each step).
 
     ``on_weights(points (S, 3), weights (S,))`` sees the compositing weight T_i alpha_i of every
-    evaluated sample (used to rebuild the occupancy grid from training rays).
+    evaluated sample (used to rebuild the occupancy grid from training rays). ``blocks`` (from
+    :meth:`Field.blocks`, current for this field) switches to the cached corner values: same
+    result up to float rounding, fewer gathers.
     """
     n = rays.origins.shape[0]
     dev = rays.origins.device
     t_near, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
     t0 = t_near + 0.5 * s.step_m
+    cells = _RayCells.of(field, rays)
     k = torch.zeros(n, device=dev)
     trans = torch.ones(n, device=dev)
     rgb = torch.zeros(n, 3, device=dev)
     offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
     idx = torch.nonzero(t0 < t_end).squeeze(-1)
     while idx.numel():
-        jump(field, rays, t0, k, t_end, idx, s)
+        jump(field, cells, t0, k, t_end, idx, s)
         idx = _alive(t0, k, t_end, idx, s.step_m)
         if idx.numel() == 0:
             break
-        ts, pts, occ = _window(field, rays, idx, t0, k, t_end, offsets, s)
-        sel = occ.nonzero(as_tuple=True)
+        if blocks is None:
+            ts, occ = _window(field, cells, idx, t0, k, t_end, offsets, s)
+        else:  # cells are voxels: the occupancy lookup also finds the corner values
+            ts, u, ui, flat, inside = _window_cells(field, cells, idx, t0, k, t_end, offsets, s)
+            brow = blocks.cell_row[flat]
+            occ = (brow >= 0) & inside
+        a, j = occ.nonzero(as_tuple=True)
         sd = torch.zeros_like(ts)
-        col = torch.zeros(*ts.shape, 3, device=dev)
-        if sel[0].numel():
-            sigma, c = field.sigma_rgb(pts[sel])
-            sd[sel] = sigma * s.step_m
-            col[sel] = c
-        cum = torch.cumsum(sd, dim=1)
-        t_in = trans[idx].unsqueeze(-1) * torch.exp(-(cum - sd))
-        w = t_in * (1 - torch.exp(-sd))
-        rgb[idx] += (w.unsqueeze(-1) * col).sum(1)
-        if on_weights is not None and sel[0].numel():
-            on_weights(pts[sel], w[sel])
-        trans[idx] = t_in[:, -1] * torch.exp(-sd[:, -1])
+        if a.numel():
+            r = idx[a]
+            if blocks is None or on_weights is not None:
+                pts = torch.addcmul(rays.origins[r], ts[a, j].unsqueeze(-1), rays.dirs[r])
+            if blocks is None:
+                sigma, c = field.sigma_rgb(pts)
+            else:
+                frac = (u[a, j] - ui[a, j]).clamp(0.0, 1.0)
+                sigma, c = field.activate(field.raw_in_cells(blocks, brow[a, j].long(), frac))
+            sd[a, j] = sigma * s.step_m
+            cum = torch.cumsum(sd, dim=1)
+            w = trans[idx][a] * torch.exp(-(cum[a, j] - sd[a, j])) * (1 - torch.exp(-sd[a, j]))
+            rgb.index_add_(0, r, w.unsqueeze(-1) * c)
+            if on_weights is not None:
+                on_weights(pts, w)
+            trans[idx] = trans[idx] * torch.exp(-cum[:, -1])
         k[idx] = k[idx] + s.window
         idx = _alive(t0, k, t_end, idx[trans[idx] > s.t_min], s.step_m)
     return rgb + trans.unsqueeze(-1) * field.background(rays.dirs)
@@ -148,17 +187,18 @@ def train_samples(field: Field, rays: Rays, s: MarchSettings, jitter: torch.Tens
     dev = rays.origins.device
     t_near, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
     t0 = t_near + jitter * s.step_m
+    cells = _RayCells.of(field, rays)
     k = torch.zeros(n, device=dev)
     offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
     n_rounds = max(1, s.max_samples // s.window)
     idx = torch.nonzero(t0 < t_end).squeeze(-1)
     rays_l, ts_l = [], []
     for _ in range(n_rounds):
-        jump(field, rays, t0, k, t_end, idx, s)
+        jump(field, cells, t0, k, t_end, idx, s)
         idx = _alive(t0, k, t_end, idx, s.step_m)
         if idx.numel() == 0:
             break
-        ts, _, occ = _window(field, rays, idx, t0, k, t_end, offsets, s)
+        ts, occ = _window(field, cells, idx, t0, k, t_end, offsets, s)
         a, j = occ.nonzero(as_tuple=True)
         rays_l.append(idx[a])
         ts_l.append(ts[a, j])
@@ -205,6 +245,8 @@ class Composite:
     """(S, 3) colour of each sample."""
     points: torch.Tensor
     """(S, 3) sample positions, m."""
+    trans_out: torch.Tensor
+    """(R,) transmittance left when the ray leaves the box (the background's share)."""
 
 
 def composite_samples(field: Field, rays: Rays, smp: Samples, step_m: float) -> Composite:
@@ -218,8 +260,9 @@ def composite_samples(field: Field, rays: Rays, smp: Samples, step_m: float) -> 
     w = trans_in * (1 - torch.exp(-sd))
     rgb = torch.zeros(n, 3, device=dev).index_add(0, smp.ray, w.unsqueeze(-1) * colors)
     tau = torch.zeros(n, device=dev).index_add(0, smp.ray, sd)
-    rgb = rgb + torch.exp(-tau).unsqueeze(-1) * field.background(rays.dirs)
-    return Composite(rgb, w, sigma, colors, pts)
+    trans_out = torch.exp(-tau)
+    rgb = rgb + trans_out.unsqueeze(-1) * field.background(rays.dirs)
+    return Composite(rgb, w, sigma, colors, pts, trans_out)
 
 
 def distortion_loss(w: torch.Tensor, t: torch.Tensor, first: torch.Tensor, n_rays: int,

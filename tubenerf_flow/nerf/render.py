@@ -40,12 +40,13 @@ def render_float(field: Field, poses, camera: Camera, chunk_rays: int = 1 << 17)
     pt = _as_poses(poses, dev)
     dirs_c = _directions(camera, str(dev))
     settings = settings_of(field)
+    blocks = field.blocks()
     p = dirs_c.shape[0]
     per_chunk = max(1, chunk_rays // p)
     out = []
     for b in range(0, pt.shape[0], per_chunk):
         rays = world_rays(dirs_c, pt[b:b + per_chunk])
-        out.append(render_rays(field, rays, settings).view(-1, camera.height, camera.width, 3))
+        out.append(render_rays(field, rays, settings, blocks=blocks).view(-1, camera.height, camera.width, 3))
     return torch.cat(out)
 
 

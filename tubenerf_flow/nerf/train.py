@@ -13,9 +13,11 @@ Schedule (DirectVoxGO's coarse-to-fine with Plenoxels-style sparse allocation):
 Loss per batch of rays r with pixel colour C_gt(r):
 
     L = mean_r |C(r) - C_gt(r)|^2 + w_dist L_dist + w_tv_sigma TV(raw sigma) + w_tv_rgb TV(rgb logits)
-        + w_sparsity mean_i alpha_i
+        + w_sparsity mean_i alpha_i + w_opacity mean_r T_N(r)
 
 with mip-NeRF 360's distortion loss L_dist (compact weights: surface-first rendering works),
+the transmittance T_N left at the box exit (the box encloses the room: rays end on a surface
+instead of mixing fog with the background),
 and the total variation TV over a random subset of allocated vertices and their +x, +y, +z
 neighbours.
 """
@@ -38,6 +40,8 @@ from tubenerf_flow.nerf.march import (MarchSettings, composite_samples, distorti
 from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays
 
 ProgressFn = Callable[[int, int, float], None]
+EARLY_LEVEL_SHARE = 0.15
+"""Under a time budget, level l < last must end by (l + 1) * 15 % of it; the last level gets the rest."""
 
 
 @dataclass(frozen=True)
@@ -49,14 +53,15 @@ class NerfConfig:
     steps: tuple[int, ...] = (300, 1200, 4000)
     """Optimizer steps of each level (same length as voxel_m)."""
     occ_cell_m: float = 0.064
-    """Occupancy-grid cell size, m (empty-space skipping granularity)."""
+    """Occupancy-grid cell size, m (empty-space skipping granularity); levels with smaller voxels
+    use cells of their voxel size, and the distance grid for jumps keeps this cell size."""
     step_ratio: float = 0.5
     """Sample spacing along a ray, in voxels of the current level."""
     window: int = 16
     """Samples per window after each jump through free space."""
     batch_rays: int = 4096
     """Rays per optimizer step."""
-    lr: float = 0.1
+    lr: float = 0.5
     """Adam learning rate of the voxel values (raw density and colour logits)."""
     lr_env: float = 0.05
     """Adam learning rate of the background environment map."""
@@ -78,6 +83,9 @@ class NerfConfig:
     """Weight of the total variation of the colour logits."""
     weight_sparsity: float = 1e-4
     """Weight of the mean sample opacity (pushes unneeded density to zero)."""
+    weight_opacity: float = 1e-2
+    """Weight of the mean transmittance left at the box exit: the box encloses the scene (a room
+    seen from inside), so rays should end on a surface rather than mix fog with the background."""
     tv_vertices: int = 32768
     """Vertices drawn at random per step for the TV terms."""
     near_m: float = 0.05
@@ -86,9 +94,12 @@ class NerfConfig:
     """Sample slots per training ray (a bound on the work of very long rays)."""
     train_width: int | None = 128
     """Training resolution (width, px; height keeps the aspect); None trains on the images as given."""
-    render_occ_factor: int = 2
+    render_occ_factor: int = 1
     """The final occupancy grid (the one rendering skips with) has cells this many times finer
     than occ_cell_m, pruned by a last pass over every training pixel (1 keeps occ_cell_m)."""
+    max_vertices: int = 20_000_000
+    """Refuse a level that would allocate more vertices than this (memory: 16 bytes each plus
+    optimizer state); the error says how to fix it."""
     env_hw: tuple[int, int] = (8, 16)
     """Resolution (elevation, azimuth) of the learned background colour map."""
     seed: int = 0
@@ -112,10 +123,12 @@ class NerfConfig:
         if not 0 <= self.occ_threshold < 1:
             raise NerfError(f"NerfConfig.occ_threshold must be in [0, 1), got {self.occ_threshold!r}")
         for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
+                     "max_vertices",
                      "max_train_samples", "progress_every"):
             if not getattr(self, name) >= 1:
                 raise NerfError(f"NerfConfig.{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("weight_distortion", "weight_tv_density", "weight_tv_color", "weight_sparsity"):
+        for name in ("weight_distortion", "weight_tv_density", "weight_tv_color", "weight_sparsity",
+                     "weight_opacity"):
             if getattr(self, name) < 0:
                 raise NerfError(f"NerfConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.train_width is not None and self.train_width < 8:
@@ -240,10 +253,14 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
     n_rays = data.colors.shape[0]
     dev = field.table.device
     loss_v, done, n_samples = float("nan"), 0, 0
+    t_level = time.monotonic()
     for it in range(level.steps):
-        if time.monotonic() > level.deadline:
+        now = time.monotonic()
+        if now > level.deadline:
             break
-        decay = config.lr_decay ** (it / max(1, level.steps))
+        # anneal by steps, or by time when a budget cuts the level short
+        frac = max(it / max(1, level.steps), (now - t_level) / max(1e-9, level.deadline - t_level))
+        decay = config.lr_decay ** min(1.0, frac)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
         idx = torch.randint(0, n_rays, (config.batch_rays,), generator=gen).to(dev)
@@ -259,6 +276,8 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
                                                                      config.batch_rays, field.step_m)
         if config.weight_sparsity > 0 and comp.sigma.numel():
             loss = loss + config.weight_sparsity * (1 - torch.exp(-comp.sigma * field.step_m)).mean()
+        if config.weight_opacity > 0:
+            loss = loss + config.weight_opacity * comp.trans_out.mean()
         if config.weight_tv_density > 0 or config.weight_tv_color > 0:
             tv_s, tv_c = tv_loss(field, gen, config.tv_vertices)
             loss = loss + config.weight_tv_density * tv_s + config.weight_tv_color * tv_c
@@ -274,14 +293,26 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
     return done, loss_v, n_samples / max(1, done * config.batch_rays)
 
 
+def _check_allocation(field: Field, voxel_m: float, config: NerfConfig) -> None:
+    """Refuse a level that would allocate more than ``config.max_vertices`` vertices."""
+    est = float(field.occupancy.float().mean()) * float(np.prod(field.box.size_m)) / voxel_m ** 3
+    if est > config.max_vertices:
+        raise NerfError(
+            f"level with voxel_m={voxel_m} would allocate about {est:.3g} vertices (> max_vertices="
+            f"{config.max_vertices}): {float(field.occupancy.float().mean()):.1%} of the box is still open; "
+            "train the coarser levels longer (steps), shrink the scene box, or use a larger voxel_m")
+
+
 def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, config: NerfConfig = NerfConfig(),
         device: str | torch.device = "cpu", time_budget_s: float | None = None,
         progress: ProgressFn | None = None) -> Field:
     """Fit a field to frames images: (N, H, W, 3) uint8 taken at c2w: (N, 4, 4) T_IC (OpenCV camera,
     robot world frame) by ``camera`` (with its distortion), inside ``box``.
 
-    ``time_budget_s`` caps the wall time (each level gets a share proportional to its steps; a
-    budgeted fit is no longer bit-reproducible). ``progress(step, total, loss)`` is called every
+    ``time_budget_s`` caps the wall time of the optimization (the coarse levels may use up to
+    15 % of it each, the last level the rest, and learning rates anneal over the time a level
+    gets; a level left without time is skipped; a budgeted fit is no longer bit-reproducible; the
+    final occupancy pass comes on top). ``progress(step, total, loss)`` is called every
     ``config.progress_every`` steps.
     """
     t_start = time.monotonic()
@@ -289,7 +320,7 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
     data = prepare_data(images, c2w, camera, config.train_width, device)
     v0 = config.voxel_m[0]
     field = Field.dense(box, v0, config.occ_cell_m, config.alpha_init, config.step_ratio * v0, device,
-                        config.env_hw)
+                        config.env_hw, v0_m=config.step_ratio * config.voxel_m[-1])
     field.window = config.window
     total = sum(config.steps)
     budget = math.inf if time_budget_s is None else float(time_budget_s)
@@ -298,10 +329,15 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
                                                "occupancy", "rows")}
     for li, (vox, steps) in enumerate(zip(config.voxel_m, config.steps)):
         t_level = time.monotonic()
+        last = li == len(config.steps) - 1
+        deadline = t_start + (budget if last else budget * EARLY_LEVEL_SHARE * (li + 1))
+        if li > 0 and t_level >= deadline:
+            break  # out of time: stay at the current level rather than upsample an untrained one
         if li > 0:
-            field = field.upsampled(vox)
-        share = sum(config.steps[:li + 1]) / max(1, total)
-        level = _Level(li, steps, t_start + budget * share)
+            _check_allocation(field, vox, config)
+            field = field.upsampled(vox, min(config.occ_cell_m, vox), dist_cell_m=config.occ_cell_m)
+            rebuild_occupancy(field, data, config)  # prune the children cells the coarse field leaves empty
+        level = _Level(li, steps, deadline)
         done, loss, spr = _train_level(field, data, config, level, gen, step0, total, progress)
         step0 += done
         occ = rebuild_occupancy(field, data, config)
@@ -310,7 +346,7 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
     t_bake = time.monotonic()
     if config.render_occ_factor > 1:
         field.refine_occupancy(config.render_occ_factor)
-        rebuild_occupancy(field, data, config, stride=1)
+    rebuild_occupancy(field, data, config, stride=1)
     report["bake_seconds"] = time.monotonic() - t_bake
     report["render_occupancy"] = float(field.occupancy.float().mean())
     field.fit_report = report
