@@ -9,7 +9,7 @@ from tubenerf_flow.nerf.field import Field, NerfError, SceneBox, ray_box, scene_
 from tubenerf_flow.nerf.march import distortion_loss, segment_first
 from tubenerf_flow.nerf.rays import Rays
 from tubenerf_flow.nerf.render import psnr, ssim
-from tubenerf_flow.nerf.train import NerfConfig
+from tubenerf_flow.nerf.train import NerfConfig, add_tv_grad_
 
 
 def test_scene_box_spans_cameras_and_robust_point_extent():
@@ -87,3 +87,27 @@ def test_config_validation_quotes_the_bad_value():
         NerfConfig(batch_rays=0)
     cfg = NerfConfig(voxel_m=(0.2, 0.1), steps=(3, 4))
     assert NerfConfig.from_json(cfg.to_json()) == cfg
+
+
+def test_closed_form_tv_gradient_matches_autograd():
+    box = SceneBox((0.0, 0.0, 0.0), (0.5, 0.4, 0.3))
+    field = Field.dense(box, 0.1, 0.1, 1e-3, 0.05)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        field.table[1:] = torch.randn(field.n_rows, 4)
+    field.table.grad = torch.zeros_like(field.table)
+    value = add_tv_grad_(field, torch.Generator().manual_seed(5), 40, 0.3, 0.7)
+    # the same pairs through autograd
+    rows = torch.randint(1, field.n_rows + 1, (40,), generator=torch.Generator().manual_seed(5))
+    v = field.vertices[rows - 1]
+    nx, ny, nz = field.vert_shape
+    table = field.table.detach().clone().requires_grad_(True)
+    ref = 0.0
+    for c, st, sz in zip((v // (ny * nz), (v // nz) % ny, v % nz), (ny * nz, nz, 1), (nx, ny, nz)):
+        nb = field.index[(v + st).clamp(max=field.index.numel() - 1)].long()
+        ok = ((c < sz - 1) & (nb > 0)).float()
+        d = (table[nb] - table[rows]) ** 2 * ok[:, None]
+        ref = ref + (0.3 * d[:, 0].sum() + 0.7 * d[:, 1:].mean(-1).sum()) / ok.sum()
+    ref.backward()
+    assert value == pytest.approx(float(ref.detach()), rel=1e-5)
+    assert torch.allclose(field.table.grad, table.grad, atol=1e-6)

@@ -144,28 +144,6 @@ class CellBlocks:
     """(C, 8, 4) raw values at the 8 corners of each occupied cell, corner order (dx, dy, dz)."""
 
 
-class _GatherRows(torch.autograd.Function):
-    """out (S, C) = table[rows]; backward scatters with index_add_ (much cheaper than index_put_)."""
-
-    @staticmethod
-    def forward(ctx, table: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        ctx.save_for_backward(rows)
-        ctx.n_rows = table.shape[0]
-        return table.index_select(0, rows)
-
-    @staticmethod
-    def backward(ctx, grad_out: torch.Tensor):
-        (rows,) = ctx.saved_tensors
-        grad = torch.zeros(ctx.n_rows, grad_out.shape[1], dtype=grad_out.dtype, device=grad_out.device)
-        grad.index_add_(0, rows, grad_out)
-        return grad, None
-
-
-def gather_rows(table: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """Rows (S, C) of a parameter table (N, C) at rows: (S,) int64, differentiable w.r.t. the table."""
-    return _GatherRows.apply(table, rows)
-
-
 def _corner_weights(frac: torch.Tensor) -> torch.Tensor:
     """Trilinear weights (S, 8) of fractional positions frac: (S, 3), corner order (dx, dy, dz) x-major."""
     fx, fy, fz = frac.unbind(-1)

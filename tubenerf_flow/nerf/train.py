@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from tubenerf_flow.camera import Camera
-from tubenerf_flow.nerf.field import Field, NerfError, SceneBox, gather_rows
+from tubenerf_flow.nerf.field import Field, NerfError, SceneBox
 from tubenerf_flow.nerf.march import (MarchSettings, composite_samples, distortion_loss, render_rays,
                                       train_samples)
 from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays
@@ -184,25 +184,34 @@ def _subset(rays: Rays, idx: torch.Tensor) -> Rays:
     return Rays(rays.origins[idx], rays.dirs[idx])
 
 
-def tv_loss(field: Field, gen: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Squared differences (density, colour) between random vertices and their +x/+y/+z neighbours."""
+@torch.no_grad()
+def add_tv_grad_(field: Field, gen: torch.Generator, n: int, weight_density: float, weight_color: float) -> float:
+    """Total variation over ``n`` random vertices and their +x/+y/+z neighbours, its gradient
+    added in place to ``field.table.grad`` (closed form: no autograd graph, one scatter).
+
+    TV = sum_axes [w_sigma mean (d raw_sigma)^2 + w_rgb mean_{pairs, channels} (d rgb_logit)^2]
+    over allocated neighbour pairs; returns its value.
+    """
     dev = field.table.device
     rows = torch.randint(1, field.n_rows + 1, (min(n, field.n_rows),), generator=gen, device="cpu").to(dev)
     v = field.vertices[rows - 1]
     nx, ny, nz = field.vert_shape
     coords = (v // (ny * nz), (v // nz) % ny, v % nz)
-    strides = (ny * nz, nz, 1)
-    sizes = (nx, ny, nz)
-    f0 = gather_rows(field.table, rows)
-    d_sig, d_rgb = f0.new_zeros(()), f0.new_zeros(())
-    for c, st, sz in zip(coords, strides, sizes):
+    table = field.table.detach()
+    f0 = table[rows]
+    scale = torch.tensor([weight_density] + [weight_color / 3] * 3, device=dev)
+    value, idx_l, grad_l = 0.0, [], []
+    for c, st, sz in zip(coords, (ny * nz, nz, 1), (nx, ny, nz)):
         nb = field.index[(v + st).clamp(max=field.index.numel() - 1)].long()
-        ok = ((c < sz - 1) & (nb > 0)).float()
-        diff = (gather_rows(field.table, nb) - f0) ** 2
-        denom = ok.sum().clamp(min=1)
-        d_sig = d_sig + (diff[:, 0] * ok).sum() / denom
-        d_rgb = d_rgb + (diff[:, 1:].mean(-1) * ok).sum() / denom
-    return d_sig, d_rgb
+        ok = (c < sz - 1) & (nb > 0)
+        diff = (table[nb] - f0) * ok.unsqueeze(-1)
+        w = scale / ok.sum().clamp(min=1)
+        value += float((diff * diff * w).sum())
+        g = 2 * diff * w
+        idx_l += [nb, rows]
+        grad_l += [g, -g]
+    field.table.grad.index_add_(0, torch.cat(idx_l), torch.cat(grad_l))
+    return value
 
 
 @torch.no_grad()
@@ -278,11 +287,10 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
             loss = loss + config.weight_sparsity * (1 - torch.exp(-comp.sigma * field.step_m)).mean()
         if config.weight_opacity > 0:
             loss = loss + config.weight_opacity * comp.trans_out.mean()
-        if config.weight_tv_density > 0 or config.weight_tv_color > 0:
-            tv_s, tv_c = tv_loss(field, gen, config.tv_vertices)
-            loss = loss + config.weight_tv_density * tv_s + config.weight_tv_color * tv_c
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        if config.weight_tv_density > 0 or config.weight_tv_color > 0:
+            add_tv_grad_(field, gen, config.tv_vertices, config.weight_tv_density, config.weight_tv_color)
         opt.step()
         field.reset_empty_row()
         done = it + 1
