@@ -413,7 +413,11 @@ class Field(nn.Module):
 
     def raw_in_cells(self, blocks: "CellBlocks", rows: torch.Tensor, frac: torch.Tensor) -> torch.Tensor:
         """Raw values (S, 4) at fractional positions frac: (S, 3) inside block rows: (S,) (no grad)."""
-        return torch.bmm(_corner_weights(frac).unsqueeze(1), blocks.values[rows]).squeeze(1)
+        v = blocks.values.index_select(0, rows).view(-1, 2, 2, 2, N_CHANNELS)  # [dx][dy][dz]
+        fx, fy, fz = frac[:, 0], frac[:, 1], frac[:, 2]
+        v = torch.lerp(v[:, :, :, 0], v[:, :, :, 1], fz.view(-1, 1, 1, 1))
+        v = torch.lerp(v[:, :, 0], v[:, :, 1], fy.view(-1, 1, 1))
+        return torch.lerp(v[:, 0], v[:, 1], fx.view(-1, 1))
 
     def activate(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(sigma (S,) 1/m, colour (S, 3)) of raw values (S, 4)."""

@@ -47,67 +47,34 @@ class MarchSettings:
     """Training: at most this many sample slots per ray (windows x window)."""
 
 
-@dataclass
-class _RayCells:
-    """Per-ray affine maps from t to continuous cell coordinates: u(t) = a + t b, (R, 3) each."""
+def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torch.Tensor, t_end: torch.Tensor,
+               s: MarchSettings) -> torch.Tensor:
+    """Samples (A,) to skip from the sample at t: (A,) through free space (the *jump*).
 
-    a_occ: torch.Tensor
-    b_occ: torch.Tensor
-    a_dist: torch.Tensor
-    b_dist: torch.Tensor
-
-    @classmethod
-    def of(cls, field: Field, rays: Rays) -> "_RayCells":
-        o = rays.origins - field.lo
-        return cls(o / field.occ_cell_m, rays.dirs / field.occ_cell_m,
-                   o / field.dist_cell_m, rays.dirs / field.dist_cell_m)
-
-
-def jump(field: Field, cells: _RayCells, t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor,
-         idx: torch.Tensor, s: MarchSettings) -> None:
-    """Advance the sample counters k (R,) in place for the rays idx: (A,) across free space.
-
-    Sample j of ray r sits at t0[r] + j * step_m (t0 holds the ray's offset), so a jump of n
-    samples keeps every ray on its own sample grid: a render with jumps evaluates exactly the
-    samples a plain march through the occupancy grid would. A ray stops at an occupied distance
-    cell, where the guaranteed-free run is shorter than half a window (the window's own occupancy
-    checks are then as cheap as more jumps), past t_end, or after ``max_jumps`` iterations.
+    a_dist, b_dist: (A, 3) map t to distance-grid cell coordinates, u(t) = a + t b. A whole
+    number of sample steps is skipped, so every ray stays on its own sample grid and a render
+    with jumps evaluates exactly the samples a plain march through the occupancy grid would.
+    A ray stops jumping at an occupied distance cell, where the guaranteed-free run is shorter
+    than half a window (the window's own occupancy checks are then as cheap as more jumps),
+    past t_end, or after ``max_jumps`` iterations.
     """
-    min_jump = 0.5 * s.window
+    skip = torch.zeros_like(t)
+    sub = torch.arange(t.numel(), device=t.device)
+    ti, ai, bi = t, a_dist, b_dist
     for _ in range(s.max_jumps):
-        if idx.numel() == 0:
-            break
-        ti = t0[idx] + k[idx] * s.step_m
-        u = torch.addcmul(cells.a_dist[idx], ti.unsqueeze(-1), cells.b_dist[idx])
-        flat = (u.long() * field.dist_strides).sum(-1)
-        free_m = (field.dist_padded[flat] - SQRT3) * field.dist_cell_m
+        u = torch.addcmul(ai, ti.unsqueeze(-1), bi).to(torch.int32)
+        flat = u[:, 0] * int(field.dist_strides[0]) + u[:, 1] * int(field.dist_strides[1]) + u[:, 2]
+        free_m = (field.dist_padded.index_select(0, flat) - SQRT3) * field.dist_cell_m
         n = torch.floor(free_m / s.step_m)
-        go = n >= min_jump
-        k[idx] = k[idx] + torch.where(go, n, torch.zeros_like(n))
-        idx = idx[go & (ti + n * s.step_m < t_end[idx])]
-
-
-def _window_cells(field: Field, cells: _RayCells, idx: torch.Tensor, t0: torch.Tensor, k: torch.Tensor,
-                  t_end: torch.Tensor, offsets: torch.Tensor, s: MarchSettings):
-    """Window samples of rays idx: ts (A, K), cell coordinates u (A, K, 3), their integer part
-    (A, K, 3), flat padded cell index (A, K) and the inside mask (A, K)."""
-    ts = (t0[idx] + k[idx] * s.step_m).unsqueeze(-1) + offsets * s.step_m
-    te = t_end[idx].unsqueeze(-1)
-    tc = torch.minimum(ts, te)  # keeps every point in the closed box: truncation finds its cell
-    u = torch.addcmul(cells.a_occ[idx].unsqueeze(1), tc.unsqueeze(-1), cells.b_occ[idx].unsqueeze(1))
-    ui = u.long()
-    return ts, u, ui, (ui * field.occ_strides).sum(-1), ts < te
-
-
-def _window(field: Field, cells: _RayCells, idx: torch.Tensor, t0: torch.Tensor, k: torch.Tensor,
-            t_end: torch.Tensor, offsets: torch.Tensor, s: MarchSettings) -> tuple[torch.Tensor, torch.Tensor]:
-    """The next window of rays idx: distances ts (A, K) and the occupied-and-inside mask (A, K)."""
-    ts, _, _, flat, inside = _window_cells(field, cells, idx, t0, k, t_end, offsets, s)
-    return ts, field.occ_padded[flat] & inside
-
-
-def _alive(t0: torch.Tensor, k: torch.Tensor, t_end: torch.Tensor, idx: torch.Tensor, step_m: float) -> torch.Tensor:
-    return idx[t0[idx] + k[idx] * step_m < t_end[idx]]
+        go = n >= 0.5 * s.window
+        ti = ti + torch.where(go, n, torch.zeros_like(n)) * s.step_m
+        skip.index_add_(0, sub, torch.where(go, n, torch.zeros_like(n)))
+        keep = torch.nonzero(go & (ti < t_end.index_select(0, sub))).squeeze(-1)
+        if keep.numel() == 0:
+            break
+        sub, ti = sub.index_select(0, keep), ti.index_select(0, keep)
+        ai, bi = ai.index_select(0, keep), bi.index_select(0, keep)
+    return skip
 
 
 @torch.no_grad()
@@ -119,50 +86,60 @@ def render_rays(field: Field, rays: Rays, s: MarchSettings,
     ``on_weights(points (S, 3), weights (S,))`` sees the compositing weight T_i alpha_i of every
     evaluated sample (used to rebuild the occupancy grid from training rays). ``blocks`` (from
     :meth:`Field.blocks`, current for this field) switches to the cached corner values: same
-    result up to float rounding, fewer gathers.
+    result up to float rounding, fewer gathers. The state of the rays still marching is kept
+    compacted (one gather per array when rays finish), not re-gathered every step.
     """
     n = rays.origins.shape[0]
     dev = rays.origins.device
-    t_near, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
-    t0 = t_near + 0.5 * s.step_m
-    cells = _RayCells.of(field, rays)
-    k = torch.zeros(n, device=dev)
-    trans = torch.ones(n, device=dev)
+    t_near, t_far = ray_box(rays, field.lo, field.hi, s.near_m)
     rgb = torch.zeros(n, 3, device=dev)
-    offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
-    idx = torch.nonzero(t0 < t_end).squeeze(-1)
-    while idx.numel():
-        jump(field, cells, t0, k, t_end, idx, s)
-        idx = _alive(t0, k, t_end, idx, s.step_m)
-        if idx.numel() == 0:
-            break
-        if blocks is None:
-            ts, occ = _window(field, cells, idx, t0, k, t_end, offsets, s)
-        else:  # cells are voxels: the occupancy lookup also finds the corner values
-            ts, u, ui, flat, inside = _window_cells(field, cells, idx, t0, k, t_end, offsets, s)
-            brow = blocks.cell_row[flat]
-            occ = (brow >= 0) & inside
-        a, j = occ.nonzero(as_tuple=True)
-        sd = torch.zeros_like(ts)
-        if a.numel():
-            r = idx[a]
+    trans_all = torch.ones(n, device=dev)
+    offsets = torch.arange(s.window, device=dev, dtype=torch.float32) * s.step_m
+    ids = torch.nonzero(t_near + 0.5 * s.step_m < t_far).squeeze(-1)
+    o = rays.origins.index_select(0, ids) - field.lo
+    d = rays.dirs.index_select(0, ids)
+    state = [t_near.index_select(0, ids) + 0.5 * s.step_m,  # t of the next sample
+             t_far.index_select(0, ids), o / field.occ_cell_m, d / field.occ_cell_m,
+             o / field.dist_cell_m, d / field.dist_cell_m, torch.ones(ids.numel(), device=dev)]
+    sy, sz = int(field.occ_strides[0]), int(field.occ_strides[1])
+    occ_lookup = field.occ_padded if blocks is None else blocks.cell_row
+    while ids.numel():
+        t, te, ao, bo, ad, bd, trans = state
+        t = t + _skip_free(field, t, ad, bd, te, s) * s.step_m
+        ts = t.unsqueeze(-1) + offsets
+        inside = ts < te.unsqueeze(-1)
+        u = torch.addcmul(ao.unsqueeze(1), torch.minimum(ts, te.unsqueeze(-1)).unsqueeze(-1), bo.unsqueeze(1))
+        ui = u.to(torch.int32)  # u >= 0 in the closed box: truncation is the floor
+        flat = (ui[..., 0] * sy + ui[..., 1] * sz + ui[..., 2]).view(-1)
+        hit = occ_lookup.index_select(0, flat)
+        occ = (hit if blocks is None else hit >= 0) & inside.view(-1)
+        sel = torch.nonzero(occ).squeeze(-1)  # flat (ray, slot) of the samples to evaluate
+        if sel.numel():
+            a = sel // s.window
+            t_sel = ts.view(-1).index_select(0, sel)
             if blocks is None or on_weights is not None:
-                pts = torch.addcmul(rays.origins[r], ts[a, j].unsqueeze(-1), rays.dirs[r])
+                r = ids.index_select(0, a)
+                pts = torch.addcmul(rays.origins.index_select(0, r), t_sel.unsqueeze(-1), rays.dirs.index_select(0, r))
             if blocks is None:
                 sigma, c = field.sigma_rgb(pts)
             else:
-                frac = (u[a, j] - ui[a, j]).clamp(0.0, 1.0)
-                sigma, c = field.activate(field.raw_in_cells(blocks, brow[a, j].long(), frac))
-            sd[a, j] = sigma * s.step_m
+                frac = (u.view(-1, 3).index_select(0, sel) - ui.view(-1, 3).index_select(0, sel)).clamp(0.0, 1.0)
+                sigma, c = field.activate(field.raw_in_cells(blocks, hit.index_select(0, sel).long(), frac))
+            sd_sel = sigma * s.step_m
+            sd = torch.zeros(ts.numel(), device=dev).index_put_((sel,), sd_sel).view_as(ts)
             cum = torch.cumsum(sd, dim=1)
-            w = trans[idx][a] * torch.exp(-(cum[a, j] - sd[a, j])) * (1 - torch.exp(-sd[a, j]))
-            rgb.index_add_(0, r, w.unsqueeze(-1) * c)
+            w = trans.index_select(0, a) * torch.exp(-(cum.view(-1).index_select(0, sel) - sd_sel)) \
+                * (1 - torch.exp(-sd_sel))
+            rgb.index_add_(0, ids.index_select(0, a), w.unsqueeze(-1) * c)
             if on_weights is not None:
                 on_weights(pts, w)
-            trans[idx] = trans[idx] * torch.exp(-cum[:, -1])
-        k[idx] = k[idx] + s.window
-        idx = _alive(t0, k, t_end, idx[trans[idx] > s.t_min], s.step_m)
-    return rgb + trans.unsqueeze(-1) * field.background(rays.dirs)
+            trans = trans * torch.exp(-cum[:, -1])
+            trans_all.index_copy_(0, ids, trans)
+        t = t + s.window * s.step_m
+        keep = torch.nonzero((trans > s.t_min) & (t < te)).squeeze(-1)
+        ids = ids.index_select(0, keep)
+        state = [x.index_select(0, keep) for x in (t, te, ao, bo, ad, bd, trans)]
+    return rgb + trans_all.unsqueeze(-1) * field.background(rays.dirs)
 
 
 @dataclass
@@ -181,29 +158,37 @@ class Samples:
 def train_samples(field: Field, rays: Rays, s: MarchSettings, jitter: torch.Tensor) -> Samples:
     """Occupied samples of R rays for a training step (no density evaluation, no termination).
 
-    ``jitter`` (R,) in [0, 1) shifts each ray's sample grid (stratified sampling).
+    ``jitter`` (R,) in [0, 1) shifts each ray's sample grid (stratified sampling). At most
+    ``s.max_samples // s.window`` windows per ray.
     """
-    n = rays.origins.shape[0]
     dev = rays.origins.device
-    t_near, t_end = ray_box(rays, field.lo, field.hi, s.near_m)
-    t0 = t_near + jitter * s.step_m
-    cells = _RayCells.of(field, rays)
-    k = torch.zeros(n, device=dev)
-    offsets = torch.arange(s.window, device=dev, dtype=torch.float32)
-    n_rounds = max(1, s.max_samples // s.window)
-    idx = torch.nonzero(t0 < t_end).squeeze(-1)
+    t_near, t_far = ray_box(rays, field.lo, field.hi, s.near_m)
+    t_start = t_near + jitter * s.step_m
+    offsets = torch.arange(s.window, device=dev, dtype=torch.float32) * s.step_m
+    ids = torch.nonzero(t_start < t_far).squeeze(-1)
+    o = rays.origins.index_select(0, ids) - field.lo
+    d = rays.dirs.index_select(0, ids)
+    state = [t_start.index_select(0, ids), t_far.index_select(0, ids), o / field.occ_cell_m, d / field.occ_cell_m,
+             o / field.dist_cell_m, d / field.dist_cell_m]
+    sy, sz = int(field.occ_strides[0]), int(field.occ_strides[1])
     rays_l, ts_l = [], []
-    for _ in range(n_rounds):
-        jump(field, cells, t0, k, t_end, idx, s)
-        idx = _alive(t0, k, t_end, idx, s.step_m)
-        if idx.numel() == 0:
+    for _ in range(max(1, s.max_samples // s.window)):
+        if ids.numel() == 0:
             break
-        ts, occ = _window(field, cells, idx, t0, k, t_end, offsets, s)
-        a, j = occ.nonzero(as_tuple=True)
-        rays_l.append(idx[a])
-        ts_l.append(ts[a, j])
-        k[idx] = k[idx] + s.window
-        idx = _alive(t0, k, t_end, idx, s.step_m)
+        t, te, ao, bo, ad, bd = state
+        t = t + _skip_free(field, t, ad, bd, te, s) * s.step_m
+        ts = t.unsqueeze(-1) + offsets
+        u = torch.addcmul(ao.unsqueeze(1), torch.minimum(ts, te.unsqueeze(-1)).unsqueeze(-1), bo.unsqueeze(1))
+        ui = u.to(torch.int32)
+        flat = (ui[..., 0] * sy + ui[..., 1] * sz + ui[..., 2]).view(-1)
+        occ = field.occ_padded.index_select(0, flat) & (ts < te.unsqueeze(-1)).view(-1)
+        sel = torch.nonzero(occ).squeeze(-1)
+        rays_l.append(ids.index_select(0, sel // s.window))
+        ts_l.append(ts.view(-1).index_select(0, sel))
+        t = t + s.window * s.step_m
+        keep = torch.nonzero(t < te).squeeze(-1)
+        ids = ids.index_select(0, keep)
+        state = [x.index_select(0, keep) for x in (t, te, ao, bo, ad, bd)]
     if not rays_l:
         e = torch.zeros(0, dtype=torch.long, device=dev)
         return Samples(e, torch.zeros(0, device=dev), e)
