@@ -86,7 +86,7 @@ class NerfConfig:
     weight_opacity: float = 1e-2
     """Weight of the mean transmittance left at the box exit: the box encloses the scene (a room
     seen from inside), so rays should end on a surface rather than mix fog with the background."""
-    tv_vertices: int = 32768
+    tv_vertices: int = 8192
     """Vertices drawn at random per step for the TV terms."""
     near_m: float = 0.05
     """Samples start this far from the camera, m."""
