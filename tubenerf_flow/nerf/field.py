@@ -192,7 +192,7 @@ class Field(nn.Module):
         self.register_buffer("index", torch.zeros(0, dtype=torch.int32, device=dev), persistent=False)
         self.rebuild_index()
         self.table = nn.Parameter(table.float())
-        self.env = nn.Parameter(torch.zeros(1, 3, *env_hw))
+        self.env = nn.Parameter(torch.zeros(1, 3, *env_hw, device=dev))
         self._set_occupancy_geometry(occ_cell_m, dist_factor)
         self.register_buffer("occupancy", torch.ones(self.occ_shape, dtype=torch.bool, device=dev))
         self.register_buffer("distance", torch.zeros(self.dist_shape, dtype=torch.float32, device=dev),
@@ -216,8 +216,10 @@ class Field(nn.Module):
         self.dist_shape = tuple(int(math.ceil(n / self.dist_factor)) for n in self.occ_shape)
         self.register_buffer("occ_max", torch.tensor([n - 1 for n in self.occ_shape], dtype=torch.float32,
                                                      device=dev), persistent=False)
-        self.register_buffer("dist_max", torch.tensor([n - 1 for n in self.dist_shape], dtype=torch.float32,
-                                                      device=dev), persistent=False)
+
+    def _apply(self, fn, recurse=True):  # .to(device) / .half(): the render cache is rebuilt on use
+        self._blocks = None
+        return super()._apply(fn, recurse)
 
     # --- construction -----------------------------------------------------------------------
     @staticmethod
@@ -422,12 +424,6 @@ class Field(nn.Module):
     def activate(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(sigma (S,) 1/m, colour (S, 3)) of raw values (S, 4)."""
         return F.softplus(raw[:, 0] + self.density_shift) / self.v0_m, torch.sigmoid(raw[:, 1:])
-
-    def dist_cell_of(self, pts: torch.Tensor) -> torch.Tensor:
-        """Flat distance-grid cell index (...,) of world points (..., 3) (clamped into the grid)."""
-        c = torch.minimum(((pts - self.lo) / self.dist_cell_m).clamp(min=0.0), self.dist_max).long()
-        _, dy, dz = self.dist_shape
-        return (c[..., 0] * dy + c[..., 1]) * dz + c[..., 2]
 
     @property
     def n_rows(self) -> int:
