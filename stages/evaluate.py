@@ -103,7 +103,7 @@ def _episode(state: dict, ep: dict) -> dict:
             "violation": r.violation.message if r.violation else ""}
 
 
-def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Artifact) -> None:
+def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Artifact, task: Artifact) -> None:
     import numpy as np
 
     from tubenerf_flow.evaluation import summarize
@@ -118,7 +118,8 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
         raise StageError("evaluate flies the built-in world, but this demo is a user's flight without one; "
                          "evaluate your policy on the robot (the ONNX export is in the train artifact)")
     design = TubeDesign.from_json(tube.json("tube.json"))
-    x_des = task_reference(design, log.meta["trajectory"], steps=params.steps)
+    trajectory = task.json("task.json")["trajectory"]
+    x_des = task_reference(design, trajectory, steps=params.steps)
     weight_n = 1.3 * 9.81
     rng = np.random.default_rng(params.seed)
     eps = []
@@ -131,7 +132,8 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
     job = {"world": log.meta["world"], "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
            "device": ctx.device, "untrained": params.untrained_baseline}
     rows = ctx.executor.map(_episode, eps, setup=_setup, setup_args=(job,))
-    results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?")) for env in params.envs]
+    results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?"), trajectory=trajectory,
+                    task_source=task.metrics.get("source")) for env in params.envs]
     ctx.write_json("episodes.json", rows)
     ctx.write_json("results.json", results)
     _report(ctx.out, results, rows, x_des, design)
@@ -167,14 +169,33 @@ def _report(out, results, rows, x_des, design) -> None:
     fig.tight_layout()
     fig.savefig(out / "bars.png", dpi=110)
     plt.close(fig)
-    lines = ["# Closed-loop evaluation", "", "| method | env | success | episode length | expert gap | RMSE x/y/z (m) | expert success |",
-             "|---|---|---|---|---|---|---|"]
-    for r in results:
-        lines.append(f"| {r['method']} | {r['env']} | {100 * r['success_rate']:.0f} % | {r['episode_length_mean']:.0f} | "
-                     f"{100 * r['expert_gap']:.1f} % | {' / '.join(f'{v:.2f}' for v in r['rmse_m'])} | "
-                     f"{100 * r['expert_success_rate']:.0f} % |")
-    lines += ["", "![rollouts](rollouts.png)", "", "![success and episode length](bars.png)", ""]
+    lines = ["# Closed-loop evaluation", "", *_table(results), "", "![rollouts](rollouts.png)", "",
+             "![success and episode length](bars.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
+
+
+def _table(results: list[dict], label: str = "") -> list[str]:
+    """Markdown rows of the results (with a leading variant column when ``label`` is given)."""
+    cols = ["method", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)", "expert success"]
+    cols = ["variant"] * bool(label) + cols
+    lines = ["| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
+    for r in results:
+        lines.append((f"| {label} " if label else "") +
+                     f"| {r['method']} | {r.get('trajectory', '?')} | {r['env']} | {100 * r['success_rate']:.0f} % | "
+                     f"{r['episode_length_mean']:.0f} | {100 * r['expert_gap']:.1f} % | "
+                     f"{' / '.join(f'{v:.2f}' for v in r['rmse_m'])} | {100 * r['expert_success_rate']:.0f} % |")
+    return lines
+
+
+def sweep_report(variants: list[tuple[str, Artifact]]) -> str:
+    """One report of a sweep: every variant's results in one table (``run evaluate -s k=a,b``)."""
+    lines = ["# Closed-loop evaluation of a sweep", ""]
+    for i, (label, art) in enumerate(variants):
+        rows = _table(art.metrics["results"], label or "(base)")
+        lines += rows if i == 0 else rows[2:]
+    lines += ["", "Per-variant reports, rollouts and plots:", ""]
+    lines += [f"- {label or '(base)'}: {art.path / 'report.md'}" for label, art in variants]
+    return "\n".join(lines) + "\n"
 
 
 def view(rec, art: Artifact) -> list:

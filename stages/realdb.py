@@ -1,9 +1,11 @@
 """Real observations selected by the tube (paper Sec. IV-B "Tube-guided selection of extra real
 observations"): a database of the demo's observations indexed by the estimated state x̂, queried
-at every step t for those with x̂ ∈ x̄*_t ⊕ Z.
+at every step t of the task for those with x̂ ∈ x̄*_t ⊕ Z.
 
-It also carries the demonstration's own samples (policy image, ō, u, X_des, x̂ per step, and
-the expert's x̄*, ū*), so later stages never decode the MCAP again. Per step it stores *all* observations inside the tube, in a seeded uniformly random order;
+It also carries the task demonstration's own samples (policy image, ō, u, X_des, x̂ per step,
+and the expert's x̄*, ū*), so later stages never decode the MCAP again; the real observations are
+``real_images``, ``real_x_hat`` and ``real_o_bar``. Per step it stores *all* observations inside
+the tube, in a seeded uniformly random order;
 ``render`` keeps the first N_real,t = min(inside, ⌊ε̄ N_samples⌋) of them, so the choice is a
 uniform sample, deterministic per seed, and changing N_samples or ε̄ reruns only render.
 """
@@ -19,17 +21,11 @@ VERSIONS = ("numpy", "opencv-python-headless")
 
 @dataclass(frozen=True)
 class Params:
-    image_width: int = 128
-    """Width of the policy images (px, 4:3); the paper's student sees 128×96."""
     seed: int = 0
     """Seed of the per-step random order of the observations inside the tube."""
 
-    def __post_init__(self):
-        if self.image_width % 4 or not 16 <= self.image_width <= 640:
-            raise ValueError(f"image_width must be a multiple of 4 in [16, 640], got {self.image_width}")
 
-
-def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact) -> None:
+def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, task: Artifact) -> None:
     import numpy as np
 
     from tubenerf_flow.arrays import save_npz
@@ -38,16 +34,20 @@ def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact) -> None:
     from tubenerf_flow.logs.mcap_io import read_demo_mcap
 
     design = TubeDesign.from_json(tube.json("tube.json"))
-    log = read_demo_mcap(demo.path / "demo.mcap")
-    images = policy_images(log, params.image_width)
-    ptr, idx, u = real_candidates(log.x_hat, log.x_bar, log.u_bar, design, params.seed)
-    save_npz(ctx.out / "realdb.npz", images=images, x_hat=log.x_hat.astype(np.float32),
-             o_bar=log.o_bar.astype(np.float32), u=log.u.astype(np.float32), x_des=log.x_des.astype(np.float32),
-             x_bar=log.x_bar.astype(np.float32), u_bar=log.u_bar.astype(np.float32),
-             T_BC=log.T_BC, cand_ptr=ptr, cand_idx=idx, cand_u=u.astype(np.float32))
+    tk = dict(np.load(task.path / "task.npz"))
+    if task.metrics.get("source") == "demo":  # the task is the demo: its samples are the observations
+        real = dict(real_images=tk["images"], real_x_hat=tk["x_hat"], real_o_bar=tk["o_bar"])
+    else:
+        log = read_demo_mcap(demo.path / "demo.mcap")
+        real = dict(real_images=policy_images(log, tk["images"].shape[2]), real_x_hat=log.x_hat.astype(np.float32),
+                    real_o_bar=log.o_bar.astype(np.float32))
+    ptr, idx, u = real_candidates(real["real_x_hat"].astype(float), tk["x_bar"].astype(float),
+                                  tk["u_bar"].astype(float), design, params.seed)
+    save_npz(ctx.out / "realdb.npz", **tk, **real, cand_ptr=ptr, cand_idx=idx, cand_u=u.astype(np.float32))
     counts = np.diff(ptr)
-    _plot_counts(ctx.out / "inside_per_step.png", counts, log.x_bar)
-    ctx.metrics.update(observations=int(len(images)), inside_total=int(counts.sum()),
+    _plot_counts(ctx.out / "inside_per_step.png", counts, tk["x_bar"])
+    ctx.metrics.update(observations=int(len(real["real_images"])), task=task.metrics.get("trajectory"),
+                       inside_total=int(counts.sum()),
                        inside_max_per_step=int(counts.max(initial=0)), inside_min_per_step=int(counts.min(initial=0)))
 
 
@@ -82,9 +82,9 @@ def view(rec, art: Artifact) -> list:
         rec.set_time("step", sequence=t)
         rec.log("realdb/inside", rr.Scalars(float(ptr[t + 1] - ptr[t])))
         sel = db["cand_idx"][ptr[t]:ptr[t + 1]]
-        rec.log("realdb/states", rr.Points3D(db["x_hat"][sel, :3], radii=0.03, colors=[[0, 200, 0]]))
+        rec.log("realdb/states", rr.Points3D(db["real_x_hat"][sel, :3], radii=0.03, colors=[[0, 200, 0]]))
         if len(sel):
-            log_rgb(rec, "realdb/first", db["images"][sel[0]])
+            log_rgb(rec, "realdb/first", db["real_images"][sel[0]])
     return [rrb.Horizontal(rrb.TimeSeriesView(origin="realdb/inside", name="real views inside the tube"),
                            rrb.Spatial3DView(origin="realdb/states"), rrb.Spatial2DView(origin="realdb/first"),
                            name="realdb")]

@@ -94,11 +94,11 @@ def _render_shard(field, job: dict) -> dict:
         if p["supersample"] > 1 and n_syn:
             imgs = imgs.reshape(n_syn, h, p["supersample"], w, p["supersample"], 3).mean(axis=(2, 4)).round().astype(np.uint8)
         n_syn_total += n_syn
-        rows["images"] += [db["images"][sel], imgs]
-        rows["o_other"] += [o_other(db["o_bar"][sel]), o_other(xs)]
+        rows["images"] += [db["real_images"][sel], imgs]
+        rows["o_other"] += [o_other(db["real_o_bar"][sel]), o_other(xs)]
         rows["x_des"] += [np.repeat(db["x_des"][t][None], k + n_syn, axis=0)]
         rows["u"] += [db["cand_u"][lo:lo + k], us]
-        rows["x"] += [db["x_hat"][sel], xs]
+        rows["x"] += [db["real_x_hat"][sel], xs]
         rows["source"] += [np.full(k, 1, np.uint8), np.full(n_syn, 2, np.uint8)]
         rows["step"] += [np.full(k + n_syn, t, np.int32)]
     out = {k: np.concatenate(v) if v else None for k, v in rows.items()}

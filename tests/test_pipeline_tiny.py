@@ -9,13 +9,14 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ["tube", "demo", "colmap", "align", "nerf", "realdb", "render", "randomize", "train", "evaluate"]
+STAGES = ["tube", "demo", "colmap", "align", "nerf", "task", "realdb", "render", "randomize", "train", "evaluate"]
 
 
 def cli(store: Path, *args: str, timeout: float = 1500) -> subprocess.CompletedProcess:
@@ -60,9 +61,25 @@ def test_realdb_returns_exactly_the_observations_inside_the_tube(store):
     ptr = db["cand_ptr"]
     for t in range(len(ptr) - 1):
         got = set(db["cand_idx"][ptr[t]:ptr[t + 1]].tolist())
-        dev = db["x_hat"].astype(float) - db["x_bar"][t].astype(float)
+        dev = db["real_x_hat"].astype(float) - db["x_bar"][t].astype(float)
         truth = set(np.flatnonzero(np.all((dev >= design.z.lo - 1e-6) & (dev <= design.z.hi + 1e-6), 1)).tolist())
         assert got == truth, t  # only inside, and all of them (render caps them with eps_bar)
+
+
+def test_a_task_nobody_flew_is_flown_in_the_nerf_camera_simulator(store):
+    """-s task.trajectory=circle (T2): the expert flies it with NeRF images; realdb then finds
+    fewer real views along it than along the demonstration's own flight; nerf is not rebuilt."""
+    T2 = ("-s", "task.trajectory=circle")
+    st = _states(store, *T2)
+    assert {s for s, v in st.items() if v != "fresh"} == {"task", "realdb", "render", "randomize", "train", "evaluate"}
+    r = cli(store, "run", "realdb", "--profile", "tiny", "--json", *T2)
+    assert r.returncode == 0, r.stderr[-3000:]
+    t = show(store, "task", *T2)["metrics"]
+    assert t["source"] == "nerf-sim" and t["trajectory"] == "circle" and t["steps"] == 60
+    assert max(t["rmse_m"]) < 0.6  # the expert tracks T2 on NeRF images and its estimator
+    db = np.load(Path(show(store, "realdb", *T2)["output_path"]) / "realdb.npz")
+    assert db["images"].shape[0] == 60 and db["images"].std() > 2.0  # rendered, not blank
+    assert show(store, "realdb", *T2)["metrics"]["inside_total"] < show(store, "realdb")["metrics"]["inside_total"]
 
 
 def test_render_samples_lie_in_the_tube_with_actions_in_U(store):
@@ -125,7 +142,19 @@ def test_evaluate_metrics_are_finite(store):
     noise = next(r for r in res if r["env"] == "noise")
     assert noise["untrained_episode_length_mean"] >= 1  # the untrained floor was flown on the same episodes
     out = Path(show(store, "evaluate")["output_path"])
-    assert "| method | env |" in (out / "report.md").read_text()
+    assert "| method | task | env |" in (out / "report.md").read_text()
+
+
+def test_evaluate_sweep_report_puts_the_variants_in_one_table(store):
+    from tubenerf_flow.flow import Artifact
+    from tubenerf_flow.flow.graph import load_stage
+
+    m = show(store, "evaluate")
+    art = Artifact("evaluate", Path(m["output_path"]), m["output_digest"], m["params"], m["metrics"])
+    text = load_stage("evaluate", REPO / "stages" / "evaluate.py").sweep_report([("task.trajectory=demo", art),
+                                                                                ("task.trajectory=circle", art)])
+    rows = [line for line in text.splitlines() if line.startswith("| task.trajectory=")]
+    assert len(rows) == 2 * len(m["metrics"]["results"]) and text.count("| variant |") == 1
 
 
 def _states(store, *sel):
@@ -157,6 +186,28 @@ def test_view_writes_every_stage_into_one_recording(store, tmp_path):
         assert any(p.startswith(f"/{stage}/") for p in rows), stage
     assert rows["/demo/camera/image"] == 80  # one onboard image per demo step
     assert rows["/colmap/points"] >= 1 and any(p.startswith("/colmap/cameras/") for p in rows)
+
+
+def test_view_spawn_opens_the_file_in_the_viewer_on_path(store, tmp_path):
+    """--spawn starts `rerun FILE` detached where there is a display, and says why not where there is
+    none. (The real viewer needs a GPU window; a stand-in on PATH records how it was started.)"""
+    fake = tmp_path / "bin" / "rerun"
+    fake.parent.mkdir()
+    fake.write_text(f"#!/bin/sh\necho \"$@\" > {tmp_path / 'args.txt'}\n")
+    fake.chmod(0o755)
+    base = dict(os.environ, PYTHONPATH=str(REPO), TUBENERF_STORE=str(store), PATH=f"{fake.parent}:{os.environ['PATH']}")
+    rrd = tmp_path / "tube.rrd"
+    run = lambda env: subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "view", "tube", "--profile", "tiny",  # noqa: E731
+                                      "--out", str(rrd), "--spawn"], capture_output=True, text=True, cwd=REPO, env=env)
+    headless = run({k: v for k, v in base.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")})
+    assert headless.returncode == 0 and "no display here" in headless.stdout and rrd.exists()
+    shown = run({**base, "DISPLAY": ":0"})
+    assert shown.returncode == 0 and f"opened in the viewer: {fake}" in shown.stdout, shown.stdout
+    for _ in range(50):
+        if (tmp_path / "args.txt").exists():
+            break
+        time.sleep(0.1)
+    assert (tmp_path / "args.txt").read_text().strip() == str(rrd)
 
 
 def test_view_names_what_is_not_built(tmp_path):

@@ -138,6 +138,7 @@ def cmd_run(args) -> int:
             report(Event(n.stage, "cached", n.key, 0.0))
     if not todo:
         pipe.save_caches()
+        _sweep_reports(pipe, order, args.targets, profile)
         return 0
     try:
         with ui:
@@ -152,7 +153,19 @@ def cmd_run(args) -> int:
         e = failed[0]
         print(f"error: stage {e.stage} failed: {e.message}\n  log: {e.log_path}", file=sys.stderr)
         return 2 if e.bad_input else 1
+    _sweep_reports(pipe, order, args.targets, profile)
     return 0
+
+
+def _sweep_reports(pipe, order, targets, profile) -> None:
+    """A sweep's combined report per target stage that has one (a failing report never fails the run)."""
+    try:
+        paths = pipe.sweep_reports(order, targets, profile)
+    except Exception as e:  # the artifacts are stored; only the summary is missing
+        print(f"warning: the sweep report failed: {type(e).__name__}: {e}", file=sys.stderr)
+        return
+    for path in paths:
+        print(f"sweep report: {path}", file=sys.stderr)
 
 
 class _PlainUI:
@@ -326,10 +339,12 @@ def cmd_view(args) -> int:
         raise UsageError("nothing to view: none of " + ", ".join(wanted) + " is built for this selection")
     out = Path(args.out) if args.out else pipe.store.root / "views" / (
         f"{profile}-{hash_struct([n.key for n in built])[:12]}.rrd")
-    from tubenerf_flow.logs.rerun_view import write_recording
+    from tubenerf_flow.logs.rerun_view import spawn_viewer, write_recording
 
-    write_recording(out, [(n.stage, n.spec.file, n.manifest) for n in built], spawn=args.spawn)
+    write_recording(out, [(n.stage, n.spec.file, n.manifest) for n in built])
     print(f"wrote {out} ({', '.join(n.stage for n in built)})\nopen it with: rerun {out}")
+    if args.spawn:
+        print(spawn_viewer(out))
     return 0
 
 

@@ -42,6 +42,16 @@ def test_editing_an_imported_helper_invalidates_the_stage(toy):
     assert r.ran() == set("cdefghi")
 
 
+def test_editing_a_presentation_hook_reruns_nothing(toy):
+    toy.cli("run", "i", "--json")
+    f = toy.root / "stages" / "i.py"
+    src = f.read_text()
+    f.write_text(src.replace('n={a.metrics[\'n\']}', 'N={a.metrics[\'n\']}'))  # restyle sweep_report
+    assert f.read_text() != src and toy.cli("status", "--json").statuses()["i"] == "fresh"
+    f.write_text(src.replace('combine("i" * params.n', 'combine("I" * params.n'))  # the stage's own code
+    assert toy.cli("status", "--json").statuses()["i"] == "stale"
+
+
 def test_early_cutoff_identical_output_reruns_nothing_below(toy):
     toy.cli("run", "i", "--json")
     r = toy.cli("run", "i", "--json", "-s", "b.n=2")  # b's output ignores n <= 5
@@ -66,6 +76,15 @@ def test_sweep_variants_share_upstream(toy):
     for e in r.events:
         counts[e["stage"]] = counts.get(e["stage"], 0) + (e["status"] == "ran")
     assert all(counts[s] == 1 for s in "abcd") and all(counts[s] == 2 for s in "efghi")
+
+
+def test_a_sweep_writes_one_combined_report_of_its_target(toy):
+    r = toy.cli("run", "i", "--json", "-s", "e.n=1,2")
+    path = r.stderr.split("sweep report: ")[1].split()[0]
+    assert open(path).read().splitlines() == ["e.n=1: i+h n=1", "e.n=2: i+h n=1"]
+    again = toy.cli("run", "i", "--json", "-s", "e.n=1,2")  # all cached: the same report again
+    assert again.ran() == set() and f"sweep report: {path}" in again.stderr
+    assert "sweep report" not in toy.cli("run", "i", "--json").stderr  # no sweep, no report
 
 
 def test_preset_sets_other_stages(toy):

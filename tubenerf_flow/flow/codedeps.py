@@ -3,13 +3,19 @@ transitively, found by parsing the source (imports inside functions count too).
 
 Hashing only the stage function would leave caches stale when a helper changes
 (redun #23, #99). Results are cached by (size, mtime_ns) so a no-op rerun reads no source.
+
+A stage module's presentation hooks (``view`` and ``sweep_report``: top-level functions that
+only read finished artifacts) are left out of its digest, with the imports inside them, so
+restyling a Rerun view or a report never reruns a stage.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from tubenerf_flow.flow.hashing import hash_file
+from tubenerf_flow.flow.hashing import hash_bytes
+
+PRESENTATION_HOOKS = ("view", "sweep_report")
 
 
 class CodeIndex:
@@ -20,16 +26,19 @@ class CodeIndex:
         self.cache: dict = cache if cache is not None else {}
         self.dirty = False
 
-    def _entry(self, path: Path) -> dict:
+    def _entry(self, path: Path, stage: bool = False) -> dict:
         rel = path.relative_to(self.root).as_posix()
         st = path.stat()
         sig = [st.st_size, st.st_mtime_ns]
-        hit = self.cache.get(rel)
+        ckey = f"{rel}#stage" if stage else rel
+        hit = self.cache.get(ckey)
         if hit and hit["sig"] == sig:
             return hit
         src = path.read_bytes()
-        entry = {"sig": sig, "sha": hash_file(path), "imports": sorted(_imports(src, rel))}
-        self.cache[rel] = entry
+        if stage:
+            src = _without_hooks(src, rel)
+        entry = {"sig": sig, "sha": hash_bytes(src), "imports": sorted(_imports(src, rel))}
+        self.cache[ckey] = entry
         self.dirty = True
         return entry
 
@@ -57,11 +66,23 @@ class CodeIndex:
             rel = path.relative_to(self.root).as_posix()
             if rel in seen:
                 continue
-            entry = self._entry(path)
+            entry = self._entry(path, stage=path == module_file)
             seen[rel] = entry["sha"]
             for dotted in entry["imports"]:
                 todo.extend(self._module_files(dotted))
         return dict(sorted(seen.items()))
+
+
+def _without_hooks(src: bytes, rel: str) -> bytes:
+    """The source with its top-level presentation hooks (and their decorators) blanked out."""
+    import ast
+
+    lines = src.split(b"\n")
+    for node in ast.parse(src, filename=rel).body:
+        if isinstance(node, ast.FunctionDef) and node.name in PRESENTATION_HOOKS:
+            first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+            lines[first - 1:node.end_lineno] = [b""] * (node.end_lineno - first + 1)
+    return b"\n".join(lines)
 
 
 def _imports(src: bytes, rel: str) -> set[str]:

@@ -46,6 +46,7 @@ class StageSpec:
     versions: tuple[str, ...]
     uses_device: bool
     select_inputs: Callable[[Any], list[str]] | None
+    sweep_report: Callable[[list], str] | None = None
 
     def used_inputs(self, params: Any) -> tuple[str, ...]:
         if self.select_inputs is None:
@@ -127,7 +128,7 @@ def load_stage(name: str, file: Path) -> StageSpec:
         params_cls=params_cls, fields=tuple(fields), run=run, inputs=tuple(inputs),
         optional=frozenset(optional), versions=tuple(getattr(mod, "VERSIONS", ())),
         uses_device=bool(getattr(mod, "USES_DEVICE", False)),
-        select_inputs=getattr(mod, "inputs", None),
+        select_inputs=getattr(mod, "inputs", None), sweep_report=getattr(mod, "sweep_report", None),
     )
 
 

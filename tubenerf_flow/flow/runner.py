@@ -37,6 +37,7 @@ class Node:
     parts: dict
     plan_id: str
     scopes: list[str] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
     key: str | None = None
     manifest: dict | None = None
     state: str = "missing"
@@ -154,6 +155,8 @@ class Pipeline:
                 order.append(node)
             if scope not in node.scopes:
                 node.scopes.append(scope)
+            if v.label not in node.labels:
+                node.labels.append(v.label)
             local[name] = node
 
     def _input_files(self, spec: StageSpec, params) -> dict[str, str]:
@@ -263,6 +266,27 @@ class Pipeline:
                 raise
         self.save_caches()
         return events
+
+    def sweep_reports(self, order: list[Node], targets: list[str], profile: str) -> list[Path]:
+        """For a sweep, one report per target stage that defines ``sweep_report(variants)``:
+        the built variants as (label, Artifact), written to ``<store>/reports/``."""
+        from tubenerf_flow.flow.api import Artifact
+
+        out = []
+        for t in targets:
+            nodes = [n for n in order if n.stage == t and n.manifest is not None]
+            fn = self.specs[t].sweep_report
+            if fn is None or len(nodes) < 2:
+                continue
+            variants = [(", ".join(n.labels), Artifact(t, Path(n.manifest["output_path"]), n.manifest["output_digest"],
+                                                        n.manifest["params"], n.manifest["metrics"])) for n in nodes]
+            path = self.store.root / "reports" / f"{t}-{profile}-{hash_struct([n.key for n in nodes])[:12]}.md"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp")
+            tmp.write_text(fn(variants))
+            os.replace(tmp, path)
+            out.append(path)
+        return out
 
     def _build(self, node: Node, forced: bool, on_progress, stop, rerun_addr) -> Event:
         t0 = time.perf_counter()

@@ -29,7 +29,7 @@ def _stage_module(name: str, file: Path):
     return mod
 
 
-def write_recording(out: Path, stages: list[tuple[str, Path, dict]], spawn: bool = False) -> None:
+def write_recording(out: Path, stages: list[tuple[str, Path, dict]]) -> None:
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -56,10 +56,26 @@ def write_recording(out: Path, stages: list[tuple[str, Path, dict]], spawn: bool
         raise
     rec.disconnect()
     os.replace(tmp, out)
-    if spawn:
-        import subprocess
 
-        subprocess.Popen([os.path.join(os.path.dirname(os.sys.executable), "rerun"), str(out)])
+
+def spawn_viewer(rrd: Path) -> str:
+    """Open ``rrd`` in the Rerun viewer, detached; returns what happened, in one line.
+
+    The viewer is the ``rerun`` on PATH, else the one beside this Python (rerun-sdk ships it).
+    Without a display (Linux without $DISPLAY or $WAYLAND_DISPLAY) nothing is started.
+    """
+    import shutil
+    import subprocess
+    import sys
+
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return f"no display here: copy the file to a machine with one and run: rerun {rrd}"
+    viewer = shutil.which("rerun") or shutil.which("rerun", path=os.path.dirname(sys.executable))
+    if viewer is None:
+        return f"no rerun viewer found: pip install rerun-sdk, then: rerun {rrd}"
+    subprocess.Popen([viewer, str(rrd)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL, start_new_session=True)
+    return f"opened in the viewer: {viewer} {rrd}"
 
 
 def _manifest_text(m: dict) -> str:

@@ -40,3 +40,8 @@ def run(ctx: Context, params: Params, h: Artifact) -> None:
     (ctx.out / "sub" / "pid.txt").write_text("")
     ctx.metrics["n"] = params.n
     ctx.metrics["runs_marker"] = str(time.time())
+
+
+def sweep_report(variants: list) -> str:
+    """A sweep's variants side by side (the engine writes it to <store>/reports/)."""
+    return "".join(f"{label}: {(a.path / 'out.txt').read_text()[:3]} n={a.metrics['n']}\n" for label, a in variants)
