@@ -132,7 +132,8 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
     job = {"world": log.meta["world"], "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
            "device": ctx.device, "untrained": params.untrained_baseline}
     rows = ctx.executor.map(_episode, eps, setup=_setup, setup_args=(job,))
-    results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?"), trajectory=trajectory,
+    results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?"),
+                    n_samples=train.metrics.get("n_samples"), trajectory=trajectory,
                     task_source=task.metrics.get("source")) for env in params.envs]
     ctx.write_json("episodes.json", rows)
     ctx.write_json("results.json", results)
@@ -176,12 +177,12 @@ def _report(out, results, rows, x_des, design) -> None:
 
 def _table(results: list[dict], label: str = "") -> list[str]:
     """Markdown rows of the results (with a leading variant column when ``label`` is given)."""
-    cols = ["method", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)", "expert success"]
+    cols = ["method", "N_samples", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)", "expert success"]
     cols = ["variant"] * bool(label) + cols
     lines = ["| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
     for r in results:
         lines.append((f"| {label} " if label else "") +
-                     f"| {r['method']} | {r.get('trajectory', '?')} | {r['env']} | {100 * r['success_rate']:.0f} % | "
+                     f"| {r['method']} | {r.get('n_samples', '?')} | {r.get('trajectory', '?')} | {r['env']} | {100 * r['success_rate']:.0f} % | "
                      f"{r['episode_length_mean']:.0f} | {100 * r['expert_gap']:.1f} % | "
                      f"{' / '.join(f'{v:.2f}' for v in r['rmse_m'])} | {100 * r['expert_success_rate']:.0f} % |")
     return lines

@@ -142,7 +142,7 @@ def test_evaluate_metrics_are_finite(store):
     noise = next(r for r in res if r["env"] == "noise")
     assert noise["untrained_episode_length_mean"] >= 1  # the untrained floor was flown on the same episodes
     out = Path(show(store, "evaluate")["output_path"])
-    assert "| method | task | env |" in (out / "report.md").read_text()
+    assert "| method | N_samples | task | env |" in (out / "report.md").read_text()
 
 
 def test_evaluate_sweep_report_puts_the_variants_in_one_table(store):
