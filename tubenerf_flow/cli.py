@@ -273,8 +273,14 @@ def cmd_dag(args) -> int:
         print("}")
     else:
         for s in pipe.specs.values():
-            print(f"{s.name:<10} <- {', '.join(s.inputs) or '-':<28} {s.doc}")
+            ins = ", ".join(f"{i}?" if i in s.optional else i for i in s.inputs) or "-"
+            print(f"{s.name:<10} <- {ins:<36} {_one_line(s.doc)}")
     return 0
+
+
+def _one_line(doc: str, width: int = 90) -> str:
+    text = " ".join(doc.split())
+    return text if len(text) <= width else text[:width].rsplit(" ", 1)[0] + " …"
 
 
 def cmd_verify(args) -> int:
