@@ -65,9 +65,8 @@ def _render_shard(field, job: dict) -> dict:
     import numpy as np
 
     from tubenerf_flow.arrays import save_npz
-    from tubenerf_flow.augment import n_real, o_other, sample_tube_states, synthetic_camera_poses
+    from tubenerf_flow.augment import n_real, o_other, tube_samples
     from tubenerf_flow.camera import Camera
-    from tubenerf_flow.control.rtmpc import ancillary
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.nerf.render import render
 
@@ -85,14 +84,10 @@ def _render_shard(field, job: dict) -> dict:
         k = int(n_real(np.array([hi - lo]), p["n_samples"], p["eps_bar"])[0])
         sel = db["cand_idx"][lo:lo + k]
         n_syn = p["n_samples"] - k
-        rng = np.random.default_rng([p["seed"], t])
-        xs = sample_tube_states(rng, db["x_bar"][t].astype(float), design, n_syn)
-        us = ancillary(design, db["u_bar"][t].astype(float), db["x_bar"][t].astype(float), xs)
-        poses = synthetic_camera_poses(rng, xs, T_BC, np.deg2rad(p["rot_sigma_deg"]), p["trans_sigma_m"])
-        imgs = render(field, poses, cam.scaled(w * p["supersample"], h * p["supersample"])) if n_syn else \
+        xs, us, poses = tube_samples(np.random.default_rng([p["seed"], t]), design, db["x_bar"][t].astype(float),
+                                     db["u_bar"][t].astype(float), n_syn, T_BC, p["rot_sigma_deg"], p["trans_sigma_m"])
+        imgs = render(field, poses, cam.scaled(w, h), supersample=p["supersample"]) if n_syn else \
             np.zeros((0, h, w, 3), np.uint8)
-        if p["supersample"] > 1 and n_syn:
-            imgs = imgs.reshape(n_syn, h, p["supersample"], w, p["supersample"], 3).mean(axis=(2, 4)).round().astype(np.uint8)
         n_syn_total += n_syn
         rows["images"] += [db["real_images"][sel], imgs]
         rows["o_other"] += [o_other(db["real_o_bar"][sel]), o_other(xs)]

@@ -70,12 +70,11 @@ def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, nerf: Arti
 
 def _fly(ctx: Context, params: Params, design, log, nerf: Artifact) -> dict:
     """The expert flies ``params.trajectory`` in the NeRF-camera simulator; its labelled steps."""
-    import numpy as np
     import torch
 
     from tubenerf_flow.control.errors import ControlError
     from tubenerf_flow.flow import StageError
-    from tubenerf_flow.imitation import CollectConfig, collect, load_field, open_nerf_sim, parse_method
+    from tubenerf_flow.imitation import CollectConfig, collect, labelled_rows, load_field, open_nerf_sim, parse_method
     from tubenerf_flow.nerf.io import load_camera
     from tubenerf_flow.sim import task_reference
 
@@ -93,10 +92,9 @@ def _fly(ctx: Context, params: Params, design, log, nerf: Artifact) -> dict:
     if r.violation is not None:
         raise StageError(f"task.trajectory={params.trajectory}: the expert failed in the NeRF-camera simulator at "
                          f"{r.violation.message}; the trajectory does not fit the tube (tube.*) or the flight space")
-    steps = r.infos[:r.episode_length]
-    return dict(images=r.images[:len(steps)], x_hat=np.array([s.x_hat for s in steps]), o_bar=r.o_bars[:len(steps)],
-                u=np.array([s.u for s in steps]), x_des=np.array([s.x_des_horizon for s in steps]),
-                x_bar=np.array([s.x_bar for s in steps]), u_bar=np.array([s.u_bar for s in steps]))
+    rows = labelled_rows(r, demo=0)
+    return dict(images=rows["images"], x_hat=rows["x"], o_bar=r.o_bars[:len(rows["u"])], u=rows["u"],
+                x_des=rows["x_des"], x_bar=rows["x_bar"], u_bar=rows["u_bar"])
 
 
 def view(rec, art: Artifact) -> list:

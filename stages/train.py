@@ -142,7 +142,8 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     ctx.write_json("curves.json", curves)
     ctx.write_json("rounds.json", rounds_log)
     last = rounds_log[-1]
-    ctx.metrics.update(method=params.method, n_samples=int(index.meta.get("n_samples", 0)), demos=last["demos"], rounds=params.rounds, epochs=len(curves["round"]),
+    ctx.metrics.update(method=params.method, n_samples=int(index.meta.get("n_samples", 0)), demos=last["demos"],
+                       rounds=params.rounds, epochs=len(curves["round"]),
                        train_s=round(last["wall_s"], 2), fit_s=round(sum(r["fit_s"] for r in rounds_log), 2),
                        collect_s=round(sum(r["collect_s"] for r in rounds_log), 2), val_loss=last["val_loss"],
                        n_train=result.n_train, n_val=result.n_val, images_per_s=round(result.images_per_s, 1),

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import zipfile
-from pathlib import Path
 
 import numpy as np
 
@@ -18,8 +17,7 @@ _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 def save_npz(path: str | os.PathLike | object, **arrays: np.ndarray) -> None:
     """Like ``np.savez`` (uncompressed), but identical arrays give identical bytes."""
-    with zipfile.ZipFile(path if not isinstance(path, Path) else str(path), mode="w",
-                         compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+    with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for name in sorted(arrays):
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_EPOCH)
             info.external_attr = 0o644 << 16

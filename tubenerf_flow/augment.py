@@ -70,6 +70,17 @@ def synthetic_camera_poses(rng: np.random.Generator, xs: np.ndarray, T_BC: np.nd
     return out
 
 
+def tube_samples(rng: np.random.Generator, design, x_bar: np.ndarray, u_bar: np.ndarray, n: int, T_BC: np.ndarray,
+                 rot_sigma_deg: float, trans_sigma_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step's n synthetic samples: states x⁺ (n, 8) ~ U(x̄*_t ⊕ Z), their actions u⁺ (n, 3) =
+    sat_U(ū*_t + K (x⁺ − x̄*_t)), and camera poses (n, 4, 4) T_IB(x⁺) · T̂_BC, all drawn from ``rng``."""
+    from tubenerf_flow.control.rtmpc import ancillary
+
+    xs = sample_tube_states(rng, x_bar, design, n)
+    return xs, ancillary(design, u_bar, x_bar, xs), synthetic_camera_poses(rng, xs, T_BC, np.deg2rad(rot_sigma_deg),
+                                                                           trans_sigma_m)
+
+
 def o_other(xs: np.ndarray) -> np.ndarray:
     """o_other = S C x (C = I): [pz, vx, vy, vz, roll, pitch], (n, 6)."""
     return np.asarray(xs)[:, list(O_OTHER_IDX)]

@@ -41,11 +41,10 @@ from typing import Iterator, Literal
 import numpy as np
 import pybullet as p
 
-from tubenerf_flow.augment import n_real, o_other, real_candidates, sample_tube_states, synthetic_camera_poses
+from tubenerf_flow.augment import n_real, o_other, real_candidates, tube_samples
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.control.errors import InfeasibleMPCError
 from tubenerf_flow.control.expert import Expert, ExpertStep
-from tubenerf_flow.control.rtmpc import ancillary
 from tubenerf_flow.control.tube import TubeDesign
 from tubenerf_flow.frames import NX
 from tubenerf_flow.nerf.field import Field
@@ -142,13 +141,7 @@ class NerfCameraSim:
 
     def render_batch(self, T_ICs: np.ndarray) -> np.ndarray:
         """(B, H, W, 3) uint8 NeRF images from poses T_ICs (B, 4, 4)."""
-        s, (w, h) = self.supersample, (self.camera.width, self.camera.height)
-        if len(T_ICs) == 0:
-            return np.zeros((0, h, w, 3), np.uint8)
-        imgs = render(self.field, T_ICs, self.camera.scaled(w * s, h * s))
-        if s > 1:
-            imgs = imgs.reshape(len(T_ICs), h, s, w, s, 3).mean(axis=(2, 4)).round().astype(np.uint8)
-        return imgs
+        return render(self.field, T_ICs, self.camera, supersample=self.supersample)
 
     def fly(self, controller: Controller, x_des: np.ndarray, steps: int, rng: np.random.Generator,
             design: TubeDesign, noise_scale: float = 1.0, wind_force_n: np.ndarray | None = None) -> Rollout:
@@ -345,10 +338,8 @@ def augment_rows(sim: NerfCameraSim, design: TubeDesign, base: dict[str, np.ndar
         k = int(k_all[t])
         sel = idx[ptr[t]:ptr[t] + k]
         n_syn = cfg.n_samples - k
-        rng = np.random.default_rng([*seed, int(t)])
-        xs = sample_tube_states(rng, base["x_bar"][t], design, n_syn)
-        us = ancillary(design, base["u_bar"][t], base["x_bar"][t], xs)
-        poses = synthetic_camera_poses(rng, xs, sim.T_BC, np.deg2rad(cfg.rot_sigma_deg), cfg.trans_sigma_m)
+        xs, us, poses = tube_samples(np.random.default_rng([*seed, int(t)]), design, base["x_bar"][t], base["u_bar"][t],
+                                     n_syn, sim.T_BC, cfg.rot_sigma_deg, cfg.trans_sigma_m)
         parts.append({
             "images": np.concatenate([base["images"][sel], sim.render_batch(poses)]),
             "o_other": np.concatenate([base["o_other"][sel], o_other(xs).reshape(n_syn, -1)]),

@@ -31,12 +31,17 @@ def test_ray_box_slabs():
     assert torch.allclose(t0, torch.tensor([0.05, 0.05])) and torch.allclose(t1, torch.tensor([3.0, 2.0]))
 
 
-def test_gather_trilinear_matches_grid_sample_values_and_gradients():
-    box = SceneBox((0.0, 0.0, 0.0), (1.0, 0.6, 0.4))
-    field = Field.dense(box, 0.1, 0.2, 1e-3, 0.05)
+def _random_field(hi_m: tuple[float, float, float], occ_cell_m: float) -> Field:
+    """A dense 10 cm field over [0, hi_m] with seeded random vertex values."""
+    field = Field.dense(SceneBox((0.0, 0.0, 0.0), hi_m), 0.1, occ_cell_m, 1e-3, 0.05)
     torch.manual_seed(0)
     with torch.no_grad():
         field.table[1:] = torch.randn(field.n_rows, 4)
+    return field
+
+
+def test_gather_trilinear_matches_grid_sample_values_and_gradients():
+    field = _random_field((1.0, 0.6, 0.4), occ_cell_m=0.2)
     pts = torch.rand(300, 3) * torch.tensor([1.0, 0.6, 0.4])
     ours = field.raw(pts)
     nx, ny, nz = field.vert_shape
@@ -90,11 +95,7 @@ def test_config_validation_quotes_the_bad_value():
 
 
 def test_closed_form_tv_gradient_matches_autograd():
-    box = SceneBox((0.0, 0.0, 0.0), (0.5, 0.4, 0.3))
-    field = Field.dense(box, 0.1, 0.1, 1e-3, 0.05)
-    torch.manual_seed(0)
-    with torch.no_grad():
-        field.table[1:] = torch.randn(field.n_rows, 4)
+    field = _random_field((0.5, 0.4, 0.3), occ_cell_m=0.1)
     field.table.grad = torch.zeros_like(field.table)
     value = add_tv_grad_(field, torch.Generator().manual_seed(5), 40, 0.3, 0.7)
     # the same pairs through autograd

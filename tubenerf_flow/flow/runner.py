@@ -21,7 +21,7 @@ from tubenerf_flow.flow.codedeps import CodeIndex
 from tubenerf_flow.flow.config import ConfigError, PipelineConfig, Resolver, Variant, params_dict
 from tubenerf_flow.flow.graph import StageSpec, topo_order
 from tubenerf_flow.flow.hashing import hash_struct
-from tubenerf_flow.flow.store import FileDigests, LocalStore, _read_json, atomic_write_json
+from tubenerf_flow.flow.store import FileDigests, LocalStore, _read_json, atomic_write_json, atomic_write_text
 
 KEY_FORMAT = "tubenerf-key/1"
 
@@ -281,10 +281,7 @@ class Pipeline:
             variants = [(", ".join(n.labels), Artifact(t, Path(n.manifest["output_path"]), n.manifest["output_digest"],
                                                         n.manifest["params"], n.manifest["metrics"])) for n in nodes]
             path = self.store.root / "reports" / f"{t}-{profile}-{hash_struct([n.key for n in nodes])[:12]}.md"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.tmp")
-            tmp.write_text(fn(variants))
-            os.replace(tmp, path)
+            atomic_write_text(path, fn(variants))
             out.append(path)
         return out
 

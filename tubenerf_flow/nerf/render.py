@@ -50,15 +50,22 @@ def render_float(field: Field, poses, camera: Camera, chunk_rays: int = 1 << 17)
     return torch.cat(out)
 
 
-def render(field: Field, poses, camera: Camera, chunk_rays: int = 1 << 17) -> np.ndarray:
+def render(field: Field, poses, camera: Camera, chunk_rays: int = 1 << 17, supersample: int = 1) -> np.ndarray:
     """Images (B, H, W, 3) uint8 of the field at camera-to-world poses (B, 4, 4) in the robot frame.
 
     ``camera`` fixes the resolution and the distortion (e.g. ``camera.scaled(128, 96)``); the
-    render lines up pixel for pixel with a frame taken by that camera. Deterministic; rays are
-    processed ``chunk_rays`` at a time to bound memory.
+    render lines up pixel for pixel with a frame taken by that camera. ``supersample`` = s renders
+    at s times that resolution and area-averages down. Deterministic; rays are processed
+    ``chunk_rays`` at a time to bound memory. No poses give an empty (0, H, W, 3) stack.
     """
-    rgb = render_float(field, poses, camera, chunk_rays)
-    return (rgb.clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
+    h, w, s = camera.height, camera.width, int(supersample)
+    if len(poses) == 0:
+        return np.zeros((0, h, w, 3), np.uint8)
+    rgb = render_float(field, poses, camera if s == 1 else camera.scaled(w * s, h * s), chunk_rays)
+    imgs = (rgb.clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
+    if s > 1:
+        imgs = imgs.reshape(len(imgs), h, s, w, s, 3).mean(axis=(2, 4)).round().astype(np.uint8)
+    return imgs
 
 
 def _to_float(img) -> torch.Tensor:
