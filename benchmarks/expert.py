@@ -3,8 +3,17 @@
 One 300-step closed loop (the hover-linearized model, sensing noise v ~ N(0, σ) with the
 paper's 3σ, wind redrawn every step at 10–19 % of the weight by default) is driven by the
 OSQP expert (c). At every step the same QP (same x̂_t, same reference window) is also solved by
-CVXPY rebuilt from scratch (a) and by CVXPY with DPP parameters (b). Prints mean, sd, min and
-max ms of each, the ratios (a)/(c) and (b)/(c), and the largest relative difference of the first
+
+- (a) CVXPY rebuilt from scratch every step, as the paper's 30.3 ms CVXPY/OSQP expert was, with the
+  whole horizon as matrix expressions (``--cvxpy-solver``, Clarabel by default): the fastest rebuild
+  we found, and the baseline of the ratio;
+- (a′) the same rebuild with the cost and the constraints stated one horizon step at a time, as eq.
+  ofrtmpc is written (and as the CVXPY MPC examples do), solved by OSQP as the paper's: CVXPY takes
+  ~9× longer to canonicalize it, so it is printed for scale only;
+- (b) CVXPY with DPP parameters (``--cvxpy-solver``).
+
+Prints mean, sd, min and max ms of each, the ratios (a)/(c), (a′)/(c) and (b)/(c), and the largest
+relative difference of the first
 input ū*_0 (and of the applied ancillary input u_t) of (c) against (a) over all steps (‖u‖
 floored at 0.01 in the denominator) and the largest absolute difference, beside the
 closed loop's tracking RMSE and tube containment. (c) is timed in ``--repeats`` passes by itself
@@ -90,13 +99,15 @@ def timing_section(args: argparse.Namespace, ctx: dict) -> dict:
     steps = min(args.steps, ref.shape[0] - 1)
     x_des = extend_reference(ref, n)
     rebuilt = CvxpyRTMPC(design, n, parametric=False, solver=args.cvxpy_solver)
+    per_step = CvxpyRTMPC(design, n, parametric=False, solver="OSQP", per_step=True)
     dpp = CvxpyRTMPC(design, n, parametric=True, solver=args.cvxpy_solver)
-    ms: dict[str, list[float]] = {"a_cvxpy_rebuilt": [], "b_cvxpy_dpp": [], "c_osqp": []}
+    ms: dict[str, list[float]] = {"a_cvxpy_rebuilt": [], "a2_cvxpy_per_step": [], "b_cvxpy_dpp": [], "c_osqp": []}
     rel_ubar, rel_u, abs_ubar = [], [], []
 
     def compare(t: int, x_next: np.ndarray, step: ExpertStep) -> None:
         ms["c_osqp"].append(step.solve_ms)
         sol_a = rebuilt.solve(step.x_hat, step.x_des_horizon, step=t)
+        ms["a2_cvxpy_per_step"].append(per_step.solve(step.x_hat, step.x_des_horizon, step=t).solve_ms)
         sol_b = dpp.solve(step.x_hat, step.x_des_horizon, step=t)
         ms["a_cvxpy_rebuilt"].append(sol_a.solve_ms)
         ms["b_cvxpy_dpp"].append(sol_b.solve_ms)
@@ -146,6 +157,7 @@ def timing_section(args: argparse.Namespace, ctx: dict) -> dict:
         "cvxpy_solver": args.cvxpy_solver,
         "ms": timing,
         "ratio_a_over_c": timing["a_cvxpy_rebuilt"]["mean"] / c,
+        "ratio_a2_over_c": timing["a2_cvxpy_per_step"]["mean"] / c,
         "ratio_b_over_c": timing["b_cvxpy_dpp"]["mean"] / c,
         "max_rel_diff_u_bar0_c_vs_a": max(rel_ubar),
         "max_rel_diff_u_c_vs_a": max(rel_u),
@@ -213,7 +225,8 @@ def print_report(report: dict) -> None:
           f"{tube['load_avg_1min']:.1f}); Q {tube['q_diag']}, R {tube['r_diag']}, K_px {tube['k_px_rad_per_m']:.3f} rad/m")
     print(f"  Z half-widths {tube['z_half_width']}")
     print(f"  X  {tube['x']}\n  X̄  {tube['x_bar']}\n  Ū  {tube['u_bar']}")
-    print(f"closed loop: {tim['trajectory']}, {tim['steps']} steps, wind {tim['wind']}, CVXPY solver {tim['cvxpy_solver']}, "
+    print(f"closed loop: {tim['trajectory']}, {tim['steps']} steps, wind {tim['wind']}, CVXPY solver of (a) and (b) "
+          f"{tim['cvxpy_solver']}, "
           f"load average {tim['load_avg_1min']:.1f} at the end")
     for i, p in enumerate(tim["c_osqp_passes"]):
         print(f"  (c) pass {i}: mean {p['mean_ms']:.3f} ms, median {p['median_ms']:.3f} ms, {p['steps_over_2ms']} steps "
@@ -223,7 +236,9 @@ def print_report(report: dict) -> None:
         print(f"{name:<20}{s['mean']:>10.3f}{s['sd']:>9.3f}{s['median']:>9.3f}{s['min']:>9.3f}{s['max']:>9.3f}")
     print(f"c_osqp is the pass with the lowest mean; its OSQP iterations: mean {tim['c_osqp_iterations_mean']:.1f}, "
           f"max {tim['c_osqp_iterations_max']}")
-    print(f"ratio (a)/(c) = {tim['ratio_a_over_c']:.1f}, (b)/(c) = {tim['ratio_b_over_c']:.1f}")
+    print(f"ratio (a)/(c) = {tim['ratio_a_over_c']:.1f}, (a')/(c) = {tim['ratio_a2_over_c']:.1f}, "
+          f"(b)/(c) = {tim['ratio_b_over_c']:.1f}  [(a) rebuilt, (b) DPP: {tim['cvxpy_solver']}; (a') rebuilt "
+          f"per step: OSQP]")
     print(f"max relative difference (c) vs (a), ‖u‖ floored at {tim['rel_floor']}: u_bar*_0 "
           f"{tim['max_rel_diff_u_bar0_c_vs_a']:.2e}, applied u {tim['max_rel_diff_u_c_vs_a']:.2e}; "
           f"max absolute u_bar*_0 difference {tim['max_abs_diff_u_bar0_c_vs_a']:.2e}")
@@ -251,7 +266,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--steps", type=int, default=300, help="closed-loop steps (at most the reference length)")
     ap.add_argument("--trajectory", default="T1", choices=["T1", "T2"])
     ap.add_argument("--wind", default="iid", choices=["iid", "none"], help="10–19 %% of the weight, redrawn each step")
-    ap.add_argument("--cvxpy-solver", default="CLARABEL", help="solver behind (a) and (b), e.g. CLARABEL or OSQP")
+    ap.add_argument("--cvxpy-solver", default="CLARABEL", help="solver behind (a) and (b), e.g. CLARABEL or OSQP; (a') is OSQP")
     ap.add_argument("--mc-trajectories", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--seeds", type=int, default=20, help="episodes per environment of the robustness table")

@@ -82,7 +82,9 @@ def test_rebuilt_and_dpp_cvxpy_agree(design, ref, rng):
     (t, x_hat), = random_instances(design, ref, rng, 1, spread=0.5)
     a = CvxpyRTMPC(design, N, parametric=False).solve(x_hat, ref[t : t + N + 1])
     b = CvxpyRTMPC(design, N, parametric=True).solve(x_hat, ref[t : t + N + 1])
+    c = CvxpyRTMPC(design, N, parametric=False, per_step=True, solver="OSQP").solve(x_hat, ref[t : t + N + 1])
     np.testing.assert_allclose(a.u_bar, b.u_bar, atol=1e-6)
+    np.testing.assert_allclose(c.u_bar, a.u_bar, atol=1e-5)
 
 
 def test_solution_satisfies_the_qp_constraints(design, ref, rng):

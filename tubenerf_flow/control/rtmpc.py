@@ -26,11 +26,13 @@ against the CVXPY/Clarabel oracle:
   because ``warm_start`` resets z = A x and the dual of the active rows is large.
 * A condensed formulation (98 variables, dense state rows), with or without the LQR
   pre-stabilization ū = K x̄ + c and whitened to an identity Hessian, took 80–130 iterations.
-* eps_abs 1e-6 with eps_rel 1e-5 and a check every 3 iterations: 15 iterations, ū*_0 within
-  4e-4 relative (‖u‖ floored at 0.01) of the oracle; eps 3e-6: 19 iterations, 2e-4; eps 1e-5:
-  16, 1.0e-3 (too close). Polishing costs a KKT factorization (0.18 ms, as much as the iterations).
-* rho = 2 needs no rho update in a whole episode (each update refactors the KKT matrix).
-* A solve costs ~25 µs + 8.5 µs an iteration + 12 µs a termination check. Dropping the state
+* eps_abs 1e-6 with eps_rel 1e-5, rho = 1 and a check every 5 iterations: 15 iterations, ū*_0
+  within 2.5e-4 relative (‖u‖ floored at 0.01) of the oracle, 0.21 ms a solve; a check every 3
+  (rho 2): 0.23 ms, 4e-4; every 4 or 6: 0.22 ms; rho = 2 with a check every 5 left 3 of 900 steps
+  beyond 1e-3; eps 1e-5: 1.0e-3 (too close). Polishing costs a KKT factorization (0.18 ms, as much
+  as the iterations).
+* rho = 1 or 2 needs no rho update in a whole episode (each update refactors the KKT matrix).
+* A solve costs ~39 µs + 9 µs an iteration + 14 µs a termination check. Dropping the state
   boxes of x̄_1..x̄_N (and checking them afterwards) only saves 1 µs an iteration: the KKT
   solve of the 338 variables and 240 dynamics rows costs, not the box rows.
 * The initial set S_init = Z ⊖ [I 0] S of the alternative tube (``TubeConfig.initial_set``)
@@ -76,16 +78,16 @@ class MPCConfig:
     """Refine the ADMM solution on the active set: exact to ~1e-9, but costs a KKT factorization (~0.18 ms here)."""
     warm_start: bool = True
     """Start OSQP from its previous iterates (primal x, z and dual y of the last step)."""
-    rho: float = 2.0
-    """OSQP initial ADMM step size rho (2 needed 20 iterations, at most 25, without any update)."""
+    rho: float = 1.0
+    """OSQP initial ADMM step size rho (1 and 2 need ~15 iterations, at most 25, without any update)."""
     adaptive_rho: bool = True
     """Let OSQP adapt rho (each change refactors the KKT matrix; with rho = 2 it seldom changes)."""
     adaptive_rho_interval: int = 25
     """OSQP rho update period (iterations); a fixed period keeps timings reproducible."""
-    check_termination: int = 3
-    """Check the OSQP stopping criteria every this many iterations: a check costs ~12 µs, more than an
-    iteration (8.5 µs), and 3 stops closest to the ~14 iterations the tolerances need (5: 2 steps of
-    900 beyond 1e-3 of the oracle; 6, 7: more iterations)."""
+    check_termination: int = 5
+    """Check the OSQP stopping criteria every this many iterations: a check costs ~14 µs, more than an
+    iteration (9 µs); with rho = 1, 5 stops at 15 iterations, within 2.5e-4 of the oracle on 900
+    replayed steps (3: 0.23 ms a solve, 4 and 6: 0.22 ms, 5: 0.21 ms)."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -349,12 +351,15 @@ class CvxpyRTMPC:
 
     ``parametric=False`` rebuilds the problem from constants every step (what a first
     implementation does); ``parametric=True`` builds it once with DPP Parameters for x̂ and the
-    reference window, so CVXPY caches its canonicalization.
+    reference window, so CVXPY caches its canonicalization. ``per_step=True`` states the cost and
+    the constraints one horizon step at a time, as eq. ofrtmpc is written (and as the CVXPY MPC
+    examples of OSQP and CVXPY do), instead of as whole-horizon matrix expressions; it is the
+    same QP, and CVXPY takes ~9× longer to canonicalize it.
     """
 
     def __init__(self, design: TubeDesign, horizon: int = 30, parametric: bool = True, solver: str = "CLARABEL",
-                 solver_options: dict | None = None):
-        self.design, self.n, self.parametric = design, horizon, parametric
+                 solver_options: dict | None = None, per_step: bool = False):
+        self.design, self.n, self.parametric, self.per_step = design, horizon, parametric, per_step
         self.solver, self.solver_options = solver, dict(solver_options or {})
         if parametric:
             self._x_hat = cp.Parameter(NX)
@@ -363,6 +368,8 @@ class CvxpyRTMPC:
 
     def _build(self, x_hat, x_des) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
         d, n = self.design, self.n
+        if self.per_step:
+            return self._build_per_step(x_hat, x_des)
         xs, us = cp.Variable((n + 1, NX)), cp.Variable((n, NU))
         q_half = np.linalg.cholesky(d.q).T
         p_half = np.linalg.cholesky(d.p).T
@@ -376,6 +383,18 @@ class CvxpyRTMPC:
             us >= d.u_bar.lo, us <= d.u_bar.hi,
             xs[0] >= x_hat - d.s_init.hi, xs[0] <= x_hat - d.s_init.lo,
         ]
+        return cp.Problem(cp.Minimize(cost), cons), xs, us
+
+    def _build_per_step(self, x_hat, x_des) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+        d, n = self.design, self.n
+        xs, us = cp.Variable((n + 1, NX)), cp.Variable((n, NU))
+        cost = cp.quad_form(xs[n] - x_des[n], d.p)
+        cons = [xs[0] >= x_hat - d.s_init.hi, xs[0] <= x_hat - d.s_init.lo,
+                xs[n] >= d.x_bar_n.lo, xs[n] <= d.x_bar_n.hi]
+        for i in range(n):
+            cost += cp.quad_form(xs[i] - x_des[i], d.q) + cp.quad_form(us[i], d.r)
+            cons += [xs[i + 1] == d.a @ xs[i] + d.b @ us[i], xs[i] >= d.x_bar.lo, xs[i] <= d.x_bar.hi,
+                     us[i] >= d.u_bar.lo, us[i] <= d.u_bar.hi]
         return cp.Problem(cp.Minimize(cost), cons), xs, us
 
     def solve(self, x_hat: np.ndarray, x_des: np.ndarray, step: int = 0) -> MPCSolution:
