@@ -33,6 +33,9 @@ class Params:
     """Let bundle adjustment refine focal length and distortion (False keeps the calibration)."""
     max_features: int = 4096
     """SIFT features per image."""
+    init_min_tri_angle_deg: float = 8.0
+    """Smallest triangulation angle of the mapper's initial pair (COLMAP's default, 16°, warped
+    short flights of the built-in world)."""
     min_registered_ratio: float = 0.9
     """Fail (exit 2) when fewer than this fraction of the frames register."""
     threads: int = 2
@@ -69,7 +72,8 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
                          sequential_overlap=params.overlap, loop_detection=params.loop_detection,
                          vocab_tree_path=params.vocab_tree_path or None,
                          min_registered_ratio=params.min_registered_ratio, num_threads=params.threads,
-                         seed=params.seed, keep_database=False, refine_focal_length=params.refine_intrinsics,
+                         seed=params.seed, keep_database=False, init_min_tri_angle_deg=params.init_min_tri_angle_deg,
+                         refine_focal_length=params.refine_intrinsics,
                          refine_distortion=params.refine_intrinsics)
     with tempfile.TemporaryDirectory() as tmp:
         files = []

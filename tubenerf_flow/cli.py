@@ -1,7 +1,8 @@
 """``tubenerf-flow``: run, inspect and maintain the Tube-NeRF pipeline.
 
 Exit codes: 0 success, 1 a stage failed (its message and log path are printed),
-2 bad input (config, data files, usage), 130 interrupted (the store stays consistent).
+2 bad input (config, data files, usage), 130 interrupted (the store stays consistent),
+141 the reader of the output went away (`… | head`).
 """
 
 from __future__ import annotations
@@ -373,6 +374,14 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # while planning or hashing: nothing was written yet
+        if args.debug:
+            raise
+        print("interrupted: the store is unchanged by this run's unfinished work; rerun to resume", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `tubenerf-flow show … | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

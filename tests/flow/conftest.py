@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -47,9 +48,13 @@ class Toy:
         return Result(p.returncode, p.stdout, p.stderr)
 
     def popen(self, *args: str) -> subprocess.Popen:
+        """Start the CLI in its own process group, with SIGINT at its default: a shell's
+        background job (``cmd &``) inherits SIGINT ignored, and Python then never raises
+        KeyboardInterrupt, which the interrupt tests send."""
         env = dict(os.environ, PYTHONPATH=str(REPO))
         return subprocess.Popen(self.cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=env, start_new_session=True)
+                                env=env, start_new_session=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def output(self, stage: str, *sel: str) -> str:
         m = json.loads(self.cli("show", stage, "--json", *sel).stdout)

@@ -67,9 +67,13 @@ def test_corrupted_output_is_caught_by_verify_and_rebuilt_by_run(toy):
 
 def test_interrupt_leaves_store_consistent(toy):
     p = toy.popen("run", "i", "--json", "-s", "c.sleep_s=3")
-    time.sleep(1.0)
+    for line in p.stdout:  # interrupt while c sleeps: after b's event, however loaded the machine is
+        if '"stage": "b"' in line:
+            break
+    time.sleep(0.5)
     os.killpg(p.pid, signal.SIGINT)
-    p.communicate(timeout=30)
-    assert p.returncode in (130, 1)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
     assert toy.cli("verify").rc == 0
     assert toy.cli("run", "i", "--json").rc == 0

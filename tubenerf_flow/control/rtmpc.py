@@ -26,11 +26,14 @@ against the CVXPY/Clarabel oracle:
   because ``warm_start`` resets z = A x and the dual of the active rows is large.
 * A condensed formulation (98 variables, dense state rows), with or without the LQR
   pre-stabilization ū = K x̄ + c and whitened to an identity Hessian, took 80–130 iterations.
-* eps_abs 1e-6 with eps_rel 1e-5, rho = 1 and a check every 5 iterations: 15 iterations, ū*_0
-  within 2.5e-4 relative (‖u‖ floored at 0.01) of the oracle, 0.21 ms a solve; a check every 3
-  (rho 2): 0.23 ms, 4e-4; every 4 or 6: 0.22 ms; rho = 2 with a check every 5 left 3 of 900 steps
-  beyond 1e-3; eps 1e-5: 1.0e-3 (too close). Polishing costs a KKT factorization (0.18 ms, as much
-  as the iterations).
+* At OSQP's default alpha 1.6: eps_abs 1e-6 with eps_rel 1e-5, rho = 1 and a check every 5
+  iterations: 15 iterations, ū*_0 within 2.5e-4 relative (‖u‖ floored at 0.01) of the oracle,
+  0.21 ms a solve; a check every 3 (rho 2): 0.23 ms, 4e-4; every 4 or 6: 0.22 ms; rho = 2 with a
+  check every 5 left 3 of 900 steps beyond 1e-3; eps 1e-5: 1.0e-3 (too close). Polishing costs a
+  KKT factorization (0.18 ms, as much as the iterations).
+* The ADMM relaxation alpha = 1.45 (OSQP's default 1.6) stops at 10 iterations instead of 15 with
+  the same tolerances (2,100 replayed steps, two seeds, T1 and T2 with and without wind: 9.9
+  iterations mean, ū*_0 within 2.4e-4 of the oracle); 1.42–1.47 behave alike, 1.5 needs 13, 1.3 12.
 * rho = 1 or 2 needs no rho update in a whole episode (each update refactors the KKT matrix).
 * A solve costs ~39 µs + 9 µs an iteration + 14 µs a termination check. Dropping the state
   boxes of x̄_1..x̄_N (and checking them afterwards) only saves 1 µs an iteration: the KKT
@@ -78,6 +81,8 @@ class MPCConfig:
     """Refine the ADMM solution on the active set: exact to ~1e-9, but costs a KKT factorization (~0.18 ms here)."""
     warm_start: bool = True
     """Start OSQP from its previous iterates (primal x, z and dual y of the last step)."""
+    alpha: float = 1.45
+    """OSQP's ADMM relaxation parameter in (0, 2) (OSQP's default 1.6 needs 15 iterations here, 1.45 needs 10)."""
     rho: float = 1.0
     """OSQP initial ADMM step size rho (1 and 2 need ~15 iterations, at most 25, without any update)."""
     adaptive_rho: bool = True
@@ -97,6 +102,8 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{name} must be in (0, 1), got {getattr(self, name)!r}")
         if self.max_iter < 10:
             raise ValueError(f"MPCConfig.max_iter must be >= 10, got {self.max_iter!r}")
+        if not 0.0 < self.alpha < 2.0:
+            raise ValueError(f"MPCConfig.alpha must be in (0, 2), got {self.alpha!r}")
         if not (np.isfinite(self.rho) and self.rho > 0):
             raise ValueError(f"MPCConfig.rho must be positive, got {self.rho!r}")
 
@@ -156,7 +163,7 @@ class RTMPC:
             h, self._q, a_mat, self._l, self._u,
             eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
             polishing=config.polish, warm_starting=config.warm_start, verbose=False,
-            rho=config.rho, adaptive_rho=config.adaptive_rho, adaptive_rho_interval=config.adaptive_rho_interval,
+            rho=config.rho, alpha=config.alpha, adaptive_rho=config.adaptive_rho, adaptive_rho_interval=config.adaptive_rho_interval,
             check_termination=config.check_termination,
         )
         # osqp 1.x keeps the compiled solver in ``_solver``; calling it directly skips the wrapper's

@@ -92,6 +92,11 @@ class ColmapOptions:
     detection; it is never downloaded."""
     min_num_matches: int = 15
     """Verified matches for a frame pair to count in mapping."""
+    init_min_tri_angle_deg: float = 8.0
+    """Smallest triangulation angle of the initial image pair. COLMAP's 16° made the mapper start
+    from a wide pair with few matches and converge to a warped model (all frames registered,
+    0.8 px, camera centres 0.5-0.9 m off after a Sim(3)) on 3 of 4 short 24-frame flights
+    of the built-in world; 8° gave 0.24 px and 1-2 mm on all 4."""
     refine_focal_length: bool = True
     """Refine fx, fy in bundle adjustment (else keep the prior)."""
     refine_principal_point: bool = False
@@ -125,6 +130,8 @@ class ColmapOptions:
         if not 0.0 < self.min_registered_ratio <= 1.0:
             raise ValueError(f"ColmapOptions.min_registered_ratio must be in (0, 1], "
                              f"got {self.min_registered_ratio!r}")
+        if not 0 < self.init_min_tri_angle_deg < 90:
+            raise ValueError(f"ColmapOptions.init_min_tri_angle_deg must be in (0, 90), got {self.init_min_tri_angle_deg!r}")
         if self.num_threads < 1:
             raise ValueError(f"ColmapOptions.num_threads must be >= 1, got {self.num_threads!r}")
 
@@ -313,6 +320,7 @@ def _map(db: Path, image_dir: Path, out_dir: Path, options: ColmapOptions) -> di
     pipe.mapper.random_seed = options.seed
     pipe.mapper.num_threads = options.num_threads
     pipe.triangulation.random_seed = options.seed
+    pipe.mapper.init_min_tri_angle = options.init_min_tri_angle_deg
     pipe.ba_refine_focal_length = options.refine_focal_length
     pipe.ba_refine_principal_point = options.refine_principal_point
     pipe.ba_refine_extra_params = options.refine_distortion
