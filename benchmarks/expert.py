@@ -266,7 +266,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--steps", type=int, default=300, help="closed-loop steps (at most the reference length)")
     ap.add_argument("--trajectory", default="T1", choices=["T1", "T2"])
     ap.add_argument("--wind", default="iid", choices=["iid", "none"], help="10–19 %% of the weight, redrawn each step")
-    ap.add_argument("--cvxpy-solver", default="CLARABEL", help="solver behind (a) and (b), e.g. CLARABEL or OSQP; (a') is OSQP")
+    ap.add_argument("--cvxpy-solver", default="CLARABEL",
+                    help="solver behind (a) and (b), e.g. CLARABEL or OSQP; (a') is OSQP")
     ap.add_argument("--mc-trajectories", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--seeds", type=int, default=20, help="episodes per environment of the robustness table")

@@ -177,12 +177,14 @@ def _report(out, results, rows, x_des, design) -> None:
 
 def _table(results: list[dict], label: str = "") -> list[str]:
     """Markdown rows of the results (with a leading variant column when ``label`` is given)."""
-    cols = ["method", "N_samples", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)", "expert success"]
+    cols = ["method", "N_samples", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)",
+            "expert success"]
     cols = ["variant"] * bool(label) + cols
     lines = ["| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
     for r in results:
         lines.append((f"| {label} " if label else "") +
-                     f"| {r['method']} | {r.get('n_samples', '?')} | {r.get('trajectory', '?')} | {r['env']} | {100 * r['success_rate']:.0f} % | "
+                     f"| {r['method']} | {r.get('n_samples', '?')} | {r.get('trajectory', '?')} | {r['env']} | "
+                     f"{100 * r['success_rate']:.0f} % | "
                      f"{r['episode_length_mean']:.0f} | {100 * r['expert_gap']:.1f} % | "
                      f"{' / '.join(f'{v:.2f}' for v in r['rmse_m'])} | {100 * r['expert_success_rate']:.0f} % |")
     return lines

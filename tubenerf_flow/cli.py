@@ -141,14 +141,9 @@ def cmd_run(args) -> int:
         pipe.save_caches()
         _sweep_reports(pipe, order, args.targets, profile)
         return 0
-    try:
-        with ui:
-            events = pipe.execute(order, jobs=args.jobs, force=force, report=report, on_progress=ui.progress,
-                                  rerun_addr=args.rerun)
-    except KeyboardInterrupt:
-        print("interrupted: finished stages are stored, nothing half-written is visible; rerun to resume",
-              file=sys.stderr)
-        return 130
+    with ui:
+        events = pipe.execute(order, jobs=args.jobs, force=force, report=report, on_progress=ui.progress,
+                              rerun_addr=args.rerun)
     failed = [e for e in events if e.status == "failed"]
     if failed:
         e = failed[0]
@@ -374,10 +369,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # while planning or hashing: nothing was written yet
+    except KeyboardInterrupt:  # planning, hashing or building: the store only ever holds whole artifacts
         if args.debug:
             raise
-        print("interrupted: the store is unchanged by this run's unfinished work; rerun to resume", file=sys.stderr)
+        print("interrupted: finished stages are stored, nothing half-written is visible; rerun to resume",
+              file=sys.stderr)
         return 130
     except BrokenPipeError:  # `tubenerf-flow show … | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -84,15 +84,16 @@ class MPCConfig:
     alpha: float = 1.45
     """OSQP's ADMM relaxation parameter in (0, 2) (OSQP's default 1.6 needs 15 iterations here, 1.45 needs 10)."""
     rho: float = 1.0
-    """OSQP initial ADMM step size rho (1 and 2 need ~15 iterations, at most 25, without any update)."""
+    """OSQP initial ADMM step size rho (with alpha 1.45: ~10 iterations, at most 20, without any update)."""
     adaptive_rho: bool = True
-    """Let OSQP adapt rho (each change refactors the KKT matrix; with rho = 2 it seldom changes)."""
+    """Let OSQP adapt rho (each change refactors the KKT matrix; at ≤ 20 iterations a solve never reaches
+    the 25-iteration update period)."""
     adaptive_rho_interval: int = 25
     """OSQP rho update period (iterations); a fixed period keeps timings reproducible."""
     check_termination: int = 5
     """Check the OSQP stopping criteria every this many iterations: a check costs ~14 µs, more than an
-    iteration (9 µs); with rho = 1, 5 stops at 15 iterations, within 2.5e-4 of the oracle on 900
-    replayed steps (3: 0.23 ms a solve, 4 and 6: 0.22 ms, 5: 0.21 ms)."""
+    iteration (9 µs); with alpha 1.45 and rho 1, 5 stops at 10 iterations, within 2.4e-4 of the oracle
+    (at alpha 1.6: 3 gave 0.23 ms a solve, 4 and 6 0.22 ms, 5 0.21 ms)."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -163,7 +164,8 @@ class RTMPC:
             h, self._q, a_mat, self._l, self._u,
             eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
             polishing=config.polish, warm_starting=config.warm_start, verbose=False,
-            rho=config.rho, alpha=config.alpha, adaptive_rho=config.adaptive_rho, adaptive_rho_interval=config.adaptive_rho_interval,
+            rho=config.rho, alpha=config.alpha, adaptive_rho=config.adaptive_rho,
+            adaptive_rho_interval=config.adaptive_rho_interval,
             check_termination=config.check_termination,
         )
         # osqp 1.x keeps the compiled solver in ``_solver``; calling it directly skips the wrapper's
@@ -374,9 +376,9 @@ class CvxpyRTMPC:
             self._prob, self._xs, self._us = self._build(self._x_hat, self._x_des)
 
     def _build(self, x_hat, x_des) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
-        d, n = self.design, self.n
         if self.per_step:
             return self._build_per_step(x_hat, x_des)
+        d, n = self.design, self.n
         xs, us = cp.Variable((n + 1, NX)), cp.Variable((n, NU))
         q_half = np.linalg.cholesky(d.q).T
         p_half = np.linalg.cholesky(d.p).T

@@ -131,7 +131,8 @@ class ColmapOptions:
             raise ValueError(f"ColmapOptions.min_registered_ratio must be in (0, 1], "
                              f"got {self.min_registered_ratio!r}")
         if not 0 < self.init_min_tri_angle_deg < 90:
-            raise ValueError(f"ColmapOptions.init_min_tri_angle_deg must be in (0, 90), got {self.init_min_tri_angle_deg!r}")
+            raise ValueError(f"ColmapOptions.init_min_tri_angle_deg must be in (0, 90), "
+                             f"got {self.init_min_tri_angle_deg!r}")
         if self.num_threads < 1:
             raise ValueError(f"ColmapOptions.num_threads must be >= 1, got {self.num_threads!r}")
 
