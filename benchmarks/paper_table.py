@@ -14,7 +14,13 @@ It drives the command line only: one ``tubenerf-flow run evaluate --profile P -s
   NeRF-camera simulator after every round (as the paper's study, which renders with the NeRF):
   the demonstrations of the first round whose success rate, averaged over seeds, reaches 70 %;
 - collection violations: rollouts that left X during collection (the paper's "Safe" column);
-- wall s: collection + training time in the train stage at the last round (mean over seeds).
+- wall s: collection + training time in the train stage at the last round (mean over seeds);
+- time to full length (the paper's training-time figure): seconds until the first round whose quick
+  score, averaged over seeds, flies the whole episode in that environment: the tube-guided data
+  generation of round 1 (the render and randomize stages' run times) plus the train stage's
+  collection and training up to that round. The NeRF, needed by every method here (the baselines
+  collect in the NeRF-camera simulator), is not counted, as in the paper. The last line divides
+  each Tube-NeRF time by the best DR time; where DR never got there, its time so far bounds it.
 
     python benchmarks/paper_table.py --profile tiny [--methods bc,dagger,...] [--seeds 1] [--json]
     python benchmarks/paper_table.py --profile paper --seeds 10      # the paper's protocol (long)
@@ -38,6 +44,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 METHODS = ("bc", "dagger", "dr-bc", "dr-dagger", "tn100-bc", "tn100-dagger", "tn50-bc", "tn50-dagger")
 ENVS = ("noise", "noise+wind")
+STAGES = ("render", "randomize", "train", "evaluate")
 
 PAPER = {  # Table "analysis at convergence": success %, expert gap %, demonstrations to 70 % (None: "-")
     "bc": {"success": (95.5, 13.0), "gap": (83.1, 21.3), "demos70": (30, None), "safe": True},
@@ -114,9 +121,9 @@ def run_group(g: dict, profile: str, store: str | None, jobs: int | None, timeou
     for m in g["methods"]:
         for s in g["seeds"]:
             sel = _sel(profile, g["extra"], method=m, seed=s)
-            shown = {st: cli(["show", st, "--json", *sel], store, 120) for st in ("train", "evaluate")}
-            if not any(x.returncode for x in shown.values()):
-                out[(m, s)] = {st: json.loads(x.stdout) for st, x in shown.items()}
+            shown = {st: cli(["show", st, "--json", *sel], store, 120) for st in STAGES}
+            if not any(shown[st].returncode for st in ("train", "evaluate")):
+                out[(m, s)] = {st: json.loads(x.stdout) for st, x in shown.items() if not x.returncode}
             elif (m, s) in built:
                 out[(m, s)] = built[(m, s)]
             else:
@@ -161,9 +168,11 @@ def summarize(method: str, runs: list[dict]) -> dict:
         row[f"expert_success_{env}"] = 100 * float(np.mean([x["expert_success_rate"] for x in res]))
         logs = [r["train"]["metrics"]["rounds_log"] for r in ok]
         row[f"demos70_{env}"] = _demos_to(logs, env, 0.7)
+        row[f"t_full_{env}"] = _time_to_full(ok, env)
     last = [r["train"]["metrics"]["rounds_log"][-1] for r in ok]
     row["demos"] = int(last[0]["demos"])
     row["wall_s"] = float(np.mean([x["wall_s"] for x in last]))
+    row["total_s"] = float(np.mean([_data_s(r) + x["wall_s"] for r, x in zip(ok, last)]))
     row["collect_violations"] = int(sum(e.get("collect_violations", 0) for r in ok
                                         for e in r["train"]["metrics"]["rounds_log"]))
     return row
@@ -176,6 +185,47 @@ def _demos_to(logs: list[list[dict]], env: str, level: float) -> int | None:
         if all(s is not None for s in scores) and np.mean([s["success_rate"] for s in scores]) >= level - 1e-9:
             return int(logs[0][i]["demos"])
     return None
+
+
+def _data_s(run: dict) -> float:
+    """Run time of the stages that make round 1's training set (render: tube-guided views; randomize)."""
+    return float(sum(run[st].get("seconds", 0.0) for st in ("render", "randomize") if st in run))
+
+
+def _time_to_full(ok: list[dict], env: str) -> dict | None:
+    """{"s", "demos"} at the first round whose seed-averaged score episode length is the full
+    episode in ``env``: round-1 data generation + the train stage's wall time to that round."""
+    logs = [r["train"]["metrics"]["rounds_log"] for r in ok]
+    for i in range(min(len(log) for log in logs)):
+        scores = [log[i].get("score", {}).get(env) for log in logs]
+        if all(s is not None for s in scores) and \
+                np.mean([s["episode_length_mean"] for s in scores]) >= scores[0]["steps"] - 1e-6:
+            return {"s": float(np.mean([_data_s(r) + log[i]["wall_s"] for r, log in zip(ok, logs)])),
+                    "demos": int(logs[0][i]["demos"])}
+    return None
+
+
+def print_time_ratios(rows: list[dict]) -> None:
+    """Time to full episode length per method, and Tube-NeRF's over the best DR method's."""
+    ok = [r for r in rows if r.get("seeds")]
+    print("\ntime to full episode length in the NeRF-camera score (s, demonstrations); '-': not within the rounds run")
+    for r in ok:
+        cells = [f"{r[f't_full_{e}']['s']:8.0f} s ({r[f't_full_{e}']['demos']:3d})" if r[f"t_full_{e}"] else
+                 f"{'-':>8}   (total {r['total_s']:.0f} s, {r['demos']} demos)" for e in ENVS]
+        print(f"{r['method']:<13} noise {cells[0]}   noise+wind {cells[1]}")
+    dr = [r for r in ok if r["method"].startswith("dr")]
+    for t in (r for r in ok if r["method"].startswith("tn")):
+        for e in ENVS:
+            if not t[f"t_full_{e}"] or not dr:
+                continue
+            reached = [d[f"t_full_{e}"]["s"] for d in dr if d[f"t_full_{e}"]]
+            if reached:
+                print(f"ratio {t['method']} / best DR, {e}: {t[f't_full_{e}']['s'] / min(reached):.3f} "
+                      f"(target <= 0.5; the paper: < 0.5)")
+            else:
+                longest = max(d["total_s"] for d in dr)
+                print(f"ratio {t['method']} / best DR, {e}: < {t[f't_full_{e}']['s'] / longest:.3f} "
+                      f"(no DR method reached full length in {longest:.0f} s; target <= 0.5)")
 
 
 def _fmt(v, paper, pct: bool = True) -> str:
@@ -232,6 +282,7 @@ def main() -> None:
     print(f"\nprofile {args.profile}, {args.seeds} seed(s), rounds baselines/Tube-NeRF = {rounds[0]}/{rounds[1]}, "
           f"N_samples × {scale:g}, {time.perf_counter() - t0:.0f} s")
     print_table(rows)
+    print_time_ratios(rows)
     if args.json:
         print(json.dumps({"profile": args.profile, "seeds": args.seeds, "rounds": list(rounds), "sample_scale": scale,
                           "rows": rows, "paper": PAPER, "seconds": round(time.perf_counter() - t0, 1)}))

@@ -2,7 +2,9 @@
 
 Inference at batch 1 (mean / sd / min / max ms over --calls calls after --warmup calls) for:
 PyTorch eager (SqueezeNet-BN at the paper's 128x96, and the small 5-layer CNN at 64x48), the
-same models through ONNX Runtime (intra_op_num_threads=2, uint8 image in), and the expert's
+same models through ONNX Runtime (intra_op_num_threads=2, uint8 image in; ``onnxruntime`` is the
+folded deployment graph that ``train`` writes, ``onnx_unfolded`` the module exported as written,
+the baseline), and the expert's
 step (``control.Expert.act``: RTMPC solve, OSQP warm-started, ancillary law, observer) over a
 300-step closed loop on T1 with the linear model and sensing noise. Training throughput
 (images/s) is forward + backward + Adam at batch 32. Target: ONNX <= 0.75 ms for the paper-size student. The last line is JSON with --json.
@@ -63,10 +65,12 @@ def eager_and_onnx(name: str, cfg: StudentConfig, tmp: Path, calls: int, warmup:
         with torch.inference_mode():
             model(img, xd, oo)
 
-    path = tmp / f"{name}.onnx"
+    path, plain = tmp / f"{name}.onnx", tmp / f"{name}_unfolded.onnx"
     diff = export_onnx(model, path)
-    policy = OnnxPolicy(path, threads=2)
+    export_onnx(model, plain, fold=False)
+    policy, unfolded = OnnxPolicy(path, threads=2), OnnxPolicy(plain, threads=2)
     out = {"torch_eager": timed_ms(eager, calls, warmup),
+           "onnx_unfolded": timed_ms(lambda: unfolded.run_batch(**inp), calls, warmup),
            "onnxruntime": timed_ms(lambda: policy.run_batch(**inp), calls, warmup),
            "onnx_max_abs_diff": diff, "params": sum(p.numel() for p in model.parameters())}
     return out
@@ -143,7 +147,7 @@ def main() -> None:
                                     "small_64x48": train_throughput(NETS["small_64x48"], 60)}
     print(f"{'model':<20} {'runtime':<12} {'mean ms':>8} {'sd':>7} {'median':>7} {'min':>7} {'max':>7}")
     for name in NETS:
-        for rt in ("torch_eager", "onnxruntime"):
+        for rt in ("torch_eager", "onnx_unfolded", "onnxruntime"):
             s = result[name][rt]
             print(f"{name:<20} {rt:<12} {s['mean_ms']:8.3f} {s['sd_ms']:7.3f} {s['median_ms']:7.3f} "
                   f"{s['min_ms']:7.3f} {s['max_ms']:7.3f}")
@@ -156,6 +160,8 @@ def main() -> None:
     paper = result["squeezenet_128x96"]["onnxruntime"]["mean_ms"]
     ratios = {f"{n}_eager_over_onnx": round(result[n]["torch_eager"]["mean_ms"] / result[n]["onnxruntime"]["mean_ms"], 2)
               for n in NETS}
+    ratios.update({f"{n}_unfolded_over_folded": round(result[n]["onnx_unfolded"]["mean_ms"]
+                                                      / result[n]["onnxruntime"]["mean_ms"], 2) for n in NETS})
     ratios["squeezenet_over_small_onnx"] = round(paper / result["small_64x48"]["onnxruntime"]["mean_ms"], 2)
     if isinstance(mpc, dict):
         ratios["mpc_over_squeezenet_onnx"] = round(mpc["mean_ms"] / paper, 2)

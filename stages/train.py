@@ -51,7 +51,8 @@ class Params:
     wind_weight_frac: tuple[float, float] = (0.10, 0.19)
     """W_T for the dr-* methods: range of the wind force, fractions of the weight (paper: 10–19 %)."""
     score_episodes: int = 3
-    """Episodes per environment of the quick score after every round (rounds > 1 only; 0 = none)."""
+    """Episodes per environment of the quick closed-loop score in the NeRF-camera simulator after
+    every round, the first included (0 = none: then a single round needs only the training set)."""
     score_steps: int = 0
     """Control steps of a score episode (0 = the demonstration's length)."""
     score_envs: tuple[str, ...] = ("noise", "noise+wind")
@@ -97,13 +98,17 @@ class Params:
 
 
 def inputs(params: Params) -> list[str]:
-    """One round needs only the training set; more rounds fly in the NeRF-camera simulator (nerf,
-    the expert's tube, the demonstration's reference in realdb), and Tube-NeRF augments what they
-    collect with the render stage's settings."""
-    if params.rounds == 1:
+    """One round without a score needs only the training set; the score and further rounds fly in
+    the NeRF-camera simulator (nerf, the expert's tube, the demonstration's reference in realdb),
+    and Tube-NeRF renders with, and augments what it collects by, the render stage's settings."""
+    if params.rounds == 1 and not _scores(params):
         return ["randomize"]
     need = ["randomize", "realdb", "tube", "nerf"]
     return need + ["render"] if params.method.startswith("tn") else need
+
+
+def _scores(params: Params) -> bool:
+    return bool(params.score_episodes and params.score_envs)
 
 
 def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | None = None,
@@ -128,7 +133,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     t0 = time.perf_counter()
     result = _fit_round(ctx, randomize.path, student, cfg, None, 1, params.rounds, curves)
     rounds_log = [_round_entry(1, 1, result, fit_s=time.perf_counter() - t0, collect_s=0.0, wall_s=time.perf_counter() - t0)]
-    if params.rounds > 1:
+    if params.rounds > 1 or _scores(params):
         result = _more_rounds(ctx, params, student, cfg, result, rounds_log, curves, randomize, realdb, tube, nerf, render)
     save_student(result.model, ctx.out / "student.pt")
     onnx_diff = export_onnx(result.model, ctx.out / "policy.onnx")
@@ -176,8 +181,8 @@ def _round_entry(round_no: int, demos: int, result, fit_s: float, collect_s: flo
 
 def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log: list, curves: dict,
                  randomize: Artifact, realdb: Artifact, tube: Artifact, nerf: Artifact, render: Artifact | None):
-    """Rounds 2 … R: collect K demonstrations in the NeRF-camera simulator, write them (and their
-    augmentation) as a training set, update the policy; score it after every round."""
+    """Score round 1 in the NeRF-camera simulator; then rounds 2 … R: collect K demonstrations
+    there, write them (and their augmentation) as a training set, update the policy, score it."""
     import tempfile
     import time
     from pathlib import Path
@@ -194,8 +199,9 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
     if realdb is None or tube is None or nerf is None or (method.augments and render is None):
         from tubenerf_flow.flow import StageError
 
-        raise StageError(f"train: rounds = {params.rounds} needs the realdb, tube and nerf inputs (and render for "
-                         f"{params.method}); check inputs() in stages/train.py")
+        raise StageError(f"train: rounds = {params.rounds} with score_episodes = {params.score_episodes} needs the "
+                         f"realdb, tube and nerf inputs (and render for {params.method}); check inputs() in "
+                         "stages/train.py")
     design = TubeDesign.from_json(tube.json("tube.json"))
     db = np.load(realdb.path / "realdb.npz")
     x_ref = reference_from_windows(db["x_des"])

@@ -109,6 +109,9 @@ def test_render_samples_lie_in_the_tube_with_actions_in_U(store):
 def test_train_exports_onnx_that_matches_torch(store):
     m = show(store, "train")["metrics"]
     assert m["onnx_max_abs_diff"] <= 1e-4 and m["epochs"] >= 1 and np.isfinite(m["val_loss"])
+    score = m["rounds_log"][0]["score"]  # one round, scored in the NeRF-camera simulator
+    assert set(score) == {"noise", "noise+wind"}
+    assert all(1 <= s["episode_length_mean"] <= s["steps"] for s in score.values())
     out = Path(show(store, "train")["output_path"])
     assert (out / "policy.onnx").stat().st_size > 10_000 and (out / "curves.png").exists()
 

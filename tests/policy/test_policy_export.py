@@ -21,8 +21,13 @@ def _with_trained_like_state(model: Student, seed: int) -> Student:
                 m.weight.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
         model.u_std.copy_(torch.tensor([0.2, 0.3, 3.0]))
         model.u_mean.copy_(torch.tensor([0.01, -0.02, 0.5]))
-        model.image_mean.fill_(0.4)
-        model.image_std.fill_(0.25)
+        model.image_mean.copy_(torch.tensor([0.4, 0.5, 0.3]).reshape(3, 1, 1))
+        model.image_std.copy_(torch.tensor([0.25, 0.2, 0.3]).reshape(3, 1, 1))
+        model.x_des_mean.copy_(torch.randn(model.x_des_mean.shape, generator=g) * 0.3)
+        model.x_des_std.copy_(torch.rand(model.x_des_std.shape, generator=g) + 0.2)
+        model.o_other_mean.copy_(torch.randn(model.o_other_mean.shape, generator=g) * 0.3)
+        model.o_other_std.copy_(torch.rand(model.o_other_std.shape, generator=g) + 0.2)
+        model.x_std.copy_(torch.rand(model.x_std.shape, generator=g) + 0.2)
     return model.eval()
 
 
@@ -36,6 +41,8 @@ def test_onnx_matches_pytorch(arch, hw, tmp_path):
     proto = onnx.load(str(path))
     assert [i.name for i in proto.graph.input] == ["image", "x_des", "o_other"]
     assert proto.graph.input[0].type.tensor_type.elem_type == onnx.TensorProto.UINT8
+    ops = [n.op_type for n in proto.graph.node]
+    assert "BatchNormalization" not in ops and ops.count("Concat") == 1  # folded; only the MLP input is concatenated
     # a larger batch than the export example: the batch axis is dynamic
     assert compare_onnx(model, path, batch=7, seed=5) <= 1e-4
     policy = OnnxPolicy(path)
@@ -60,6 +67,12 @@ def test_trained_model_exports_and_mismatch_raises(trained_small, tmp_path):
     with pytest.raises(OnnxExportError, match="differs from PyTorch"):
         export_onnx(model, tmp_path / "never.onnx", check_atol=-1.0)
     assert not (tmp_path / "never.onnx").exists()
+
+
+def test_unfolded_export_matches_too(tmp_path):
+    model = _with_trained_like_state(Student(StudentConfig(horizon_points=7, horizon_stride=2)), seed=4)
+    assert export_onnx(model, tmp_path / "u.onnx", fold=False) <= 1e-4
+    assert [n.op_type for n in onnx.load(str(tmp_path / "u.onnx")).graph.node].count("Concat") > 8
 
 
 def test_dynamo_exporter_matches_too(tmp_path):

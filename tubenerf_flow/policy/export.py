@@ -14,6 +14,10 @@ outputs ``u`` float32 (B, 3) and ``x_hat`` float32 (B, 8). uint8 HWC was picked 
 because that is what a camera driver hands over: no conversion on the robot. B is dynamic.
 The model's ``StudentConfig`` is stored as JSON in the ONNX metadata key ``student_config``.
 
+What is exported is :func:`tubenerf_flow.policy.fold.fold_student` of the model: BatchNorm and the
+input/output normalization folded into the weights, and no Concat inside the SqueezeNet (about
+12 % less ONNX Runtime time). ``fold=False`` exports the module as written, for comparison.
+
 Exporter: torch 2.13 still has the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``,
 deprecated); it is the default because it folds BatchNorm into the convolutions and exports in
 about 1 s. ``exporter="dynamo"`` uses the torch.export-based exporter (onnxscript, opset >= 18):
@@ -35,6 +39,7 @@ import onnxruntime as ort
 import torch
 from torch import nn
 
+from tubenerf_flow.policy.fold import fold_student
 from tubenerf_flow.policy.net import N_OTHER, Student, StudentConfig
 
 ONNX_INPUTS = ("image", "x_des", "o_other")
@@ -68,7 +73,7 @@ def random_inputs(config: StudentConfig, batch: int, seed: int = 0) -> dict[str,
 
 def export_onnx(model: Student, path: str | Path, opset: int = 17, check_atol: float = 1e-4,
                 check_batch: int = 4, seed: int = 0,
-                exporter: Literal["torchscript", "dynamo"] = "torchscript") -> float:
+                exporter: Literal["torchscript", "dynamo"] = "torchscript", fold: bool = True) -> float:
     """Export ``model`` (an eval-mode copy on CPU) to ``path``, then check it with ONNX Runtime.
 
     Returns the max abs difference between ONNX Runtime and PyTorch outputs on ``check_batch``
@@ -78,7 +83,7 @@ def export_onnx(model: Student, path: str | Path, opset: int = 17, check_atol: f
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     cpu_model = copy.deepcopy(model).cpu().eval()
-    wrapper = _RawImagePolicy(cpu_model).eval()
+    wrapper = fold_student(cpu_model) if fold else _RawImagePolicy(cpu_model).eval()
     example = random_inputs(cpu_model.config, 2, seed)
     args = tuple(torch.from_numpy(example[k]) for k in ONNX_INPUTS)
     if exporter not in ("torchscript", "dynamo"):
