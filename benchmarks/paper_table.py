@@ -84,12 +84,13 @@ def groups(methods: list[str], profile: str, seeds: int, rounds: tuple[int, int]
     by_n: dict[str, list[str]] = {}
     for m in tn:
         by_n.setdefault(m.split("-")[0], []).append(m)
+    tn_extra = [f"train.rounds={rounds[1]}", "train.score_single_round=true"]  # round 1 scored (time to full)
     if sample_scale == 1.0 and tn:
-        out.append({"methods": tn, "extra": [f"train.rounds={rounds[1]}"]})
+        out.append({"methods": tn, "extra": tn_extra})
     else:
         for prefix, ms in by_n.items():
             n = max(1, round(int(prefix[2:]) * sample_scale))
-            out.append({"methods": ms, "extra": [f"train.rounds={rounds[1]}", f"render.n_samples={n}"]})
+            out.append({"methods": ms, "extra": tn_extra + [f"render.n_samples={n}"]})
     tiny = list(TINY_TRAIN) if profile == "tiny" else []
     for g in out:
         g["extra"] = g["extra"] + tiny

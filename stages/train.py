@@ -52,8 +52,10 @@ class Params:
     """W_T for the dr-* methods: range of the wind force, fractions of the weight (paper: 10–19 %)."""
     score_episodes: int = 3
     """Episodes per environment of the quick closed-loop score in the NeRF-camera simulator after
-    every round (0 = none). A single round is scored for the Tube-NeRF methods, whose NeRF is
-    built anyway; bc, dagger and dr-* are scored from round 1 on when rounds > 1."""
+    every round, from round 1 on, when rounds > 1 (0 = none; see also score_single_round)."""
+    score_single_round: bool = False
+    """Score a single round too (Tube-NeRF methods only, whose NeRF is built anyway; about 2 min on
+    the quick profile): ``benchmarks/paper_table.py`` reads its time to full episode length from it."""
     score_steps: int = 0
     """Control steps of a score episode (0 = the demonstration's length)."""
     score_envs: tuple[str, ...] = ("noise", "noise+wind")
@@ -102,8 +104,8 @@ def inputs(params: Params) -> list[str]:
     """Further rounds, and the score, fly in the NeRF-camera simulator (nerf, the expert's tube, the
     demonstration's reference in realdb); Tube-NeRF renders with, and augments what it collects
     by, the render stage's settings. One round of a method without augmentation needs only its
-    training set (no NeRF is built for it), so it is scored only when rounds > 1."""
-    if params.rounds == 1 and not (_scores(params) and params.method.startswith("tn")):
+    training set (no NeRF is built for it), so only Tube-NeRF's can be scored (score_single_round)."""
+    if params.rounds == 1 and not (params.score_single_round and _scores(params) and params.method.startswith("tn")):
         return ["randomize"]
     need = ["randomize", "realdb", "tube", "nerf"]
     return need + ["render"] if params.method.startswith("tn") else need
@@ -135,7 +137,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     t0 = time.perf_counter()
     result = _fit_round(ctx, randomize.path, student, cfg, None, 1, params.rounds, curves)
     rounds_log = [_round_entry(1, 1, result, fit_s=time.perf_counter() - t0, collect_s=0.0, wall_s=time.perf_counter() - t0)]
-    if nerf is not None:  # more rounds, or a Tube-NeRF round 1 to score (inputs())
+    if nerf is not None:  # more rounds, or a single Tube-NeRF round to score (inputs())
         result = _more_rounds(ctx, params, student, cfg, result, rounds_log, curves, randomize, realdb, tube, nerf, render)
     save_student(result.model, ctx.out / "student.pt")
     onnx_diff = export_onnx(result.model, ctx.out / "policy.onnx")
