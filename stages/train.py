@@ -105,10 +105,11 @@ def inputs(params: Params) -> list[str]:
     demonstration's reference in realdb); Tube-NeRF renders with, and augments what it collects
     by, the render stage's settings. One round of a method without augmentation needs only its
     training set (no NeRF is built for it), so only Tube-NeRF's can be scored (score_single_round)."""
-    if params.rounds == 1 and not (params.score_single_round and _scores(params) and params.method.startswith("tn")):
+    tube_nerf = params.method.startswith("tn")
+    if params.rounds == 1 and not (tube_nerf and params.score_single_round and _scores(params)):
         return ["randomize"]
     need = ["randomize", "realdb", "tube", "nerf"]
-    return need + ["render"] if params.method.startswith("tn") else need
+    return need + ["render"] if tube_nerf else need
 
 
 def _scores(params: Params) -> bool:
@@ -257,7 +258,7 @@ def _score(sim, design, result, x_ref, params: Params, steps_demo: int, ctx: Con
     from tubenerf_flow.imitation import score_policy
     from tubenerf_flow.policy.controller import StudentController
 
-    if not params.score_episodes or not params.score_envs:
+    if not _scores(params):
         return {}, 0.0
     t0 = time.perf_counter()
     score = score_policy(sim, design, StudentController(result.model, ctx.device), x_ref,

@@ -34,7 +34,8 @@ def _fused(block: nn.Sequential) -> nn.Conv2d:
 
 
 class _BlockConv(nn.Module):
-    """A conv over the channel concatenation of ``blocks``, computed as a sum of convs, then ReLU."""
+    """A conv over the channel concatenation of ``blocks``, computed as a sum of convs, then ReLU
+    (one block out)."""
 
     def __init__(self, conv: nn.Conv2d, sizes: list[int]):
         super().__init__()
@@ -48,11 +49,11 @@ class _BlockConv(nn.Module):
             self.convs.append(part)
             start += c
 
-    def forward(self, blocks: list[torch.Tensor]) -> torch.Tensor:
+    def forward(self, blocks: list[torch.Tensor]) -> list[torch.Tensor]:
         y = self.convs[0](blocks[0])
         for conv, x in zip(self.convs[1:], blocks[1:]):
             y = y + conv(x)
-        return torch.relu(y)
+        return [torch.relu(y)]
 
 
 class _BlockFire(nn.Module):
@@ -65,7 +66,7 @@ class _BlockFire(nn.Module):
         self.out_sizes = [self.expand1.out_channels, self.expand3.out_channels]
 
     def forward(self, blocks: list[torch.Tensor]) -> list[torch.Tensor]:
-        s = self.squeeze(blocks)
+        [s] = self.squeeze(blocks)
         return [torch.relu(self.expand1(s)), torch.relu(self.expand3(s))]
 
 
@@ -140,10 +141,9 @@ class FoldedStudent(nn.Module):
     def forward(self, image: torch.Tensor, x_des: torch.Tensor,
                 o_other: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = image.permute(0, 3, 1, 2).to(torch.float32) - self.pixel_offset
-        blocks: list[torch.Tensor] | torch.Tensor = [x]
-        for layer in self.encoder:
-            out = layer(blocks)
-            blocks = [out] if isinstance(out, torch.Tensor) else out
+        blocks = [x]
+        for layer in self.encoder:  # every layer maps a list of channel blocks to another
+            blocks = layer(blocks)
         f = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
         f = f.mean(dim=(2, 3)) if self.global_pool else f.flatten(1)
         z = self.mlp(torch.cat([f, x_des.flatten(1), o_other], dim=1))
