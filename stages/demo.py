@@ -26,8 +26,12 @@ class Params:
     """Control steps flown at 10 Hz (300 = the whole 30 s trajectory)."""
     seed: int = 0
     """Seed of the initial state x0 ~ U(−0.1, 0.1)^8 and the sensing noise."""
-    noise_scale: float = 1.0
-    """Sensing noise as a multiple of the paper's σ (source domain)."""
+    noise_scale: float = 0.05
+    """Sensing noise of the demonstration's state estimator, as a multiple of the paper's σ (the
+    source domain S, V_S ⊆ V_T). 0.05 (σ = 1 cm horizontally) is a motion-capture-grade estimator,
+    as in the paper's real flight ("the expert localizes using a motion capture system"); the
+    estimated states label the real images (realdb) and anchor the alignment, whose error is at
+    least σ/√(steps) per axis. 1.0 flies the demonstration under the target's full noise."""
     wind_weight_frac: float = 0.0
     """Constant wind force during the demonstration, as a fraction of the weight (0: none)."""
     image_hz: int = 30
