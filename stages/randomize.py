@@ -9,62 +9,26 @@ train streams it and never holds it all. Deterministic per seed: shard k uses ge
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.vision.randomize import RandomizeConfig  # numpy only: cheap to import
 
 VERSIONS = ("numpy", "opencv-python-headless")
 
 
 @dataclass(frozen=True)
-class Params:
+class Params(RandomizeConfig):
+    """Every probability and range of ``vision.randomize.RandomizeConfig`` (documented there and
+    checked by it, naming the field), plus:"""
+
     enabled: bool = True
     """Apply the randomizations (False writes the samples unchanged)."""
     seed: int = 0
     """Seed of the randomizations."""
-    solarize_p: float = 0.1
-    """Probability of solarizing an image (pixels at or above a threshold are inverted)."""
-    solarize_threshold: tuple[float, float] = (0.6, 1.0)
-    """Range of the solarization threshold, fraction of full scale."""
-    sharpness_p: float = 0.3
-    """Probability of a sharpness change."""
-    sharpness_factor: tuple[float, float] = (0.0, 2.0)
-    """Range of the PIL-style sharpness factor: 0 smooths (3x3), 1 keeps, 2 sharpens."""
-    brightness_p: float = 0.5
-    """Probability of a brightness change."""
-    brightness_factor: tuple[float, float] = (0.6, 1.4)
-    """Range of the multiplicative brightness factor."""
-    gamma_p: float = 0.3
-    """Probability of a gamma change (x -> x ** gamma)."""
-    gamma: tuple[float, float] = (0.7, 1.5)
-    """Range of gamma."""
-    noise_p: float = 0.3
-    """Probability of additive Gaussian noise."""
-    noise_std: tuple[float, float] = (0.01, 0.06)
-    """Range of the noise standard deviation, fraction of full scale."""
-    blur_p: float = 0.2
-    """Probability of a Gaussian blur."""
-    blur_sigma_px: tuple[float, float] = (0.3, 1.5)
-    """Range of the blur standard deviation, px (same along x and y)."""
-    blur_kernel_px: int = 7
-    """Side of the blur kernel, px (odd)."""
-    erase_p: float = 0.3
-    """Probability of erasing one rectangle (filled with a random solid colour)."""
-    erase_area: tuple[float, float] = (0.02, 0.15)
-    """Range of the erased area, fraction of the image."""
-    erase_aspect: tuple[float, float] = (0.3, 3.3)
-    """Range of the erased rectangle's height / width (sampled log-uniformly)."""
 
-    def config(self):
-        from dataclasses import asdict
-
-        from tubenerf_flow.vision.randomize import RandomizeConfig
-
-        kw = {k: v for k, v in asdict(self).items() if k not in ("enabled", "seed")}
-        return RandomizeConfig(**kw)
-
-    def __post_init__(self):
-        self.config()  # the library checks every probability and range, naming the field
+    def config(self) -> RandomizeConfig:
+        return RandomizeConfig(**{f.name: getattr(self, f.name) for f in fields(RandomizeConfig)})
 
 
 def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> None:

@@ -59,21 +59,25 @@ class StageSpec:
 
 
 def field_docs(spec: "StageSpec") -> dict[str, str]:
-    """Docstrings written under each Params field (``x: int = 1`` then a string literal).
+    """Docstrings written under each Params field (``x: int = 1`` then a string literal), read
+    from the source of Params and of the dataclasses it extends (a stage may reuse a library's
+    config as its base).
 
     Read from the source only when asked (``params`` verb, tests): a no-op run never parses.
     """
     import ast
+    import textwrap
 
-    tree = ast.parse(spec.file.read_text())
-    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Params")
-    body = cls.body
     docs: dict[str, str] = {}
-    for prev, node in zip(body, body[1:]):
-        if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name)
-                and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
-                and isinstance(node.value.value, str)):
-            docs[prev.target.id] = inspect.cleandoc(node.value.value)
+    for cls in reversed(spec.params_cls.__mro__):
+        if not dataclasses.is_dataclass(cls):
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+        for prev, node in zip(body, body[1:]):
+            if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name)
+                    and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+                    and isinstance(node.value.value, str)):
+                docs[prev.target.id] = inspect.cleandoc(node.value.value)
     missing = [f.name for f in spec.fields if f.name not in docs]
     if missing:
         raise GraphError(f"stages/{spec.name}.py: Params.{missing[0]} needs a docstring on the line after it")
