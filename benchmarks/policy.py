@@ -4,7 +4,9 @@ Inference at batch 1 (mean / sd / min / max ms over --calls calls after --warmup
 PyTorch eager (SqueezeNet-BN at the paper's 128x96, and the small 5-layer CNN at 64x48), the
 same models through ONNX Runtime (intra_op_num_threads=2, uint8 image in; ``onnxruntime`` is the
 folded deployment graph that ``train`` writes, ``onnx_unfolded`` the module exported as written,
-the baseline), and the expert's
+the baseline; ``onnx_sq11_ref`` is SqueezeNet 1.1 as torchvision builds it, 1000-class head
+included, at 128x96, float input, timed before and after the student and averaged: the issue
+measured it at 0.5 ms, which gives this machine's speed against that one), and the expert's
 step (``control.Expert.act``: RTMPC solve, OSQP warm-started, ancillary law, observer) over a
 300-step closed loop on T1 with the linear model and sensing noise. Training throughput
 (images/s) is forward + backward + Adam at batch 32. Target: ONNX <= 0.75 ms for the paper-size student. The last line is JSON with --json.
@@ -54,6 +56,41 @@ def summary(ts_ms: list[float]) -> dict:
             "min_ms": round(min(ts_ms), 4), "max_ms": round(max(ts_ms), 4), "n": len(ts_ms)}
 
 
+class _Fire(torch.nn.Module):
+    def __init__(self, c_in: int, squeeze: int, e1: int, e3: int):
+        super().__init__()
+        self.s = torch.nn.Conv2d(c_in, squeeze, 1)
+        self.e1, self.e3 = torch.nn.Conv2d(squeeze, e1, 1), torch.nn.Conv2d(squeeze, e3, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = torch.relu(self.s(x))
+        return torch.cat([torch.relu(self.e1(x)), torch.relu(self.e3(x))], 1)
+
+
+def squeezenet11_reference() -> torch.nn.Module:
+    """torchvision's squeezenet1_1 (no BatchNorm, 1000-class conv head, average pool), written out."""
+    pool = lambda: torch.nn.MaxPool2d(3, 2, ceil_mode=True)  # noqa: E731
+    return torch.nn.Sequential(
+        torch.nn.Conv2d(3, 64, 3, 2), torch.nn.ReLU(), pool(), _Fire(64, 16, 64, 64), _Fire(128, 16, 64, 64), pool(),
+        _Fire(128, 32, 128, 128), _Fire(256, 32, 128, 128), pool(), _Fire(256, 48, 192, 192),
+        _Fire(384, 48, 192, 192), _Fire(384, 64, 256, 256), _Fire(512, 64, 256, 256),
+        torch.nn.Conv2d(512, 1000, 1), torch.nn.ReLU(), torch.nn.AdaptiveAvgPool2d(1), torch.nn.Flatten()).eval()
+
+
+def reference_session(cfg: StudentConfig, tmp: Path) -> Callable[[], object]:
+    import onnxruntime as ort
+
+    x = torch.rand(1, 3, *cfg.image_hw)
+    path = tmp / "squeezenet11_reference.onnx"
+    torch.onnx.export(squeezenet11_reference(), (x,), str(path), opset_version=17, dynamo=False)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads, opts.inter_op_num_threads = 2, 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    sess = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    feed = {sess.get_inputs()[0].name: x.numpy()}
+    return lambda: sess.run(None, feed)
+
+
 def eager_and_onnx(name: str, cfg: StudentConfig, tmp: Path, calls: int, warmup: int) -> dict:
     torch.manual_seed(0)
     model = Student(cfg).eval()
@@ -69,11 +106,15 @@ def eager_and_onnx(name: str, cfg: StudentConfig, tmp: Path, calls: int, warmup:
     diff = export_onnx(model, path)
     export_onnx(model, plain, fold=False)
     policy, unfolded = OnnxPolicy(path, threads=2), OnnxPolicy(plain, threads=2)
-    out = {"torch_eager": timed_ms(eager, calls, warmup),
-           "onnx_unfolded": timed_ms(lambda: unfolded.run_batch(**inp), calls, warmup),
-           "onnxruntime": timed_ms(lambda: policy.run_batch(**inp), calls, warmup),
-           "onnx_max_abs_diff": diff, "params": sum(p.numel() for p in model.parameters())}
-    return out
+    out = {"torch_eager": timed_ms(eager, calls, warmup)}
+    ref = reference_session(cfg, tmp) if cfg.arch == "squeezenet" else None
+    before = timed_ms(ref, calls, warmup) if ref else None
+    out["onnx_unfolded"] = timed_ms(lambda: unfolded.run_batch(**inp), calls, warmup)
+    out["onnxruntime"] = timed_ms(lambda: policy.run_batch(**inp), calls, warmup)
+    if ref:  # timed before and after the student, so that a drift of the machine's speed cancels
+        after = timed_ms(ref, calls, warmup)
+        out["onnx_sq11_ref"] = {k: round((before[k] + after[k]) / 2, 4) for k in before}
+    return {**out, "onnx_max_abs_diff": diff, "params": sum(p.numel() for p in model.parameters())}
 
 
 def train_throughput(cfg: StudentConfig, steps: int, batch: int = 32) -> float:
@@ -147,7 +188,9 @@ def main() -> None:
                                     "small_64x48": train_throughput(NETS["small_64x48"], 60)}
     print(f"{'model':<20} {'runtime':<12} {'mean ms':>8} {'sd':>7} {'median':>7} {'min':>7} {'max':>7}")
     for name in NETS:
-        for rt in ("torch_eager", "onnx_unfolded", "onnxruntime"):
+        for rt in ("torch_eager", "onnx_unfolded", "onnxruntime", "onnx_sq11_ref"):
+            if rt not in result[name]:
+                continue
             s = result[name][rt]
             print(f"{name:<20} {rt:<12} {s['mean_ms']:8.3f} {s['sd_ms']:7.3f} {s['median_ms']:7.3f} "
                   f"{s['min_ms']:7.3f} {s['max_ms']:7.3f}")
@@ -162,6 +205,8 @@ def main() -> None:
               for n in NETS}
     ratios.update({f"{n}_unfolded_over_folded": round(result[n]["onnx_unfolded"]["mean_ms"]
                                                       / result[n]["onnxruntime"]["mean_ms"], 2) for n in NETS})
+    ref = result["squeezenet_128x96"]["onnx_sq11_ref"]["mean_ms"]
+    ratios["squeezenet_over_sq11_reference"] = round(paper / ref, 2)
     ratios["squeezenet_over_small_onnx"] = round(paper / result["small_64x48"]["onnxruntime"]["mean_ms"], 2)
     if isinstance(mpc, dict):
         ratios["mpc_over_squeezenet_onnx"] = round(mpc["mean_ms"] / paper, 2)
@@ -179,6 +224,8 @@ def main() -> None:
     result["target_onnx_paper_ms"] = TARGET_ONNX_PAPER_MS
     result["target_met"] = ok
     print(f"target: paper-size student ONNX {paper:.3f} ms <= {TARGET_ONNX_PAPER_MS} ms: {'ok' if ok else 'MISSED'}")
+    print(f"scale: the reference SqueezeNet 1.1 takes {ref:.3f} ms here (the issue measured 0.5 ms); at the issue's "
+          f"speed the student would take {0.5 * paper / ref:.3f} ms")
     if args.json:
         print(json.dumps(result))
 
