@@ -1,14 +1,17 @@
 """COLMAP on N rendered frames: seconds per phase, registration, intrinsics and pose accuracy.
 
 Frames come from the world's procedural room (``tubenerf_flow.world.scene`` and
-``tubenerf_flow.world.camera``: 640x480, 90 deg HFOV, k1 = -0.05) along a figure-eight at
-1.5 m with the onboard camera tilted 45 deg down, yaw 0, as in a demonstration flight; when
+``tubenerf_flow.world.camera``: 640x480, 90 deg HFOV, k1 = -0.05) along the reference T1 with
+the onboard camera tilted 45 deg down, yaw 0, as in a demonstration flight; when
 the world package is not importable, from ``benchmarks/textured_scene.py`` along an arc.
 Prints extraction, matching and mapping seconds on this machine's cores, registered/total,
 mean reprojection px, focal relative error and k1, and the ATE and rotation RMSE after a
 robust Sim(3) to the true camera centres.
 
-    python benchmarks/colmap.py [--frames 100] [--scene auto|world|fixture] [--json]
+The true intrinsics are COLMAP's starting camera, as the colmap stage starts from the MCAP's
+calibration; ``--no-prior`` starts from COLMAP's default guess (focal 1.2 max(W, H)) instead.
+
+    python benchmarks/colmap.py [--frames 100] [--scene auto|world|fixture] [--no-prior] [--json]
 """
 
 from __future__ import annotations
@@ -31,18 +34,13 @@ from tubenerf_flow.vision.align import align_poses, ate_rmse_m, rotation_rmse_de
 from tubenerf_flow.vision.colmap import ColmapOptions, reconstruct  # noqa: E402
 
 
-def figure_eight_states(n: int, half_x_m: float = 3.0, half_y_m: float = 1.5, z_m: float = 1.5,
-                        lap_s: float = 30.0) -> np.ndarray:
-    """States xs (n, 8) of one lap of a lemniscate, tilted as the hover model needs for its accelerations."""
-    t = np.linspace(0.0, lap_s, n, endpoint=False)
-    w = 2 * np.pi / lap_s
-    px, py = half_x_m * np.sin(w * t), half_y_m * np.sin(2 * w * t)
-    vx, vy = half_x_m * w * np.cos(w * t), 2 * half_y_m * w * np.cos(2 * w * t)
-    ax, ay = -half_x_m * w**2 * np.sin(w * t), -4 * half_y_m * w**2 * np.sin(2 * w * t)
-    xs = np.zeros((n, 8))
-    xs[:, 0], xs[:, 1], xs[:, 2], xs[:, 3], xs[:, 4] = px, py, z_m, vx, vy
-    xs[:, 6], xs[:, 7] = -ay / 9.81, ax / 9.81          # roll, pitch (frames.py linearization)
-    return xs
+def t1_states(n: int) -> np.ndarray:
+    """States (n, 8) evenly spaced in time along the reference T1 the demonstration flies (figure-eight
+    3.5 x 0.9 m at 2.4 m, up to 3.15 m/s: the expert tracks it within centimetres)."""
+    from tubenerf_flow.control.trajectories import reference
+
+    x_des = reference("T1")
+    return x_des[np.linspace(0, len(x_des) - 1, n).round().astype(int)]
 
 
 def world_frames(n: int) -> tuple[list[np.ndarray], np.ndarray, Camera, str]:
@@ -52,14 +50,14 @@ def world_frames(n: int) -> tuple[list[np.ndarray], np.ndarray, Camera, str]:
 
     camera = default_camera()
     T_BC = camera_extrinsic(45.0)
-    poses = np.stack([T_IB(x) @ T_BC for x in figure_eight_states(n)])
+    poses = np.stack([T_IB(x) @ T_BC for x in t1_states(n)])
     client = p.connect(p.DIRECT)
     try:
         build_scene(client, SceneConfig(seed=0))
         images = [render(client, camera, T) for T in poses]
     finally:
         p.disconnect(physicsClientId=client)
-    return images, poses, camera, "world figure-eight"
+    return images, poses, camera, "world T1"
 
 
 def fixture_frames(n: int, tmp: Path) -> tuple[list[np.ndarray], np.ndarray, Camera, str]:
@@ -75,6 +73,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--scene", choices=("auto", "world", "fixture"), default="auto")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-prior", action="store_true", help="self-calibrate from COLMAP's default focal")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -91,12 +90,13 @@ def main() -> None:
                 scene = "fixture"
         images, truth, camera, label = world_frames(args.frames) if scene == "world" else fixture_frames(args.frames, tmp)
         render_s = time.perf_counter() - t0
-        res = reconstruct(images, tmp / "colmap", None, ColmapOptions(num_threads=args.threads))
+        res = reconstruct(images, tmp / "colmap", None if args.no_prior else camera,
+                          ColmapOptions(num_threads=args.threads))
         idx, T = res.poses_array()
         fit, aligned = align_poses(T, truth[idx])
         path_m = float(np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1)))
         out = {
-            "scene": label, "frames": args.frames, "size": f"{camera.width}x{camera.height}",
+            "scene": label, "frames": args.frames, "prior": not args.no_prior, "size": f"{camera.width}x{camera.height}",
             "threads": args.threads, "render_s": round(render_s, 2),
             **{f"{k}_s": round(v, 2) for k, v in res.timings_s.items()},
             "registered": len(res.registered), "total": res.total,

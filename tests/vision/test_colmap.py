@@ -109,7 +109,7 @@ def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_pa
     for i, img in enumerate(textured_frames.images[:14]):
         paths.append(tmp_path / f"shot_{i}.png")
         cv2.imwrite(str(paths[-1]), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    prior = Camera(320, 240, 250.0, 250.0, 160.0, 120.0)
+    prior = Camera(320, 240, *np.float64([250.0, 250.0, 160.0, 120.0]))  # NumPy scalars, as computed intrinsics are
     res = reconstruct(paths, tmp_path / "work", prior,
                       ColmapOptions(camera_model="PINHOLE", refine_focal_length=False))
     assert len(res.registered) >= 13

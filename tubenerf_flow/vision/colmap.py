@@ -271,6 +271,12 @@ def _stage_images(images: Sequence[ImageInput], image_dir: Path) -> tuple[list[s
     return names, sizes.pop()
 
 
+def camera_params_string(camera: Camera, model: str) -> str:
+    """COLMAP's comma-separated camera parameters of ``camera`` in ``model`` (plain floats: a
+    NumPy scalar's repr, ``np.float64(320.0)``, fails COLMAP's option check)."""
+    return ",".join(repr(float(v)) for v in colmap_params_from_camera(camera, model))
+
+
 def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
              prior: Camera | None, options: ColmapOptions) -> None:
     reader = pycolmap.ImageReaderOptions()
@@ -280,7 +286,7 @@ def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
             raise ColmapInputError(f"prior camera is {prior.width}x{prior.height} but the images are "
                                    f"{size[0]}x{size[1]}; pass prior.scaled({size[0]}, {size[1]})")
         # Setting camera_params marks the camera has_prior_focal_length in COLMAP.
-        reader.camera_params = ",".join(repr(v) for v in colmap_params_from_camera(prior, options.camera_model))
+        reader.camera_params = camera_params_string(prior, options.camera_model)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = options.num_threads
     extraction.use_gpu = False
