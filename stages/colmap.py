@@ -38,6 +38,9 @@ class Params:
     short flights of the built-in world)."""
     min_registered_ratio: float = 0.9
     """Fail (exit 2) when fewer than this fraction of the frames register."""
+    min_median_keypoints: int = 300
+    """Fail (exit 2) when the median frame has fewer SIFT keypoints than this, even if it registers
+    (too little texture for a trustworthy model; 0 turns the check off)."""
     threads: int = 2
     """COLMAP threads (fixed, so reruns agree within tolerance)."""
     seed: int = 0
@@ -50,6 +53,8 @@ class Params:
             raise ValueError(f"overlap must be >= 1, got {self.overlap}")
         if not 0 < self.min_registered_ratio <= 1:
             raise ValueError(f"min_registered_ratio must be in (0, 1], got {self.min_registered_ratio}")
+        if self.min_median_keypoints < 0:
+            raise ValueError(f"min_median_keypoints must be >= 0, got {self.min_median_keypoints}")
         if not self.refine_intrinsics and not self.use_calibration_prior:
             raise ValueError("refine_intrinsics=false needs use_calibration_prior=true (there is nothing to keep)")
         if self.loop_detection and not self.vocab_tree_path:
@@ -72,6 +77,7 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
                          sequential_overlap=params.overlap, loop_detection=params.loop_detection,
                          vocab_tree_path=params.vocab_tree_path or None,
                          min_registered_ratio=params.min_registered_ratio, num_threads=params.threads,
+                         min_median_keypoints=params.min_median_keypoints,
                          seed=params.seed, keep_database=False, init_min_tri_angle_deg=params.init_min_tri_angle_deg,
                          refine_focal_length=params.refine_intrinsics,
                          refine_distortion=params.refine_intrinsics)

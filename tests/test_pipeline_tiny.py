@@ -53,6 +53,15 @@ def test_colmap_registers_the_tiny_frames_and_align_is_metric(store):
     assert a["ate_gt_rmse_m"] < 0.15 and 0.05 < a["scale"] < 20
 
 
+def test_the_world_without_textures_stops_colmap_with_one_message_and_exit_2(store):
+    before = {s: show(store, s)["output_digest"] for s in ("demo", "colmap")}
+    r = cli(store, "run", "colmap", "--profile", "tiny", "-s", "demo.textured=false")
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert "colmap" in r.stderr and "registered" in r.stderr and "too little texture" in r.stderr, r.stderr
+    assert {s: show(store, s)["output_digest"] for s in ("demo", "colmap")} == before
+
+
 def test_realdb_returns_exactly_the_observations_inside_the_tube(store):
     from tubenerf_flow.control.tube import TubeDesign
 

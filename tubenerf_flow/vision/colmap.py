@@ -105,6 +105,11 @@ class ColmapOptions:
     """Refine the distortion parameters in bundle adjustment."""
     min_registered_ratio: float = 0.9
     """Fewer registered frames than this fraction of the input raises :class:`ColmapError`."""
+    min_median_keypoints: int = 300
+    """Fewer SIFT keypoints than this in the median frame raises :class:`ColmapError` even when the
+    frames register: the built-in world with its textures off gives 169 at 320x240 (1,562
+    textured), and COLMAP still registers 22 of 24 frames into a model whose cameras are 4 cm
+    off, against 1 mm textured. 0 turns the check off."""
     num_threads: int = 2
     """Threads for extraction, matching and mapping (fixed, so reruns agree)."""
     seed: int = 0
@@ -337,6 +342,14 @@ def _map(db: Path, image_dir: Path, out_dir: Path, options: ColmapOptions) -> di
     return pycolmap.incremental_mapping(db, image_dir, out_dir, options=pipe)
 
 
+def _median_keypoints(db_path: Path) -> float:
+    db = pycolmap.Database.open(db_path)
+    try:
+        return float(np.median([db.num_keypoints_for_image(im.image_id) for im in db.read_all_images()] or [0]))
+    finally:
+        db.close()
+
+
 def _diagnose(db_path: Path, names: list[str], registered: int) -> list[str]:
     """Likely causes of a failed reconstruction, from keypoint and inlier counts."""
     db = pycolmap.Database.open(db_path)
@@ -427,8 +440,15 @@ def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | No
     rec = _largest(models)
     shutil.rmtree(mapper_dir, ignore_errors=True)
     n_reg = rec.num_reg_images() if rec is not None else 0
+    causes = None
     if rec is None or n_reg < options.min_registered_ratio * len(names):
         causes = _diagnose(db, names, n_reg)
+    elif (kps := _median_keypoints(db)) < options.min_median_keypoints:
+        causes = [f"too little texture: median {kps:.0f} SIFT keypoints per frame, below min_median_keypoints = "
+                  f"{options.min_median_keypoints}; the model's {rec.num_points3D()} points cannot be trusted. Add "
+                  "texture to the scene or raise the resolution (or lower min_median_keypoints, a param of the colmap "
+                  "stage, to accept it)"]
+    if causes is not None:
         if not options.keep_database:
             db.unlink(missing_ok=True)
         raise ColmapError(n_reg, len(names), causes)
