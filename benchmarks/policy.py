@@ -31,7 +31,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tubenerf_flow.policy.export import OnnxPolicy, export_onnx, random_inputs  # noqa: E402
+from tubenerf_flow.policy.export import OnnxPolicy, cpu_session, export_onnx, random_inputs  # noqa: E402
 from tubenerf_flow.policy.net import Student, StudentConfig  # noqa: E402
 
 TARGET_ONNX_PAPER_MS = 0.75
@@ -78,15 +78,10 @@ def squeezenet11_reference() -> torch.nn.Module:
 
 
 def reference_session(cfg: StudentConfig, tmp: Path) -> Callable[[], object]:
-    import onnxruntime as ort
-
     x = torch.rand(1, 3, *cfg.image_hw)
     path = tmp / "squeezenet11_reference.onnx"
     torch.onnx.export(squeezenet11_reference(), (x,), str(path), opset_version=17, dynamo=False)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads, opts.inter_op_num_threads = 2, 1
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    sess = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    sess = cpu_session(path, threads=2)  # the student's session options
     feed = {sess.get_inputs()[0].name: x.numpy()}
     return lambda: sess.run(None, feed)
 

@@ -9,7 +9,7 @@ train streams it and never holds it all. Deterministic per seed: shard k uses ge
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from tubenerf_flow.flow import Artifact, Context
 from tubenerf_flow.vision.randomize import RandomizeConfig  # numpy only: cheap to import
@@ -27,9 +27,6 @@ class Params(RandomizeConfig):
     seed: int = 0
     """Seed of the randomizations."""
 
-    def config(self) -> RandomizeConfig:
-        return RandomizeConfig(**{f.name: getattr(self, f.name) for f in fields(RandomizeConfig)})
-
 
 def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> None:
     import numpy as np
@@ -43,7 +40,6 @@ def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> Non
     shards = index["shards"]
     n_shards = max(1, len(shards))
     T, (h, w) = len(db["x_bar"]), db["images"].shape[1:3]
-    cfg = params.config()
     writer = ShardWriter(ctx.out, shard_size=10**9, image_hw=(h, w), horizon=db["x_des"].shape[1],
                          meta={"n_samples": index["n_samples"], "eps_bar": index["eps_bar"], "randomized": params.enabled})
     counts = {0: 0, 1: 0, 2: 0}
@@ -60,7 +56,7 @@ def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> Non
         order = rng.permutation(len(batch["step"]))
         batch = {f: v[order] for f, v in batch.items()}
         if params.enabled:
-            batch["images"] = randomize_images(batch["images"], cfg, rng)
+            batch["images"] = randomize_images(batch["images"], params, rng)  # Params is a RandomizeConfig
         for src in counts:
             counts[src] += int(np.sum(batch["source"] == src))
         writer.add(**batch, demo=np.zeros(len(order), np.int32))

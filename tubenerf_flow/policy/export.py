@@ -136,16 +136,21 @@ def compare_onnx(model: Student, path: str | Path, batch: int = 4, seed: int = 1
     return float(max(np.abs(r.numpy() - g).max() for r, g in zip(ref, got)))
 
 
+def cpu_session(path: str | Path, threads: int = 2) -> ort.InferenceSession:
+    """An ONNX Runtime CPU session: ``threads`` intra-op threads, one inter-op, every graph optimization."""
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = int(threads)
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+
+
 class OnnxPolicy:
     """Run an exported student with ONNX Runtime on CPU."""
 
     def __init__(self, path: str | Path, threads: int = 2):
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = int(threads)
-        opts.inter_op_num_threads = 1
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         try:
-            self.session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+            self.session = cpu_session(path, threads)
         except Exception as e:
             raise OnnxExportError(f"{path}: ONNX Runtime cannot load it ({e}); re-export with policy.export") from e
         meta = self.session.get_modelmeta().custom_metadata_map

@@ -276,7 +276,7 @@ def _stage_images(images: Sequence[ImageInput], image_dir: Path) -> tuple[list[s
     return names, sizes.pop()
 
 
-def camera_params_string(camera: Camera, model: str) -> str:
+def _camera_params_string(camera: Camera, model: str) -> str:
     """COLMAP's comma-separated camera parameters of ``camera`` in ``model`` (plain floats: a
     NumPy scalar's repr, ``np.float64(320.0)``, fails COLMAP's option check)."""
     return ",".join(repr(float(v)) for v in colmap_params_from_camera(camera, model))
@@ -291,7 +291,7 @@ def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
             raise ColmapInputError(f"prior camera is {prior.width}x{prior.height} but the images are "
                                    f"{size[0]}x{size[1]}; pass prior.scaled({size[0]}, {size[1]})")
         # Setting camera_params marks the camera has_prior_focal_length in COLMAP.
-        reader.camera_params = camera_params_string(prior, options.camera_model)
+        reader.camera_params = _camera_params_string(prior, options.camera_model)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = options.num_threads
     extraction.use_gpu = False
@@ -350,12 +350,20 @@ def _median_keypoints(db_path: Path) -> float:
         db.close()
 
 
-def _diagnose(db_path: Path, names: list[str], registered: int) -> list[str]:
+def _texture_cause(median_kps: float, min_median_keypoints: int) -> str | None:
+    if median_kps >= min_median_keypoints:
+        return None
+    return (f"too little texture: median {median_kps:.0f} SIFT keypoints per frame, below min_median_keypoints = "
+            f"{min_median_keypoints} (COLMAP wants hundreds); add texture to the scene or raise the resolution "
+            "(or lower min_median_keypoints, a param of the colmap stage, to accept it)")
+
+
+def _diagnose(db_path: Path, names: list[str], registered: int, min_median_keypoints: int) -> list[str]:
     """Likely causes of a failed reconstruction, from keypoint and inlier counts."""
+    texture = _texture_cause(_median_keypoints(db_path), min_median_keypoints)
     db = pycolmap.Database.open(db_path)
     try:
         images = {im.image_id: im.name for im in db.read_all_images()}
-        kps = np.array([db.num_keypoints_for_image(i) for i in images]) if images else np.zeros(1)
         pair_ids, inliers = db.read_two_view_geometry_num_inliers()
         order = {n: k for k, n in enumerate(sorted(names))}
         consecutive: dict[int, int] = {}
@@ -369,10 +377,7 @@ def _diagnose(db_path: Path, names: list[str], registered: int) -> list[str]:
     n_pairs = max(len(names) - 1, 1)
     cons = np.array([consecutive.get(k, 0) for k in range(n_pairs)])
     weak = int(np.sum(cons < 30))
-    causes = []
-    if float(np.median(kps)) < 300:
-        causes.append(f"too little texture: median {np.median(kps):.0f} SIFT keypoints per frame "
-                      "(COLMAP wants hundreds); add texture to the scene or raise the resolution")
+    causes = [texture] if texture else []
     if weak:
         causes.append(f"too little overlap between consecutive frames: {weak} of {n_pairs} consecutive "
                       f"pairs have < 30 verified matches (median {np.median(cons):.0f}); record "
@@ -442,12 +447,9 @@ def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | No
     n_reg = rec.num_reg_images() if rec is not None else 0
     causes = None
     if rec is None or n_reg < options.min_registered_ratio * len(names):
-        causes = _diagnose(db, names, n_reg)
-    elif (kps := _median_keypoints(db)) < options.min_median_keypoints:
-        causes = [f"too little texture: median {kps:.0f} SIFT keypoints per frame, below min_median_keypoints = "
-                  f"{options.min_median_keypoints}; the model's {rec.num_points3D()} points cannot be trusted. Add "
-                  "texture to the scene or raise the resolution (or lower min_median_keypoints, a param of the colmap "
-                  "stage, to accept it)"]
+        causes = _diagnose(db, names, n_reg, options.min_median_keypoints)
+    elif texture := _texture_cause(_median_keypoints(db), options.min_median_keypoints):
+        causes = [texture]  # registered, but a model from so few features cannot be trusted
     if causes is not None:
         if not options.keep_database:
             db.unlink(missing_ok=True)
