@@ -39,7 +39,7 @@ def test_render_lines_up_with_the_frame_better_than_a_pose_10_cm_away(flight, ti
 def test_jumps_skip_only_empty_samples_and_few_samples_are_evaluated(flight, tiny_field):
     f = tiny_field
     rays = world_rays(camera_directions(flight.camera), torch.as_tensor(flight.poses[flight.test][:2]).float())
-    settings = settings_of(f)
+    settings = settings_of(f, t_min=1e-4)  # rays end where T < t_min: windows differ, so end late
     counted = []
     fast = render_rays(f, rays, settings, on_weights=lambda p, w: counted.append(len(w)))
     dist = f.dist_padded.clone()

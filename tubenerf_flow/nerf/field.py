@@ -24,8 +24,10 @@ Representation (in the spirit of DirectVoxGO and Plenoxels, in plain PyTorch):
   where ``c_bg`` is a learned low-resolution environment colour per direction, seen by rays
   that leave the box.
 * An occupancy grid of cells (``occ_cell_m``) marks where samples are worth evaluating, and its
-  Euclidean distance transform lets a ray jump across free space (sphere tracing) before a short
-  window of samples is taken; only the occupied samples of a window are evaluated.
+  chessboard distance transform lets a ray jump across free space (sphere tracing) before a short
+  window of samples is taken; only the occupied samples of a window are evaluated. A point in a
+  cell k cells (L-infinity, between centres) from the nearest occupied cell is at least
+  (k - 1) cells from any point of it along that axis, hence in Euclidean distance too.
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ from torch import nn
 
 from tubenerf_flow.nerf.rays import Rays
 
-SQRT3 = math.sqrt(3.0)
+DIST_MAX = 255
+"""Distances are stored in cells as uint8, clipped here (a longer free run takes more jumps)."""
 N_CHANNELS = 4  # raw density + RGB logits
 
 
@@ -195,7 +198,7 @@ class Field(nn.Module):
         self.env = nn.Parameter(torch.zeros(1, 3, *env_hw, device=dev))
         self._set_occupancy_geometry(occ_cell_m, dist_factor)
         self.register_buffer("occupancy", torch.ones(self.occ_shape, dtype=torch.bool, device=dev))
-        self.register_buffer("distance", torch.zeros(self.dist_shape, dtype=torch.float32, device=dev),
+        self.register_buffer("distance", torch.zeros(self.dist_shape, dtype=torch.uint8, device=dev),
                              persistent=False)
         for name in ("occ_padded", "dist_padded", "occ_strides", "dist_strides"):
             self.register_buffer(name, torch.zeros(0, device=dev), persistent=False)
@@ -326,9 +329,9 @@ class Field(nn.Module):
             occ = F.max_pool3d(occ[None, None].float(), f, f, ceil_mode=True)[0, 0] > 0
         free = (~occ).cpu().numpy()
         if free.all():
-            dist = np.full(free.shape, 1e4, dtype=np.float32)
-        else:
-            dist = ndi.distance_transform_edt(free).astype(np.float32)
+            dist = np.full(free.shape, DIST_MAX, dtype=np.uint8)
+        else:  # exact chessboard distance in cells (two passes: about 5x faster than the Euclidean one)
+            dist = np.minimum(ndi.distance_transform_cdt(free, metric="chessboard"), DIST_MAX).astype(np.uint8)
         self.distance.copy_(torch.from_numpy(dist))
         # Copies padded by one cell on the high side of each axis, so that a point anywhere in the
         # closed box maps to a cell by truncation alone (no clamping in the marching loops).
@@ -349,7 +352,18 @@ class Field(nn.Module):
         dev = old.device
         idx = [torch.clamp(torch.arange(n, device=dev) // factor, max=m - 1) for n, m in zip(self.occ_shape, old.shape)]
         self.occupancy = old[idx[0][:, None, None], idx[1][None, :, None], idx[2][None, None, :]].contiguous()
-        self.distance = torch.zeros(self.dist_shape, dtype=torch.float32, device=dev)
+        self.distance = torch.zeros(self.dist_shape, dtype=torch.uint8, device=dev)
+        self.set_occupancy(self.occupancy.clone())
+
+    @torch.no_grad()
+    def set_distance_cell(self, dist_cell_m: float) -> None:
+        """Measure jump distances in cells of about ``dist_cell_m`` (a whole number of occupancy
+        cells, at least one): finer cells let rays land closer to surfaces, for a larger grid."""
+        factor = max(1, int(round(dist_cell_m / self.occ_cell_m)))
+        if factor == self.dist_factor:
+            return
+        self._set_occupancy_geometry(self.occ_cell_m, factor)
+        self.distance = torch.zeros(self.dist_shape, dtype=torch.uint8, device=self.occupancy.device)
         self.set_occupancy(self.occupancy.clone())
 
     # --- queries ----------------------------------------------------------------------------

@@ -4,9 +4,9 @@ then short windows of equally spaced samples of which only the occupied ones are
 Each ray alternates two moves until it leaves the box (or, when rendering, until its
 transmittance T drops below ``t_min``: early ray termination):
 
-1. *jump*: skip the samples within the free distance ``(d(p) - sqrt(3)) * dist_cell_m`` read
-   from the Euclidean distance transform of the occupancy grid (d in cells between cell
-   centres, so sqrt(3) covers the point's and the occupied cell's extent);
+1. *jump*: skip the samples within the free distance ``(d(p) - 1) * dist_cell_m`` read from the
+   chessboard distance transform of the occupancy grid (d in cells between cell centres; the
+   1 covers half of the point's cell and half of the occupied one);
 2. *window*: take the next ``window`` samples of the ray's grid t0 + j * step_m (t0 = entry
    point + offset: 0.5 step when rendering, a random jitter in training), evaluate the field
    only where the sample's cell is occupied, and composite them (the module docstring of
@@ -23,7 +23,7 @@ from typing import Callable
 
 import torch
 
-from tubenerf_flow.nerf.field import SQRT3, CellBlocks, Field, ray_box
+from tubenerf_flow.nerf.field import CellBlocks, Field, ray_box
 from tubenerf_flow.nerf.rays import Rays
 
 
@@ -41,6 +41,9 @@ class MarchSettings:
     """Jump iterations before each window; a ray not yet at an occupied cell then takes its window
     where it is (its samples are checked for occupancy anyway), so this only trades jump
     iterations for windows on rays that graze surfaces."""
+    min_jump: float | None = None
+    """A ray stops jumping where the guaranteed-free run is shorter than this many samples
+    (default: half a window)."""
     t_min: float = 1e-3
     """Rendering stops a ray when its transmittance falls below this (early termination)."""
     max_samples: int = 256
@@ -55,7 +58,7 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
     number of sample steps is skipped, so every ray stays on its own sample grid and a render
     with jumps evaluates exactly the samples a plain march through the occupancy grid would.
     A ray stops jumping at an occupied distance cell, where the guaranteed-free run is shorter
-    than half a window (the window's own occupancy checks are then as cheap as more jumps),
+    than ``s.min_jump`` samples (the window's own occupancy checks are then cheaper than jumps),
     past t_end, or after ``max_jumps`` iterations.
     """
     skip = torch.zeros_like(t)
@@ -64,9 +67,9 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
     for _ in range(s.max_jumps):
         u = torch.addcmul(ai, ti.unsqueeze(-1), bi).to(torch.int32)
         flat = u[:, 0] * int(field.dist_strides[0]) + u[:, 1] * int(field.dist_strides[1]) + u[:, 2]
-        free_m = (field.dist_padded.index_select(0, flat) - SQRT3) * field.dist_cell_m
+        free_m = (field.dist_padded.index_select(0, flat).float() - 1.0) * field.dist_cell_m
         n = torch.floor(free_m / s.step_m)
-        go = n >= 0.5 * s.window
+        go = n >= (0.5 * s.window if s.min_jump is None else s.min_jump)
         ti = ti + torch.where(go, n, torch.zeros_like(n)) * s.step_m
         skip.index_add_(0, sub, torch.where(go, n, torch.zeros_like(n)))
         keep = torch.nonzero(go & (ti < t_end.index_select(0, sub))).squeeze(-1)
@@ -123,7 +126,7 @@ def render_rays(field: Field, rays: Rays, s: MarchSettings,
             if blocks is None:
                 sigma, c = field.sigma_rgb(pts)
             else:
-                frac = (u.view(-1, 3).index_select(0, sel) - ui.view(-1, 3).index_select(0, sel)).clamp(0.0, 1.0)
+                frac = torch.frac(u.view(-1, 3).index_select(0, sel)).clamp_(0.0, 1.0)  # u >= 0: frac = u - ui
                 sigma, c = field.activate(field.raw_in_cells(blocks, hit.index_select(0, sel).long(), frac))
             sd_sel = sigma * s.step_m
             sd = torch.zeros(ts.numel(), device=dev).index_put_((sel,), sd_sel).view_as(ts)

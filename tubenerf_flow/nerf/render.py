@@ -19,9 +19,15 @@ def _directions(camera: Camera, device: str) -> torch.Tensor:
     return camera_directions(camera, device)
 
 
-def settings_of(field: Field, t_min: float = 1e-3) -> MarchSettings:
-    """The sampling a field was trained with, for rendering."""
-    return MarchSettings(step_m=field.step_m, window=field.window, t_min=t_min)
+RENDER_T_MIN = 0.05
+"""Rendering stops a ray at this transmittance: the 5 % left would mostly fall on the same surface.
+On the NeRF benchmark's field it costs 0.005 dB of held-out PSNR against 1e-3 (25.323 vs 25.328)."""
+
+
+def settings_of(field: Field, t_min: float = RENDER_T_MIN) -> MarchSettings:
+    """The sampling a field was trained with, for rendering: jumps land within 3 samples of the
+    first occupied cell (up to 12 jumps), then windows of the field's size."""
+    return MarchSettings(step_m=field.step_m, window=field.window, t_min=t_min, min_jump=3, max_jumps=12)
 
 
 def _as_poses(poses, device: torch.device) -> torch.Tensor:

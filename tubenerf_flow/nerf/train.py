@@ -54,7 +54,8 @@ class NerfConfig:
     """Optimizer steps of each level (same length as voxel_m)."""
     occ_cell_m: float = 0.064
     """Occupancy-grid cell size, m (empty-space skipping granularity); levels with smaller voxels
-    use cells of their voxel size, and the distance grid for jumps keeps this cell size."""
+    use cells of their voxel size, and the distance grid for jumps keeps this cell size while
+    training (the fitted field's distance grid has cells of its voxel size)."""
     step_ratio: float = 0.5
     """Sample spacing along a ray, in voxels of the current level."""
     window: int = 16
@@ -354,6 +355,7 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
     t_bake = time.monotonic()
     if config.render_occ_factor > 1:
         field.refine_occupancy(config.render_occ_factor)
+    field.set_distance_cell(field.voxel_m)  # rays rendered from here on jump in voxels, not occ_cell_m
     rebuild_occupancy(field, data, config, stride=1)
     report["bake_seconds"] = time.monotonic() - t_bake
     report["render_occupancy"] = float(field.occupancy.float().mean())
