@@ -352,8 +352,7 @@ class Field(nn.Module):
         dev = old.device
         idx = [torch.clamp(torch.arange(n, device=dev) // factor, max=m - 1) for n, m in zip(self.occ_shape, old.shape)]
         self.occupancy = old[idx[0][:, None, None], idx[1][None, :, None], idx[2][None, None, :]].contiguous()
-        self.distance = torch.zeros(self.dist_shape, dtype=torch.uint8, device=dev)
-        self.set_occupancy(self.occupancy.clone())
+        self._new_distance_grid()
 
     @torch.no_grad()
     def set_distance_cell(self, dist_cell_m: float) -> None:
@@ -363,6 +362,10 @@ class Field(nn.Module):
         if factor == self.dist_factor:
             return
         self._set_occupancy_geometry(self.occ_cell_m, factor)
+        self._new_distance_grid()
+
+    def _new_distance_grid(self) -> None:
+        """Allocate the distance grid of the current geometry and compute it from the occupancy."""
         self.distance = torch.zeros(self.dist_shape, dtype=torch.uint8, device=self.occupancy.device)
         self.set_occupancy(self.occupancy.clone())
 

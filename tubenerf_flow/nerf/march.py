@@ -62,6 +62,7 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
     past t_end, or after ``max_jumps`` iterations.
     """
     skip = torch.zeros_like(t)
+    min_jump = 0.5 * s.window if s.min_jump is None else s.min_jump
     sub = torch.arange(t.numel(), device=t.device)
     ti, ai, bi = t, a_dist, b_dist
     for _ in range(s.max_jumps):
@@ -69,7 +70,7 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
         flat = u[:, 0] * int(field.dist_strides[0]) + u[:, 1] * int(field.dist_strides[1]) + u[:, 2]
         free_m = (field.dist_padded.index_select(0, flat).float() - 1.0) * field.dist_cell_m
         n = torch.floor(free_m / s.step_m)
-        go = n >= (0.5 * s.window if s.min_jump is None else s.min_jump)
+        go = n >= min_jump
         ti = ti + torch.where(go, n, torch.zeros_like(n)) * s.step_m
         skip.index_add_(0, sub, torch.where(go, n, torch.zeros_like(n)))
         keep = torch.nonzero(go & (ti < t_end.index_select(0, sub))).squeeze(-1)

@@ -355,8 +355,8 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
     t_bake = time.monotonic()
     if config.render_occ_factor > 1:
         field.refine_occupancy(config.render_occ_factor)
-    field.set_distance_cell(field.voxel_m)  # rays rendered from here on jump in voxels, not occ_cell_m
     rebuild_occupancy(field, data, config, stride=1)
+    field.set_distance_cell(field.voxel_m)  # rendered rays jump in voxels, not occ_cell_m (one transform)
     report["bake_seconds"] = time.monotonic() - t_bake
     report["render_occupancy"] = float(field.occupancy.float().mean())
     field.fit_report = report
