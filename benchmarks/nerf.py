@@ -10,10 +10,18 @@ training frame (what COLMAP's sparse model gives the pipeline).
 
 Reported for both fields, trained for the same wall time in this process:
 held-out PSNR at 128x96 (frames area-averaged from 640x480) and at the training resolution,
-SSIM at 128x96, PSNR at poses sampled within +-0.3 m / +-0.1 rad of the path (ground truth
-rendered by the world at 128x96: the views the augmentation asks for), train seconds, render
-images/s at 128x96, model MB. Timings depend on the load of the machine: rerun the baseline in
-the same process, never compare across runs.
+SSIM at 128x96, PSNR at poses sampled within +-0.3 m / +-0.1 rad of the path (the views the
+augmentation asks for), train seconds, render images/s at 128x96 (best of 3 passes over the
+held-out poses), model MB.
+
+The tube's ground truth is made as the held-out frames are: world renders at 640x480
+area-averaged to 128x96 (a sensor integrates over its pixel). ``psnr_tube_direct_128_db``
+compares with the world rendered at 128x96 instead (2x supersampled, as the evaluation's world
+camera renders); that truth keeps aliased texture which the area average removes (the two truths
+are 27.6 dB apart), so it reads about 1.4 dB lower.
+
+Timings depend on the load of the machine: rerun the baseline in the same process, never
+compare across runs.
 """
 
 from __future__ import annotations
@@ -89,7 +97,8 @@ def area(images: np.ndarray, cam: Camera) -> np.ndarray:
 
 
 def capture(poses, hold, states, t_bc, cam: Camera, small: Camera, n_tube: int):
-    """World renders: mapping frames (N, 480, 640, 3), sparse points, tube poses and their frames."""
+    """World renders: mapping frames (N, 480, 640, 3), sparse points, tube poses, their frames at
+    ``cam`` area-averaged to ``small`` and their frames rendered at ``small``."""
     client = p.connect(p.DIRECT)
     try:
         build_scene(client, SceneConfig())
@@ -99,10 +108,11 @@ def capture(poses, hold, states, t_bc, cam: Camera, small: Camera, n_tube: int):
         capture_s = time.perf_counter() - t
         points = np.concatenate([depth_points(client, cam, T) for T in poses[~hold]])
         tube_T = tube_poses(states, t_bc, np.random.default_rng(0), n_tube)
-        tube_gt = np.stack([world_render(client, small, T, settings) for T in tube_T])
+        tube_gt = area(np.stack([world_render(client, cam, T, settings) for T in tube_T]), small)
+        tube_direct = np.stack([world_render(client, small, T, settings) for T in tube_T])
     finally:
         p.disconnect(client)
-    return images, points, tube_T, tube_gt, capture_s
+    return images, points, tube_T, tube_gt, tube_direct, capture_s
 
 
 # --- the baseline: a plain dense grid sampled with grid_sample ------------------------------------
@@ -164,17 +174,21 @@ def train_dense(images, poses, cam, box, train_width, seconds, voxel_m=0.064, n_
 
 
 # --- evaluation ------------------------------------------------------------------------------------
-def evaluate(render_fn, hold_poses, gt_small, gt_train, small, train_cam, tube_T, tube_gt) -> dict:
+def evaluate(render_fn, hold_poses, gt_small, gt_train, small, train_cam, tube_T, tube_gt, tube_direct) -> dict:
     render_fn(hold_poses[:1], small)  # warm caches
-    t = time.perf_counter()
-    pred_small = render_fn(hold_poses, small)
-    fps = len(hold_poses) / (time.perf_counter() - t)
+    best_s = math.inf
+    for _ in range(3):  # best of 3 passes: the machine's other load only ever slows a pass down
+        t = time.perf_counter()
+        pred_small = render_fn(hold_poses, small)
+        best_s = min(best_s, time.perf_counter() - t)
+    fps = len(hold_poses) / best_s
     pred_train = render_fn(hold_poses, train_cam)
     pred_tube = render_fn(tube_T, small)
     return {"psnr_holdout_128_db": round(psnr(pred_small, gt_small), 2),
             "psnr_holdout_train_res_db": round(psnr(pred_train, gt_train), 2),
             "ssim_holdout_128": round(ssim(pred_small, gt_small), 4),
             "psnr_tube_128_db": round(psnr(pred_tube, tube_gt), 2),
+            "psnr_tube_direct_128_db": round(psnr(pred_tube, tube_direct), 2),
             "render_images_per_s_128": round(fps, 1)}
 
 
@@ -202,14 +216,18 @@ def main(argv: list[str] | None = None) -> dict:
     cache = Path(args.data_cache) if args.data_cache else None
     if cache is not None and cache.is_file():
         d = np.load(cache)
-        images, points, tube_T, tube_gt = d["images"], d["points"], d["tube_T"], d["tube_gt"]
+        if "tube_direct" not in d or len(d["images"]) != len(poses) or len(d["tube_T"]) != args.tube_views:
+            raise SystemExit(f"{cache} holds another flight or an older capture: delete it, or pass matching "
+                             f"--frames/--tube-views")
+        images, points, tube_T, tube_gt, tube_direct = (d[k] for k in ("images", "points", "tube_T", "tube_gt",
+                                                                       "tube_direct"))
         capture_s = float(d["capture_s"])
-        if len(images) != len(poses) or len(tube_T) != args.tube_views:
-            raise SystemExit(f"{cache} holds another flight: delete it or pass matching --frames/--tube-views")
     else:
-        images, points, tube_T, tube_gt, capture_s = capture(poses, hold, states, t_bc, cam, small, args.tube_views)
+        images, points, tube_T, tube_gt, tube_direct, capture_s = capture(poses, hold, states, t_bc, cam, small,
+                                                                          args.tube_views)
         if cache is not None:
-            np.savez(cache, images=images, points=points, tube_T=tube_T, tube_gt=tube_gt, capture_s=capture_s)
+            np.savez(cache, images=images, points=points, tube_T=tube_T, tube_gt=tube_gt, tube_direct=tube_direct,
+                     capture_s=capture_s)
     box = scene_box(poses[:, :3, 3], points, margin_m=0.2)
     gt_small, gt_train = area(images[hold], small), area(images[hold], train_cam)
     results: dict = {"frames": len(poses), "held_out": int(hold.sum()), "capture_s_640": round(capture_s, 1),
@@ -223,7 +241,7 @@ def main(argv: list[str] | None = None) -> dict:
             "samples_per_ray": [round(v, 1) for v in field.fit_report["samples_per_ray"]],
             "occupancy": round(field.fit_report["render_occupancy"], 4), "rows": field.n_rows}
     ours.update(evaluate(lambda T, c: render(field, T, c), poses[hold], gt_small, gt_train, small, train_cam,
-                         tube_T, tube_gt))
+                         tube_T, tube_gt, tube_direct))
     with tempfile.TemporaryDirectory() as tmp:
         save(field, tmp, cam, cfg)
         ours["model_mb"] = round(sum(f.stat().st_size for f in Path(tmp).iterdir()) / 1e6, 2)
@@ -233,12 +251,13 @@ def main(argv: list[str] | None = None) -> dict:
         t = time.perf_counter()
         dense, steps = train_dense(images[~hold], poses[~hold], cam, box, args.train_width, ours["train_s"])
         base = {"train_s": round(time.perf_counter() - t, 1), "steps": steps}
-        base.update(evaluate(dense.render, poses[hold], gt_small, gt_train, small, train_cam, tube_T, tube_gt))
+        base.update(evaluate(dense.render, poses[hold], gt_small, gt_train, small, train_cam, tube_T, tube_gt,
+                             tube_direct))
         base["model_mb"] = round(dense.grid.numel() * 4 / 1e6, 2)
         results["dense_grid_sample"] = base
 
     keys = ["psnr_holdout_128_db", "psnr_holdout_train_res_db", "ssim_holdout_128", "psnr_tube_128_db",
-            "train_s", "render_images_per_s_128", "model_mb"]
+            "psnr_tube_direct_128_db", "train_s", "render_images_per_s_128", "model_mb"]
     print(f"world T1: {results['frames']} frames 640x480 ({results['held_out']} held out), box {results['box_lo']}"
           f" .. {results['box_hi']}, train width {args.train_width}, {args.threads} threads")
     print(f"{'metric':28s} {'sparse voxel':>14s} {'dense grid':>12s} {'ratio':>8s}")

@@ -50,6 +50,14 @@ class MarchSettings:
     """Training: at most this many sample slots per ray (windows x window)."""
 
 
+def _flat_index(ui: torch.Tensor, sy: int, sz: int) -> torch.Tensor:
+    """Row-major flat index ui[..., 0] sy + ui[..., 1] sz + ui[..., 2] of int32 cells (..., 3), summed in
+    place into one temporary (3x faster than the expression, which allocates per operator)."""
+    flat = ui[..., 0] * sy
+    flat.add_(ui[..., 1], alpha=sz)
+    return flat.add_(ui[..., 2])
+
+
 def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torch.Tensor, t_end: torch.Tensor,
                s: MarchSettings) -> torch.Tensor:
     """Samples (A,) to skip from the sample at t: (A,) through free space (the *jump*).
@@ -64,10 +72,10 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
     skip = torch.zeros_like(t)
     min_jump = 0.5 * s.window if s.min_jump is None else s.min_jump
     sub = torch.arange(t.numel(), device=t.device)
+    dy, dz = int(field.dist_strides[0]), int(field.dist_strides[1])
     ti, ai, bi = t, a_dist, b_dist
     for _ in range(s.max_jumps):
-        u = torch.addcmul(ai, ti.unsqueeze(-1), bi).to(torch.int32)
-        flat = u[:, 0] * int(field.dist_strides[0]) + u[:, 1] * int(field.dist_strides[1]) + u[:, 2]
+        flat = _flat_index(torch.addcmul(ai, ti.unsqueeze(-1), bi).to(torch.int32), dy, dz)
         free_m = (field.dist_padded.index_select(0, flat).float() - 1.0) * field.dist_cell_m
         n = torch.floor(free_m / s.step_m)
         go = n >= min_jump
@@ -79,6 +87,20 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
         sub, ti = sub.index_select(0, keep), ti.index_select(0, keep)
         ai, bi = ai.index_select(0, keep), bi.index_select(0, keep)
     return skip
+
+
+EVAL_CHUNK = 1 << 16
+"""Samples a render evaluates at a time: the corner values gathered for a chunk (8 MB) are still in
+cache when they are interpolated and activated. On the NeRF benchmark's field, the 680k samples
+of a first window took 23 ms in chunks of 64k against 52 ms in one pass."""
+
+
+def _evaluate(n: int, fn: Callable[[slice], tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sigma (n,), colour (n, 3)) of n samples, from ``fn(k)`` on slices k of at most EVAL_CHUNK."""
+    if n <= EVAL_CHUNK:
+        return fn(slice(0, n))
+    parts = [fn(slice(i, i + EVAL_CHUNK)) for i in range(0, n, EVAL_CHUNK)]
+    return torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
 
 
 @torch.no_grad()
@@ -106,17 +128,14 @@ def render_rays(field: Field, rays: Rays, s: MarchSettings,
              t_far.index_select(0, ids), o / field.occ_cell_m, d / field.occ_cell_m,
              o / field.dist_cell_m, d / field.dist_cell_m, torch.ones(ids.numel(), device=dev)]
     sy, sz = int(field.occ_strides[0]), int(field.occ_strides[1])
-    occ_lookup = field.occ_padded if blocks is None else blocks.cell_row
     while ids.numel():
         t, te, ao, bo, ad, bd, trans = state
         t = t + _skip_free(field, t, ad, bd, te, s) * s.step_m
         ts = t.unsqueeze(-1) + offsets
         inside = ts < te.unsqueeze(-1)
         u = torch.addcmul(ao.unsqueeze(1), torch.minimum(ts, te.unsqueeze(-1)).unsqueeze(-1), bo.unsqueeze(1))
-        ui = u.to(torch.int32)  # u >= 0 in the closed box: truncation is the floor
-        flat = (ui[..., 0] * sy + ui[..., 1] * sz + ui[..., 2]).view(-1)
-        hit = occ_lookup.index_select(0, flat)
-        occ = (hit if blocks is None else hit >= 0) & inside.view(-1)
+        flat = _flat_index(u.to(torch.int32), sy, sz).view(-1)  # u >= 0 in the closed box: truncation is the floor
+        occ = field.occ_padded.index_select(0, flat) & inside.view(-1)
         sel = torch.nonzero(occ).squeeze(-1)  # flat (ray, slot) of the samples to evaluate
         if sel.numel():
             a = sel // s.window
@@ -125,10 +144,15 @@ def render_rays(field: Field, rays: Rays, s: MarchSettings,
                 r = ids.index_select(0, a)
                 pts = torch.addcmul(rays.origins.index_select(0, r), t_sel.unsqueeze(-1), rays.dirs.index_select(0, r))
             if blocks is None:
-                sigma, c = field.sigma_rgb(pts)
+                sigma, c = _evaluate(sel.numel(), lambda k: field.sigma_rgb(pts[k]))
             else:
-                frac = torch.frac(u.view(-1, 3).index_select(0, sel)).clamp_(0.0, 1.0)  # u >= 0: frac = u - ui
-                sigma, c = field.activate(field.raw_in_cells(blocks, hit.index_select(0, sel).long(), frac))
+                u_flat = u.view(-1, 3)
+
+                def in_cells(k: slice) -> tuple[torch.Tensor, torch.Tensor]:
+                    frac = torch.frac(u_flat.index_select(0, sel[k])).clamp_(0.0, 1.0)  # u >= 0: frac = u - ui
+                    rows = blocks.cell_row.index_select(0, flat.index_select(0, sel[k])).long()
+                    return field.activate(field.raw_in_cells(blocks, rows, frac))
+                sigma, c = _evaluate(sel.numel(), in_cells)
             sd_sel = sigma * s.step_m
             sd = torch.zeros(ts.numel(), device=dev).index_put_((sel,), sd_sel).view_as(ts)
             cum = torch.cumsum(sd, dim=1)
@@ -183,8 +207,7 @@ def train_samples(field: Field, rays: Rays, s: MarchSettings, jitter: torch.Tens
         t = t + _skip_free(field, t, ad, bd, te, s) * s.step_m
         ts = t.unsqueeze(-1) + offsets
         u = torch.addcmul(ao.unsqueeze(1), torch.minimum(ts, te.unsqueeze(-1)).unsqueeze(-1), bo.unsqueeze(1))
-        ui = u.to(torch.int32)
-        flat = (ui[..., 0] * sy + ui[..., 1] * sz + ui[..., 2]).view(-1)
+        flat = _flat_index(u.to(torch.int32), sy, sz).view(-1)
         occ = field.occ_padded.index_select(0, flat) & (ts < te.unsqueeze(-1)).view(-1)
         sel = torch.nonzero(occ).squeeze(-1)
         rays_l.append(ids.index_select(0, sel // s.window))
