@@ -2,7 +2,8 @@
 a coarse-to-fine voxel field in pure PyTorch (CPU or CUDA), trained on the COLMAP-registered
 frames with their poses in the robot frame, every k-th frame held out.
 
-Metrics: held-out PSNR at 128×96 and at the training resolution, SSIM, and, for the built-in
+Metrics: held-out PSNR at 128×96 and at the training resolution, SSIM, ``render_fps`` (held-out
+views at 128×96 per second, after the one-time render cache: ``render_cache_s``), and, for the built-in
 world, ``psnr_tube_db``: NeRF renders against world renders at states sampled inside the tube
 around the trajectory — exactly the views the augmentation will ask for.
 """
@@ -90,13 +91,17 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
 
     gt_small, gt_train = resized(small, images[hold]), resized(train_cam, images[hold])
     t1 = time.perf_counter()
+    render(field, T[hold][:1], small)  # builds the render cache (corner values per occupied cell) once
+    cache_s = time.perf_counter() - t1
+    t1 = time.perf_counter()
     pred_small = render(field, T[hold], small)
     fps = len(pred_small) / (time.perf_counter() - t1)
     pred_train = render(field, T[hold], train_cam)
     ctx.metrics.update(psnr_holdout_db=round(psnr(pred_small, gt_small), 3),
                        psnr_holdout_train_res_db=round(psnr(pred_train, gt_train), 3),
                        ssim_holdout=round(ssim(pred_small, gt_small), 4), train_s=round(train_s, 1),
-                       render_fps=round(fps, 2), holdout_frames=int(hold.sum()), train_frames=int((~hold).sum()),
+                       render_fps=round(fps, 2), render_cache_s=round(cache_s, 2), holdout_frames=int(hold.sum()),
+                       train_frames=int((~hold).sum()),
                        model_mb=round(sum(f.stat().st_size for f in ctx.out.iterdir()) / 1e6, 2), steps=total)
     _side_by_side(ctx.out / "holdout.png", gt_small[:6], pred_small[:6])
     if params.tube_views:

@@ -5,7 +5,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from tubenerf_flow.nerf.field import Field, NerfError, SceneBox, ray_box, scene_box
+from tubenerf_flow.nerf.field import Field, GradSink, NerfError, SceneBox, ray_box, scene_box
 from tubenerf_flow.nerf.march import distortion_loss, segment_first
 from tubenerf_flow.nerf.rays import Rays
 from tubenerf_flow.nerf.render import psnr, ssim
@@ -54,6 +54,11 @@ def test_gather_trilinear_matches_grid_sample_values_and_gradients():
     (ours * g).sum().backward()
     (ref * g).sum().backward()
     assert torch.allclose(field.table.grad[1:], grid.grad.reshape(4, -1).T, atol=1e-4)
+    dense = field.table.grad.clone()
+    field.grad_sink = sink = GradSink(field.table.detach())  # training's row-wise gradient: the same values
+    (field.raw(pts) * g).sum().backward()
+    assert torch.allclose(sink.grad, dense, atol=1e-5)
+    assert torch.equal(field.table.grad, dense)  # the sunk backward left autograd's gradient alone
 
 
 def test_distortion_loss_matches_quadratic_definition():
@@ -96,8 +101,8 @@ def test_config_validation_quotes_the_bad_value():
 
 def test_closed_form_tv_gradient_matches_autograd():
     field = _random_field((0.5, 0.4, 0.3), occ_cell_m=0.1)
-    field.table.grad = torch.zeros_like(field.table)
-    value = add_tv_grad_(field, torch.Generator().manual_seed(5), 40, 0.3, 0.7)
+    sink = GradSink(field.table.detach())
+    value = add_tv_grad_(field, sink, torch.Generator().manual_seed(5), 40, 0.3, 0.7)
     # the same pairs through autograd
     rows = torch.randint(1, field.n_rows + 1, (40,), generator=torch.Generator().manual_seed(5))
     v = field.vertices[rows - 1]
@@ -111,4 +116,6 @@ def test_closed_form_tv_gradient_matches_autograd():
         ref = ref + (0.3 * d[:, 0].sum() + 0.7 * d[:, 1:].mean(-1).sum()) / ok.sum()
     ref.backward()
     assert value == pytest.approx(float(ref.detach()), rel=1e-5)
-    assert torch.allclose(field.table.grad, table.grad, atol=1e-6)
+    assert torch.allclose(sink.grad, table.grad, atol=1e-6)
+    sink.clear()  # zeroes exactly the rows it wrote
+    assert not sink.grad.any()

@@ -6,6 +6,7 @@ import torch
 from tubenerf_flow.frames import perturb_pose
 from tubenerf_flow.nerf.io import load, load_camera, load_config, save
 from tubenerf_flow.nerf.field import ray_box
+from tubenerf_flow.nerf import march
 from tubenerf_flow.nerf.march import render_rays
 from tubenerf_flow.nerf.rays import camera_directions, world_rays
 from tubenerf_flow.nerf.render import psnr, render, settings_of
@@ -57,6 +58,17 @@ def test_jumps_skip_only_empty_samples_and_few_samples_are_evaluated(flight, tin
     steps_through_box = float(((t1 - t0).clamp(min=0) / settings.step_m).mean())
     evaluated = sum(counted) / len(fast)
     assert evaluated < 0.2 * steps_through_box, (evaluated, steps_through_box)
+
+
+def test_samples_evaluated_in_chunks_give_the_one_pass_colours(flight, tiny_field, monkeypatch):
+    rays = world_rays(camera_directions(flight.camera), torch.as_tensor(flight.poses[:3]).float())
+    settings = settings_of(tiny_field)
+    blocks = tiny_field.blocks()
+    whole = [render_rays(tiny_field, rays, settings), render_rays(tiny_field, rays, settings, blocks=blocks)]
+    monkeypatch.setattr(march, "EVAL_CHUNK", 97)  # every window of the tiny field spans many chunks
+    chunked = [render_rays(tiny_field, rays, settings), render_rays(tiny_field, rays, settings, blocks=blocks)]
+    for a, b in zip(whole, chunked):
+        assert (a - b).abs().max() < 1e-5
 
 
 def test_render_is_deterministic_and_batch_independent(flight, tiny_field):

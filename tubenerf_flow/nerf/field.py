@@ -117,24 +117,56 @@ def ray_box(rays: Rays, lo: torch.Tensor, hi: torch.Tensor, near_m: float) -> tu
     return t_near, t_far
 
 
+class GradSink:
+    """A table's gradient kept across optimizer steps and cleared only where it was written.
+
+    Training adds each step's gradient row by row (the corners its samples read, the TV pairs)
+    instead of autograd allocating and zeroing a dense gradient of the whole table every step: on
+    the NeRF benchmark's 3-million-row table that was 48 MB of zeros and a 2-D scatter, about
+    13 ms of a 71 ms step. The optimizer still sees a dense gradient (zero in untouched rows).
+    """
+
+    def __init__(self, table: torch.Tensor):
+        self.grad = torch.zeros_like(table)
+        self._rows: list[torch.Tensor] = []
+
+    def add(self, rows: torch.Tensor, values: torch.Tensor) -> None:
+        """grad[rows] += values: (K, C) for rows: (K,) (repeated rows accumulate)."""
+        c = values.shape[1]
+        flat = (rows.unsqueeze(1) * c + torch.arange(c, device=rows.device)).reshape(-1)
+        self.grad.view(-1).index_add_(0, flat, values.reshape(-1))  # 1-D: faster than index_add_ of rows
+        self._rows.append(rows)
+
+    def clear(self) -> None:
+        """Zero the rows written since the last clear."""
+        for r in self._rows:
+            self.grad.index_fill_(0, r, 0.0)
+        self._rows.clear()
+
+
 class _GatherTrilinear(torch.autograd.Function):
-    """out (S, C) = sum_k w[s, k] table[rows[s, k]]; backward scatters into a dense grad."""
+    """out (S, C) = sum_k w[s, k] table[rows[s, k]]; backward scatters into a dense gradient, or
+    into ``sink`` (then the table gets no autograd gradient)."""
 
     @staticmethod
-    def forward(ctx, table: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    def forward(ctx, table: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor,
+                sink: GradSink | None) -> torch.Tensor:
         s = rows.shape[0]
         f = table.index_select(0, rows.reshape(-1)).view(s, 8, table.shape[1])
         ctx.save_for_backward(rows, weights)
-        ctx.n_rows = table.shape[0]
+        ctx.n_rows, ctx.sink = table.shape[0], sink
         return torch.bmm(weights.unsqueeze(1), f).squeeze(1)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         rows, weights = ctx.saved_tensors
         contrib = (weights.unsqueeze(-1) * grad_out.unsqueeze(1)).reshape(-1, grad_out.shape[1])
+        if ctx.sink is not None:
+            ctx.sink.add(rows.reshape(-1), contrib)
+            return None, None, None, None
         grad = torch.zeros(ctx.n_rows, grad_out.shape[1], dtype=grad_out.dtype, device=grad_out.device)
         grad.index_add_(0, rows.reshape(-1), contrib)
-        return grad, None, None
+        return grad, None, None, None
 
 
 @dataclass(frozen=True)
@@ -182,6 +214,8 @@ class Field(nn.Module):
         self._blocks: CellBlocks | None = None
         self._blocks_stamp: tuple = ()
         self.fit_report: dict = {}
+        self.grad_sink: GradSink | None = None
+        """Set while training: where :meth:`raw` sends the table's gradient (see GradSink)."""
         """Filled by :func:`tubenerf_flow.nerf.train.fit`: per level steps, seconds, samples per ray..."""
         self.step_m = 0.5 * self.voxel_m if step_m is None else float(step_m)
         self.window = int(window)
@@ -383,7 +417,7 @@ class Field(nn.Module):
     def raw(self, pts: torch.Tensor) -> torch.Tensor:
         """Interpolated raw values (S, 4) at world points pts: (S, 3)."""
         rows, w = self._rows_weights(pts)
-        return _GatherTrilinear.apply(self.table, rows, w)
+        return _GatherTrilinear.apply(self.table, rows, w, self.grad_sink)
 
     def sigma_rgb(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Density sigma (S,) in 1/m and colour (S, 3) in [0, 1] at pts: (S, 3)."""

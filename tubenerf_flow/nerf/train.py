@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from tubenerf_flow.camera import Camera
-from tubenerf_flow.nerf.field import Field, NerfError, SceneBox
+from tubenerf_flow.nerf.field import Field, GradSink, NerfError, SceneBox
 from tubenerf_flow.nerf.march import (MarchSettings, composite_samples, distortion_loss, render_rays,
                                       train_samples)
 from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays
@@ -186,9 +186,10 @@ def _subset(rays: Rays, idx: torch.Tensor) -> Rays:
 
 
 @torch.no_grad()
-def add_tv_grad_(field: Field, gen: torch.Generator, n: int, weight_density: float, weight_color: float) -> float:
+def add_tv_grad_(field: Field, sink: GradSink, gen: torch.Generator, n: int, weight_density: float,
+                 weight_color: float) -> float:
     """Total variation over ``n`` random vertices and their +x/+y/+z neighbours, its gradient
-    added in place to ``field.table.grad`` (closed form: no autograd graph, one scatter).
+    added to ``sink`` (closed form: no autograd graph, one scatter).
 
     TV = sum_axes [w_sigma mean (d raw_sigma)^2 + w_rgb mean_{pairs, channels} (d rgb_logit)^2]
     over allocated neighbour pairs; returns its value.
@@ -211,7 +212,7 @@ def add_tv_grad_(field: Field, gen: torch.Generator, n: int, weight_density: flo
         g = 2 * diff * w
         idx_l += [nb, rows]
         grad_l += [g, -g]
-    field.table.grad.index_add_(0, torch.cat(idx_l), torch.cat(grad_l))
+    sink.add(torch.cat(idx_l), torch.cat(grad_l))
     return value
 
 
@@ -264,6 +265,7 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
     dev = field.table.device
     loss_v, done, n_samples = float("nan"), 0, 0
     t_level = time.monotonic()
+    sink = field.grad_sink = GradSink(field.table.detach())  # the table's gradient, written row by row
     for it in range(level.steps):
         now = time.monotonic()
         if now > level.deadline:
@@ -291,14 +293,17 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if config.weight_tv_density > 0 or config.weight_tv_color > 0:
-            add_tv_grad_(field, gen, config.tv_vertices, config.weight_tv_density, config.weight_tv_color)
+            add_tv_grad_(field, sink, gen, config.tv_vertices, config.weight_tv_density, config.weight_tv_color)
+        field.table.grad = sink.grad
         opt.step()
+        sink.clear()
         field.reset_empty_row()
         done = it + 1
         if progress is not None and (step0 + done) % config.progress_every == 0:
             progress(step0 + done, total, loss_v)
         if done % config.occ_every == 0 and done < level.steps:
             rebuild_occupancy(field, data, config)
+    field.grad_sink = None
     return done, loss_v, n_samples / max(1, done * config.batch_rays)
 
 
