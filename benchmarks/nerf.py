@@ -1,6 +1,6 @@
 """NeRF benchmark: the sparse voxel field against a plain dense grid_sample field, same data, same time.
 
-    python benchmarks/nerf.py [--minutes 10] [--frames 100] [--train-width 128] [--threads 2] [--json]
+    python benchmarks/nerf.py [--minutes 10] [--frames 100] [--train-width 128] [--threads 2] [--device cpu] [--json]
 
 Data: the built-in world (``tubenerf_flow.world``): the T1 figure-eight at 640x480 (the paper's
 mapping resolution) with the true camera (90 deg HFOV, k1 = -0.05) and the nominal 45-degree
@@ -145,26 +145,29 @@ class DenseGrid(nn.Module):
 
     @torch.no_grad()
     def render(self, poses: np.ndarray, camera: Camera, chunk: int = 8192) -> np.ndarray:
-        dirs = camera_directions(camera)
+        dev = self.grid.device
+        dirs = camera_directions(camera, str(dev))
         out = []
         for pose in poses:
-            rays = world_rays(dirs, torch.as_tensor(pose[None], dtype=torch.float32))
+            rays = world_rays(dirs, torch.as_tensor(pose[None], dtype=torch.float32, device=dev))
             cols = [self.colour(Rays(rays.origins[i:i + chunk], rays.dirs[i:i + chunk]),
-                                torch.full((min(chunk, len(dirs) - i),), 0.5)) for i in range(0, len(dirs), chunk)]
+                                torch.full((min(chunk, len(dirs) - i),), 0.5, device=dev))
+                    for i in range(0, len(dirs), chunk)]
             out.append(torch.cat(cols).view(camera.height, camera.width, 3))
-        return (torch.stack(out).clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+        return (torch.stack(out).clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
 
 
 def train_dense(images, poses, cam, box, train_width, seconds, voxel_m=0.064, n_samples=192, batch=1024,
-                lr=0.1, seed=0) -> tuple[DenseGrid, int]:
-    data = prepare_data(images, poses, cam, train_width, "cpu")
-    model = DenseGrid(box, voxel_m, n_samples)
+                lr=0.1, seed=0, device: str = "cpu") -> tuple[DenseGrid, int]:
+    data = prepare_data(images, poses, cam, train_width, device)
+    model = DenseGrid(box, voxel_m, n_samples).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=lr, betas=(0.9, 0.99), fused=True)
     gen = torch.Generator().manual_seed(seed)
     end, steps = time.monotonic() + seconds, 0
     while time.monotonic() < end:
-        idx = torch.randint(0, len(data.colors), (batch,), generator=gen)
-        rgb = model.colour(Rays(data.rays.origins[idx], data.rays.dirs[idx]), torch.rand(batch, generator=gen))
+        idx = torch.randint(0, len(data.colors), (batch,), generator=gen).to(device)
+        rgb = model.colour(Rays(data.rays.origins[idx], data.rays.dirs[idx]),
+                           torch.rand(batch, generator=gen).to(device))
         loss = ((rgb - data.colors[idx]) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -199,6 +202,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--train-width", type=int, default=128, help="training resolution (px wide)")
     ap.add_argument("--tube-views", type=int, default=32, help="poses sampled around the path")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--device", default="cpu", help="torch device of both fields, e.g. cuda (the issue's GPU "
+                                                  "target: --device cuda --minutes 2)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the dense grid_sample baseline")
     ap.add_argument("--data-cache", default="", help="npz file to keep the captured flight in between runs")
     ap.add_argument("--json", action="store_true", help="print the results as one JSON line last")
@@ -232,11 +237,11 @@ def main(argv: list[str] | None = None) -> dict:
     gt_small, gt_train = area(images[hold], small), area(images[hold], train_cam)
     results: dict = {"frames": len(poses), "held_out": int(hold.sum()), "capture_s_640": round(capture_s, 1),
                      "box_lo": [round(v, 2) for v in box.lo], "box_hi": [round(v, 2) for v in box.hi],
-                     "threads": args.threads, "train_width": args.train_width}
+                     "threads": args.threads, "device": args.device, "train_width": args.train_width}
 
     cfg = NerfConfig(train_width=args.train_width, steps=(300, 1200, 12000))
     t = time.perf_counter()
-    field = fit(images[~hold], poses[~hold], cam, box, cfg, time_budget_s=budget_s)
+    field = fit(images[~hold], poses[~hold], cam, box, cfg, device=args.device, time_budget_s=budget_s)
     ours = {"train_s": round(time.perf_counter() - t, 1), "steps": field.fit_report["steps"],
             "samples_per_ray": [round(v, 1) for v in field.fit_report["samples_per_ray"]],
             "occupancy": round(field.fit_report["render_occupancy"], 4), "rows": field.n_rows}
@@ -249,7 +254,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     if not args.no_baseline:
         t = time.perf_counter()
-        dense, steps = train_dense(images[~hold], poses[~hold], cam, box, args.train_width, ours["train_s"])
+        dense, steps = train_dense(images[~hold], poses[~hold], cam, box, args.train_width, ours["train_s"],
+                                   device=args.device)
         base = {"train_s": round(time.perf_counter() - t, 1), "steps": steps}
         base.update(evaluate(dense.render, poses[hold], gt_small, gt_train, small, train_cam, tube_T, tube_gt,
                              tube_direct))
@@ -259,7 +265,7 @@ def main(argv: list[str] | None = None) -> dict:
     keys = ["psnr_holdout_128_db", "psnr_holdout_train_res_db", "ssim_holdout_128", "psnr_tube_128_db",
             "psnr_tube_direct_128_db", "train_s", "render_images_per_s_128", "model_mb"]
     print(f"world T1: {results['frames']} frames 640x480 ({results['held_out']} held out), box {results['box_lo']}"
-          f" .. {results['box_hi']}, train width {args.train_width}, {args.threads} threads")
+          f" .. {results['box_hi']}, train width {args.train_width}, {args.threads} threads, device {args.device}")
     print(f"{'metric':28s} {'sparse voxel':>14s} {'dense grid':>12s} {'ratio':>8s}")
     for k in keys:
         a = results["sparse_voxel"].get(k)

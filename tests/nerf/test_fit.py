@@ -57,7 +57,8 @@ def test_jumps_skip_only_empty_samples_and_few_samples_are_evaluated(flight, tin
     t0, t1 = ray_box(rays, f.lo, f.hi, settings.near_m)
     steps_through_box = float(((t1 - t0).clamp(min=0) / settings.step_m).mean())
     evaluated = sum(counted) / len(fast)
-    assert evaluated < 0.2 * steps_through_box, (evaluated, steps_through_box)
+    # TV 5e-4 thickens the tiny field's 10 cm surfaces: 13.1 of 59.6 samples (22 %; 1e-4: under 20 %)
+    assert evaluated < 0.25 * steps_through_box, (evaluated, steps_through_box)
 
 
 def test_samples_evaluated_in_chunks_give_the_one_pass_colours(flight, tiny_field, monkeypatch):

@@ -78,9 +78,11 @@ class NerfConfig:
     """The rebuild renders every this-many-th pixel (in x and y) of the training frames."""
     weight_distortion: float = 1e-2
     """Weight of the distortion loss (per metre)."""
-    weight_tv_density: float = 1e-4
-    """Weight of the total variation of the raw density."""
-    weight_tv_color: float = 1e-4
+    weight_tv_density: float = 5e-4
+    """Weight of the total variation of the raw density. On the NeRF benchmark (10 min), 5e-4 for
+    both TV weights scored 25.39 dB held out and 24.14 dB in the tube where 1e-4 scored 25.05-25.13
+    and 23.77-23.83 (two runs), for about 1.2x the samples per ray."""
+    weight_tv_color: float = 5e-4
     """Weight of the total variation of the colour logits."""
     weight_sparsity: float = 1e-4
     """Weight of the mean sample opacity (pushes unneeded density to zero)."""
