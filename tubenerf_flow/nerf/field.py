@@ -214,9 +214,9 @@ class Field(nn.Module):
         self._blocks: CellBlocks | None = None
         self._blocks_stamp: tuple = ()
         self.fit_report: dict = {}
+        """Filled by :func:`tubenerf_flow.nerf.train.fit`: per level steps, seconds, samples per ray..."""
         self.grad_sink: GradSink | None = None
         """Set while training: where :meth:`raw` sends the table's gradient (see GradSink)."""
-        """Filled by :func:`tubenerf_flow.nerf.train.fit`: per level steps, seconds, samples per ray..."""
         self.step_m = 0.5 * self.voxel_m if step_m is None else float(step_m)
         self.window = int(window)
         if vertices.numel() + 1 != table.shape[0]:

@@ -80,7 +80,7 @@ class NerfConfig:
     """Weight of the distortion loss (per metre)."""
     weight_tv_density: float = 5e-4
     """Weight of the total variation of the raw density. On the NeRF benchmark (10 min), 5e-4 for
-    both TV weights scored 25.39 dB held out and 24.14 dB in the tube where 1e-4 scored 25.05-25.13
+    both TV weights scored 25.48 dB held out and 24.22 dB in the tube where 1e-4 scored 25.05-25.13
     and 23.77-23.83 (two runs), for about 1.2x the samples per ray."""
     weight_tv_color: float = 5e-4
     """Weight of the total variation of the colour logits."""
