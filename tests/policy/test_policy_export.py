@@ -43,6 +43,8 @@ def test_onnx_matches_pytorch(arch, hw, tmp_path):
     assert proto.graph.input[0].type.tensor_type.elem_type == onnx.TensorProto.UINT8
     ops = [n.op_type for n in proto.graph.node]
     assert "BatchNormalization" not in ops and ops.count("Concat") == 1  # folded; only the MLP input is concatenated
+    # the pixel mean is in the unpadded SqueezeNet stem's bias; the small CNN's padded stem subtracts it
+    assert ops.count("Sub") == (0 if arch == "squeezenet" else 1)
     # a larger batch than the export example: the batch axis is dynamic
     assert compare_onnx(model, path, batch=7, seed=5) <= 1e-4
     policy = OnnxPolicy(path)

@@ -3,9 +3,11 @@
 :func:`fold_student` rewrites an eval-mode :class:`~tubenerf_flow.policy.net.Student` for export:
 
 - every BatchNorm is folded into the convolution before it (``torch.nn.utils.fusion``);
-- the image normalization ``(x / 255 - mean) / std`` becomes one subtraction on the raw pixels
-  (``x - 255 mean``) and a rescaling of the first convolution's weights. Padding stays exact:
-  a zero of ``x - 255 mean`` is a zero of the normalized image;
+- the image normalization ``(x / 255 - mean) / std`` becomes a rescaling of the first
+  convolution's weights and, where that convolution pads nothing (the SqueezeNet's stem), a change
+  of its bias: the graph feeds it the raw pixels. A padded first convolution (the small CNN's) gets
+  one subtraction on the raw pixels (``x - 255 mean``) instead, so that its zero padding stays a
+  zero of the normalized image;
 - a fire module's two expand branches are never concatenated: the activation is kept as a list of
   channel blocks, and the next 1x1 conv is the sum of one conv per block (ONNX Runtime fuses that
   Add into the convolution), max-pooling runs per block;
@@ -13,7 +15,8 @@
   and the output de-normalization into the heads.
 
 Measured on 2 CPU threads (``benchmarks/policy.py``): the Concat nodes alone took about 13 % of the
-SqueezeNet's ONNX Runtime time, the normalization ops another 7 %.
+SqueezeNet's ONNX Runtime time, the normalization ops another 7 %; folding the last subtraction into
+the stem's bias saved about 2 % more.
 """
 
 from __future__ import annotations
@@ -89,6 +92,7 @@ class FoldedStudent(nn.Module):
         self.config = s.config
         mean, std = s.image_mean.reshape(1, 3, 1, 1), s.image_std.reshape(1, 3, 1, 1)
         self.register_buffer("pixel_offset", 255.0 * mean)
+        self.subtract_offset = True
         layers: list[nn.Module] = []
         sizes: list[int] = [3]
         for i, m in enumerate(s.encoder):
@@ -96,6 +100,9 @@ class FoldedStudent(nn.Module):
                 conv = _fused(m)
                 if i == 0:  # (x/255 - mean)/std  ==  (x - 255 mean) * 1/(255 std)
                     conv.weight.data.mul_(1.0 / (255.0 * std.reshape(1, 3, 1, 1)))
+                    if not any(conv.padding):  # W * (x - o) + b  ==  W * x + (b - sum(W o))
+                        conv.bias.data.sub_((conv.weight.data * self.pixel_offset).sum(dim=(1, 2, 3)))
+                        self.subtract_offset = False
                 layers.append(_BlockConv(conv, sizes))
                 sizes = [conv.out_channels]
             elif isinstance(m, Fire):
@@ -140,7 +147,9 @@ class FoldedStudent(nn.Module):
 
     def forward(self, image: torch.Tensor, x_des: torch.Tensor,
                 o_other: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = image.permute(0, 3, 1, 2).to(torch.float32) - self.pixel_offset
+        x = image.permute(0, 3, 1, 2).to(torch.float32)
+        if self.subtract_offset:
+            x = x - self.pixel_offset
         blocks = [x]
         for layer in self.encoder:  # every layer maps a list of channel blocks to another
             blocks = layer(blocks)
