@@ -127,8 +127,12 @@ def test_train_exports_onnx_that_matches_torch(store):
 
 def test_training_beats_the_untrained_student_on_held_out_steps(store):
     """The trained student imitates the expert on held-out demonstration steps far better than an
-    untrained student of the same architecture and normalization. (At the tiny scale the closed-loop
-    comparison, reported by evaluate as untrained_*, is not reliably in favour of either.)"""
+    untrained student of the same architecture and normalization.
+
+    Not the closed-loop comparison (evaluate reports it as untrained_*): the tiny student memorizes its
+    360 samples (training loss 0.01, validation 0.85 to 1.2 normalized) and does not fly better than an
+    untrained one, which hovers and so stays inside X (measured: 60 against 60 of 60 steps under noise,
+    22.5 against 21.5 under noise + wind, x RMSE 4.3 m against 1.2 m; 60 epochs instead of 15: the same)."""
     import torch
 
     from tubenerf_flow.policy.dataset import ShardDataset
