@@ -91,8 +91,7 @@ class FoldedStudent(nn.Module):
         s = copy.deepcopy(student).cpu().eval()
         self.config = s.config
         mean, std = s.image_mean.reshape(1, 3, 1, 1), s.image_std.reshape(1, 3, 1, 1)
-        self.register_buffer("pixel_offset", 255.0 * mean)
-        self.subtract_offset = True
+        offset = 255.0 * mean  # becomes the pixel_offset buffer unless the stem's bias takes it
         layers: list[nn.Module] = []
         sizes: list[int] = [3]
         for i, m in enumerate(s.encoder):
@@ -101,8 +100,8 @@ class FoldedStudent(nn.Module):
                 if i == 0:  # (x/255 - mean)/std  ==  (x - 255 mean) * 1/(255 std)
                     conv.weight.data.mul_(1.0 / (255.0 * std.reshape(1, 3, 1, 1)))
                     if not any(conv.padding):  # W * (x - o) + b  ==  W * x + (b - sum(W o))
-                        conv.bias.data.sub_((conv.weight.data * self.pixel_offset).sum(dim=(1, 2, 3)))
-                        self.subtract_offset = False
+                        conv.bias.data.sub_((conv.weight.data * offset).sum(dim=(1, 2, 3)))
+                        offset = None
                 layers.append(_BlockConv(conv, sizes))
                 sizes = [conv.out_channels]
             elif isinstance(m, Fire):
@@ -114,6 +113,7 @@ class FoldedStudent(nn.Module):
             else:
                 raise TypeError(f"fold_student: unexpected encoder layer {type(m).__name__}")
         self.encoder = nn.ModuleList(layers)
+        self.register_buffer("pixel_offset", offset)
         self.global_pool = s.config.global_pool
         self.mlp, self.head_u, self.head_x = self._fold_mlp(s)
 
@@ -148,7 +148,7 @@ class FoldedStudent(nn.Module):
     def forward(self, image: torch.Tensor, x_des: torch.Tensor,
                 o_other: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = image.permute(0, 3, 1, 2).to(torch.float32)
-        if self.subtract_offset:
+        if self.pixel_offset is not None:
             x = x - self.pixel_offset
         blocks = [x]
         for layer in self.encoder:  # every layer maps a list of channel blocks to another
