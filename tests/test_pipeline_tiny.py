@@ -125,19 +125,26 @@ def test_train_exports_onnx_that_matches_torch(store):
     assert (out / "policy.onnx").stat().st_size > 10_000 and (out / "curves.png").exists()
 
 
-def test_training_beats_the_untrained_student_on_held_out_steps(store):
-    """The trained student imitates the expert on held-out demonstration steps far better than an
-    untrained student of the same architecture and normalization.
+def test_the_trained_student_flies_the_tiny_episode_further_than_an_untrained_one(store):
+    """In the world camera, under noise + wind, the trained student stays inside X for longer than an
+    untrained student of the same architecture and normalization, flown by evaluate on the same
+    episodes (x0, noise and wind draws); under noise alone it does no worse. It also imitates the
+    expert on held-out demonstration steps far better.
 
-    Not the closed-loop comparison (evaluate reports it as untrained_*): the tiny student memorizes its
-    360 samples (training loss 0.01, validation 0.85 to 1.2 normalized) and does not fly better than an
-    untrained one, which hovers and so stays inside X (measured: 60 against 60 of 60 steps under noise,
-    22.5 against 21.5 under noise + wind, x RMSE 4.3 m against 1.2 m; 60 epochs instead of 15: the same)."""
+    Measured on the tiny profile (N_samples = 32), three training seeds: 57, 58 and 60 of 60 steps
+    under noise + wind against the untrained student's 21.5 to 22 (it hovers and the wind carries it
+    out of X), 60 against 60 under noise. The tiny NeRF (16.5 dB) is too coarse for the student to
+    track the reference (x RMSE about 2 m): that is the quick profile's job."""
     import torch
 
     from tubenerf_flow.policy.dataset import ShardDataset
     from tubenerf_flow.policy.net import Student, load_student
     from tubenerf_flow.policy.train import evaluate_loss
+
+    res = {r["env"]: r for r in show(store, "evaluate")["metrics"]["results"]}
+    wind, noise = res["noise+wind"], res["noise"]
+    assert wind["episode_length_mean"] >= wind["untrained_episode_length_mean"] + 10, wind
+    assert noise["episode_length_mean"] >= noise["untrained_episode_length_mean"], noise
 
     trained = load_student(Path(show(store, "train")["output_path"]) / "student.pt")
     torch.manual_seed(0)
@@ -145,7 +152,7 @@ def test_training_beats_the_untrained_student_on_held_out_steps(store):
     untrained.load_state_dict({k: v for k, v in trained.state_dict().items()
                                if k.endswith(("_mean", "_std")) or k == "norm_fitted"}, strict=False)
     val = ShardDataset(show(store, "randomize")["output_path"], "val", 10, shuffle=False)
-    assert evaluate_loss(trained, val) < 0.85 * evaluate_loss(untrained, val)
+    assert evaluate_loss(trained, val) < 0.5 * evaluate_loss(untrained, val)
 
 
 def test_evaluate_metrics_are_finite(store):
