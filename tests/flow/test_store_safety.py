@@ -77,3 +77,35 @@ def test_interrupt_leaves_store_consistent(toy):
     assert "interrupted" in err and "Traceback" not in err
     assert toy.cli("verify").rc == 0
     assert toy.cli("run", "i", "--json").rc == 0
+
+
+def test_a_stage_process_stops_when_its_runner_is_killed_alone(toy):
+    """SIGKILL to the runner only (a supervisor killing one pid): its stage process, which nobody
+    would commit, stops within seconds instead of running on; the next run builds the stage."""
+    p = toy.popen("run", "a", "--json", "-s", "a.sleep_s=60")
+    for _ in range(200):  # the runner starts stage processes from its threads
+        stage_pids = [int(c) for t in Path(f"/proc/{p.pid}/task").iterdir() for c in (t / "children").read_text().split()]
+        if stage_pids:
+            break
+        time.sleep(0.05)
+    assert stage_pids, "the runner started no stage process"
+    p.kill()
+    p.wait()
+    left = [(pid, Path(f"/proc/{pid}/cmdline").read_text()) for pid in stage_pids if not _gone(pid, within_s=15)]
+    assert not left, left
+    r = toy.cli("run", "a", "--json")
+    assert r.rc == 0 and r.ran() == {"a"}, r.stderr
+
+
+def _gone(pid: int, within_s: float) -> bool:
+    """The process has exited (a zombie nobody reaped counts as exited)."""
+    deadline = time.time() + within_s
+    while time.time() < deadline:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError):
+            return True
+        if state in ("Z", "X"):
+            return True
+        time.sleep(0.1)
+    return False

@@ -355,6 +355,7 @@ class Pipeline:
             "executor": self.executor,
             "log_path": str(log_path),
             "rerun": rerun_addr,
+            "runner_pid": os.getpid(),
         }
         with tempfile.TemporaryDirectory(prefix="tnf-") as tmp:
             spec_path, result_path = Path(tmp) / "spec.json", Path(tmp) / "result.json"

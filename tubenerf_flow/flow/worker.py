@@ -25,6 +25,7 @@ def main(spec_path: str, fd: int) -> int:
     sys.stdout = sys.stderr = log
     logging.basicConfig(level=logging.INFO, stream=log, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt()))
+    _stop_with_runner(spec["runner_pid"])
     events = os.fdopen(fd, "w", buffering=1)
     lock = threading.Lock()
 
@@ -70,6 +71,23 @@ def main(spec_path: str, fd: int) -> int:
     Path(spec["result"]).write_text(json.dumps(result))
     log.flush()
     return 0 if result["status"] == "ok" else 1
+
+
+def _stop_with_runner(runner: int, poll_s: float = 0.5, grace_s: float = 10.0) -> None:
+    """Interrupt the stage once the runner that started it is gone (killed on its own, not with its
+    process group): nobody would commit its output, and it would hold the CPU for nothing. The stage
+    gets SIGTERM, a KeyboardInterrupt here (its executor's pool is closed on the way out), then
+    ``grace_s`` before the process exits regardless."""
+    import time
+
+    def watch() -> None:
+        while os.getppid() == runner:
+            time.sleep(poll_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(grace_s)
+        os._exit(130)
+
+    threading.Thread(target=watch, name="stop-with-runner", daemon=True).start()
 
 
 def _plain(o):
