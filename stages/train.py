@@ -188,6 +188,7 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
                  randomize: Artifact, realdb: Artifact, tube: Artifact, nerf: Artifact, render: Artifact | None):
     """Score round 1 in the NeRF-camera simulator; then rounds 2 … R: collect K demonstrations
     there, write them (and their augmentation) as a training set, update the policy, score it."""
+    import dataclasses
     import tempfile
     import time
     from pathlib import Path
@@ -219,6 +220,10 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
     field = load_field(nerf.path, ctx.device)
     image_cfg = _randomize_config(randomize.params)
     sets = [Path(randomize.path)]
+    # Each update refits the input and label statistics on its own training set: one demonstration
+    # spans far less than what later rounds visit (wind), and with round 1's statistics dr-bc's
+    # normalized loss started at 150-220 instead of about 1, and its validation loss only rose.
+    refit = dataclasses.replace(cfg, refit_normalization=True)
     wall = rounds_log[-1]["wall_s"]
     demos = 1
     with tempfile.TemporaryDirectory(prefix="tubenerf-train-") as tmp, \
@@ -237,7 +242,7 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
             sets.append(folder)
             train_on = combine_trainsets(sets, Path(tmp) / f"all{r:03d}") if method.aggregates else folder
             t1 = time.perf_counter()
-            result = _fit_round(ctx, train_on, student, cfg, result.model.state_dict(), r, params.rounds, curves)
+            result = _fit_round(ctx, train_on, student, refit, result.model.state_dict(), r, params.rounds, curves)
             fit_s = time.perf_counter() - t1
             demos += len(rollouts)
             wall += collect_s + fit_s

@@ -73,6 +73,28 @@ def test_continue_from_state_keeps_what_was_learned(trained_small, square_set, t
                       TrainConfig(max_epochs=1), init_state=state)
 
 
+def test_continue_with_refit_takes_the_statistics_of_a_wider_set(trained_small, tmp_path):
+    """A later imitation round (wind) visits states and actions far outside the first demonstration's
+    spread: refit_normalization continues from the weights on the new set's own statistics, where
+    the previous statistics put the targets many standard deviations out."""
+    from tubenerf_flow.policy.dataset import ShardWriter
+
+    rng = np.random.default_rng(11)
+    with ShardWriter(tmp_path / "wide", 80, HW, HORIZON, meta={"task": "square, 5x the spread"}) as wr:
+        for start in range(0, 160, 40):
+            s = square_samples(40, rng, HW)
+            s["u"], s["x"] = 5 * s["u"], 5 * s["x"]
+            wr.add(**s, source=np.zeros(40, np.uint8), step=np.arange(start, start + 40), demo=0)
+    state = trained_small.model.state_dict()
+    cfg = TrainConfig(max_epochs=1, val_every=5)
+    kept = train_student(tmp_path / "wide", SMALL, cfg, init_state=state)
+    refit = train_student(tmp_path / "wide", SMALL, TrainConfig(max_epochs=1, val_every=5, refit_normalization=True),
+                          init_state=state)
+    stats = fit_norm_stats(ShardDataset(tmp_path / "wide", "train", 5))
+    np.testing.assert_allclose(refit.model.u_std.numpy().ravel(), np.maximum(stats.u_std, SMALL.std_floor), rtol=1e-5)
+    assert refit.train_loss[0] < 3 < 10 < kept.train_loss[0], (refit.train_loss, kept.train_loss)
+
+
 def test_curves_png(trained_small, tmp_path):
     path = plot_curves(trained_small, tmp_path / "curves.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
