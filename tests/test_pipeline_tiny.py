@@ -155,6 +155,27 @@ def test_the_trained_student_flies_the_tiny_episode_further_than_an_untrained_on
     assert evaluate_loss(trained, val) < 0.5 * evaluate_loss(untrained, val)
 
 
+def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
+    """train.rounds = 2 for dr-bc: round 2 flies one expert demonstration in the NeRF-camera simulator
+    under a wind force from W_T, aggregates it with round 1's set, refits the normalization on the
+    aggregate, and is scored after each round."""
+    sel = ("-s", "train.method=dr-bc", "-s", "train.rounds=2", "-s", "train.demos_per_round=1",
+           "-s", "train.collect_steps=15", "-s", "train.score_steps=15", "-s", "train.score_episodes=1")
+    r = cli(store, "run", "train", "--profile", "tiny", "--json", *sel)
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = show(store, "train", *sel)["metrics"]
+    first, second = m["rounds_log"]
+    assert (first["demos"], second["demos"], m["demos"]) == (1, 2, 2)
+    assert second["n_train"] + second["n_val"] == first["n_train"] + first["n_val"] + 15  # aggregated
+    from tubenerf_flow.imitation import weight_n
+
+    lo, hi = show(store, "train", *sel)["params"]["wind_weight_frac"]
+    (wind,) = second["wind_force_n"]
+    assert lo * weight_n() - 1e-3 <= np.linalg.norm(wind) <= hi * weight_n() + 1e-3  # |F| in W_T
+    assert all(set(e["score"]) == {"noise", "noise+wind"} for e in (first, second))
+    assert np.isfinite(second["val_loss"]) and second["val_loss"] < 10  # normalized on the aggregate
+
+
 def test_evaluate_metrics_are_finite(store):
     res = show(store, "evaluate")["metrics"]["results"]
     assert {r["env"] for r in res} == {"noise", "noise+wind"}
