@@ -57,13 +57,9 @@ def _setup(job: dict):
     policy = StudentController(trained, job["device"])
     untrained = None
     if job["untrained"]:
-        from tubenerf_flow.policy.net import Student
+        from tubenerf_flow.policy.net import untrained_like
 
-        torch.manual_seed(0)
-        fresh = Student(trained.config)
-        fresh.load_state_dict({k: v for k, v in trained.state_dict().items()
-                               if k.endswith(("_mean", "_std")) or k == "norm_fitted"}, strict=False)
-        untrained = StudentController(fresh.eval(), job["device"])
+        untrained = StudentController(untrained_like(trained), job["device"])
     return {"sim": sim, "policy": policy, "untrained": untrained, "design": TubeDesign.from_json(job["design"]),
             "ctx": ctx}
 

@@ -131,9 +131,12 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     index = read_index(randomize.path)
     student = StudentConfig(arch=params.arch, image_hw=tuple(index.image_hw), horizon_points=index.horizon,
                             horizon_stride=params.horizon_stride)
+    # Rounds 2..R refit the input and label statistics on their own training set: one demonstration
+    # spans far less than what later rounds visit (wind); with round 1's statistics dr-bc's
+    # normalized loss started at 150-220 instead of about 1, and its validation loss only rose.
     cfg = TrainConfig(lr=params.lr, batch_size=params.batch_size, max_epochs=params.max_epochs,
                       patience=params.patience, aux_weight=params.aux_weight, val_every=params.val_every,
-                      seed=params.seed)
+                      seed=params.seed, refit_normalization=True)
     curves = {"train_loss": [], "val_loss": [], "round": [], "best_epoch": 0}
     t0 = time.perf_counter()
     result = _fit_round(ctx, randomize.path, student, cfg, None, 1, params.rounds, curves)
@@ -188,7 +191,6 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
                  randomize: Artifact, realdb: Artifact, tube: Artifact, nerf: Artifact, render: Artifact | None):
     """Score round 1 in the NeRF-camera simulator; then rounds 2 … R: collect K demonstrations
     there, write them (and their augmentation) as a training set, update the policy, score it."""
-    import dataclasses
     import tempfile
     import time
     from pathlib import Path
@@ -220,10 +222,6 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
     field = load_field(nerf.path, ctx.device)
     image_cfg = _randomize_config(randomize.params)
     sets = [Path(randomize.path)]
-    # Each update refits the input and label statistics on its own training set: one demonstration
-    # spans far less than what later rounds visit (wind), and with round 1's statistics dr-bc's
-    # normalized loss started at 150-220 instead of about 1, and its validation loss only rose.
-    refit = dataclasses.replace(cfg, refit_normalization=True)
     wall = rounds_log[-1]["wall_s"]
     demos = 1
     with tempfile.TemporaryDirectory(prefix="tubenerf-train-") as tmp, \
@@ -242,7 +240,7 @@ def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log:
             sets.append(folder)
             train_on = combine_trainsets(sets, Path(tmp) / f"all{r:03d}") if method.aggregates else folder
             t1 = time.perf_counter()
-            result = _fit_round(ctx, train_on, student, refit, result.model.state_dict(), r, params.rounds, curves)
+            result = _fit_round(ctx, train_on, student, cfg, result.model.state_dict(), r, params.rounds, curves)
             fit_s = time.perf_counter() - t1
             demos += len(rollouts)
             wall += collect_s + fit_s

@@ -135,10 +135,8 @@ def test_the_trained_student_flies_the_tiny_episode_further_than_an_untrained_on
     under noise + wind against the untrained student's 21.5 to 22 (it hovers and the wind carries it
     out of X), 60 against 60 under noise. The tiny NeRF (16.5 dB) is too coarse for the student to
     track the reference (x RMSE about 2 m): that is the quick profile's job."""
-    import torch
-
     from tubenerf_flow.policy.dataset import ShardDataset
-    from tubenerf_flow.policy.net import Student, load_student
+    from tubenerf_flow.policy.net import load_student, untrained_like
     from tubenerf_flow.policy.train import evaluate_loss
 
     res = {r["env"]: r for r in show(store, "evaluate")["metrics"]["results"]}
@@ -147,10 +145,7 @@ def test_the_trained_student_flies_the_tiny_episode_further_than_an_untrained_on
     assert noise["episode_length_mean"] >= noise["untrained_episode_length_mean"], noise
 
     trained = load_student(Path(show(store, "train")["output_path"]) / "student.pt")
-    torch.manual_seed(0)
-    untrained = Student(trained.config)
-    untrained.load_state_dict({k: v for k, v in trained.state_dict().items()
-                               if k.endswith(("_mean", "_std")) or k == "norm_fitted"}, strict=False)
+    untrained = untrained_like(trained)
     val = ShardDataset(show(store, "randomize")["output_path"], "val", 10, shuffle=False)
     assert evaluate_loss(trained, val) < 0.5 * evaluate_loss(untrained, val)
 
@@ -159,6 +154,8 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     """train.rounds = 2 for dr-bc: round 2 flies one expert demonstration in the NeRF-camera simulator
     under a wind force from W_T, aggregates it with round 1's set, refits the normalization on the
     aggregate, and is scored after each round."""
+    from tubenerf_flow.imitation import weight_n
+
     sel = ("-s", "train.method=dr-bc", "-s", "train.rounds=2", "-s", "train.demos_per_round=1",
            "-s", "train.collect_steps=15", "-s", "train.score_steps=15", "-s", "train.score_episodes=1")
     r = cli(store, "run", "train", "--profile", "tiny", "--json", *sel)
@@ -167,8 +164,6 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     first, second = m["rounds_log"]
     assert (first["demos"], second["demos"], m["demos"]) == (1, 2, 2)
     assert second["n_train"] + second["n_val"] == first["n_train"] + first["n_val"] + 15  # aggregated
-    from tubenerf_flow.imitation import weight_n
-
     lo, hi = show(store, "train", *sel)["params"]["wind_weight_frac"]
     (wind,) = second["wind_force_n"]
     assert lo * weight_n() - 1e-3 <= np.linalg.norm(wind) <= hi * weight_n() + 1e-3  # |F| in W_T

@@ -308,6 +308,16 @@ class Student(nn.Module):
         return u_n * self.u_std + self.u_mean, x_n * self.x_std + self.x_mean
 
 
+def untrained_like(model: Student, seed: int = 0) -> Student:
+    """A freshly initialized student (torch seed ``seed``) with ``model``'s config and normalization:
+    the floor a trained student is compared against. Eval mode."""
+    torch.manual_seed(seed)
+    fresh = Student(model.config)
+    fresh.load_state_dict({k: v for k, v in model.state_dict().items()
+                           if k.endswith(("_mean", "_std")) or k == "norm_fitted"}, strict=False)
+    return fresh.eval()
+
+
 # ----------------------------------------------------------------------------- save / load
 
 
