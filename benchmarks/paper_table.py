@@ -74,7 +74,7 @@ def cli(args: list[str], store: str | None, timeout_s: float) -> subprocess.Comp
                           cwd=REPO, env=env, timeout=timeout_s)
 
 
-def groups(methods: list[str], profile: str, seeds: int, rounds: tuple[int, int], sample_scale: float) -> list[dict]:
+def groups(methods: list[str], profile: str, seeds: list[int], rounds: tuple[int, int], sample_scale: float) -> list[dict]:
     """Sweeps that share their extra keys: the baselines, then Tube-NeRF (per N_samples when scaled)."""
     base = [m for m in methods if not m.startswith("tn")]
     out = []
@@ -94,7 +94,7 @@ def groups(methods: list[str], profile: str, seeds: int, rounds: tuple[int, int]
     tiny = list(TINY_TRAIN) if profile == "tiny" else []
     for g in out:
         g["extra"] = g["extra"] + tiny
-        g["seeds"] = list(range(seeds))
+        g["seeds"] = list(seeds)
     return out
 
 
@@ -259,7 +259,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--profile", default="tiny", choices=sorted(ROUNDS))
     ap.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all eight)")
-    ap.add_argument("--seeds", type=int, default=1, help="train.seed = 0 … seeds-1 per method (paper: 10)")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds per method (paper: 10)")
+    ap.add_argument("--first-seed", type=int, default=0, help="train.seed = first … first + seeds - 1")
     ap.add_argument("--rounds", default="", help="BASE,TN rounds (default per profile: tiny 2,2; quick 3,2; paper 15,2)")
     ap.add_argument("--sample-scale", type=float, default=None,
                     help="multiply Tube-NeRF's N_samples (default 0.04 on tiny, 1 otherwise)")
@@ -270,22 +271,23 @@ def main() -> None:
     args = ap.parse_args()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
-    if bad or args.seeds < 1:
-        ap.error(f"unknown methods {bad} (use {', '.join(METHODS)}) or --seeds < 1")
+    if bad or args.seeds < 1 or args.first_seed < 0:
+        ap.error(f"unknown methods {bad} (use {', '.join(METHODS)}), --seeds < 1 or --first-seed < 0")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     rounds = tuple(int(v) for v in args.rounds.split(",")) if args.rounds else ROUNDS[args.profile]
     scale = args.sample_scale if args.sample_scale is not None else (0.04 if args.profile == "tiny" else 1.0)
     t0 = time.perf_counter()
     runs: dict[tuple[str, int], dict] = {}
-    for g in groups(methods, args.profile, args.seeds, rounds, scale):
+    for g in groups(methods, args.profile, seeds, rounds, scale):
         print(f"building {', '.join(g['methods'])} × seeds {g['seeds']} ({' '.join(g['extra'])}) …", flush=True)
         runs.update(run_group(g, args.profile, args.store, args.jobs, args.timeout_s))
-    rows = [summarize(m, [runs[(m, s)] for s in range(args.seeds)]) for m in methods]
-    print(f"\nprofile {args.profile}, {args.seeds} seed(s), rounds baselines/Tube-NeRF = {rounds[0]}/{rounds[1]}, "
+    rows = [summarize(m, [runs[(m, s)] for s in seeds]) for m in methods]
+    print(f"\nprofile {args.profile}, seed(s) {', '.join(map(str, seeds))}, rounds baselines/Tube-NeRF = {rounds[0]}/{rounds[1]}, "
           f"N_samples × {scale:g}, {time.perf_counter() - t0:.0f} s")
     print_table(rows)
     print_time_ratios(rows)
     if args.json:
-        print(json.dumps({"profile": args.profile, "seeds": args.seeds, "rounds": list(rounds), "sample_scale": scale,
+        print(json.dumps({"profile": args.profile, "seeds": seeds, "rounds": list(rounds), "sample_scale": scale,
                           "rows": rows, "paper": PAPER, "seconds": round(time.perf_counter() - t0, 1)}))
 
 
