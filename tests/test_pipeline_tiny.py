@@ -169,6 +169,20 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     assert lo * weight_n() - 1e-3 <= np.linalg.norm(wind) <= hi * weight_n() + 1e-3  # |F| in W_T
     assert all(set(e["score"]) == {"noise", "noise+wind"} for e in (first, second))
     assert np.isfinite(second["val_loss"]) and second["val_loss"] < 10  # normalized on the aggregate
+    # The refit itself: round 1's statistics are those of the randomize set; the saved (round-2)
+    # student's label statistics must be the aggregate's, which adds a wind flight, so they differ.
+    from tubenerf_flow.policy.dataset import ShardDataset
+    from tubenerf_flow.policy.net import load_student
+    from tubenerf_flow.policy.train import fit_norm_stats
+
+    val_every = show(store, "train", *sel)["params"]["val_every"]
+    round1 = fit_norm_stats(ShardDataset(show(store, "randomize", *sel)["output_path"], "train", val_every))
+    model = load_student(Path(show(store, "train", *sel)["output_path"]) / "student.pt")
+    floor = model.config.std_floor  # the model floors what it stores
+    kept = np.concatenate([round1.u_mean, np.maximum(round1.u_std, floor), round1.x_mean,
+                           np.maximum(round1.x_std, floor)])
+    saved = np.concatenate([getattr(model, k).numpy().ravel() for k in ("u_mean", "u_std", "x_mean", "x_std")])
+    assert np.all(np.isfinite(saved)) and not np.allclose(saved, kept, rtol=1e-3, atol=1e-4)
 
 
 def test_evaluate_metrics_are_finite(store):
