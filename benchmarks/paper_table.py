@@ -22,7 +22,7 @@ It drives the command line only: one ``tubenerf-flow run evaluate --profile P -s
   collect in the NeRF-camera simulator), is not counted, as in the paper. The last line divides
   each Tube-NeRF time by the best DR time; where DR never got there, its time so far bounds it.
 
-    python benchmarks/paper_table.py --profile tiny [--methods bc,dagger,...] [--seeds 1] [--json]
+    python benchmarks/paper_table.py --profile tiny [--methods bc,dagger,...] [--seeds 1] [--first-seed 0] [--json]
     python benchmarks/paper_table.py --profile paper --seeds 10      # the paper's protocol (long)
 
 ``--profile tiny`` needs about 2-4 min per method on a shared 2-core CPU once the tiny upstream (NeRF) is built

@@ -160,11 +160,12 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
            "-s", "train.collect_steps=15", "-s", "train.score_steps=15", "-s", "train.score_episodes=1")
     r = cli(store, "run", "train", "--profile", "tiny", "--json", *sel)
     assert r.returncode == 0, r.stderr[-3000:]
-    m = show(store, "train", *sel)["metrics"]
+    train = show(store, "train", *sel)
+    m = train["metrics"]
     first, second = m["rounds_log"]
     assert (first["demos"], second["demos"], m["demos"]) == (1, 2, 2)
     assert second["n_train"] + second["n_val"] == first["n_train"] + first["n_val"] + 15  # aggregated
-    lo, hi = show(store, "train", *sel)["params"]["wind_weight_frac"]
+    lo, hi = train["params"]["wind_weight_frac"]
     (wind,) = second["wind_force_n"]
     assert lo * weight_n() - 1e-3 <= np.linalg.norm(wind) <= hi * weight_n() + 1e-3  # |F| in W_T
     assert all(set(e["score"]) == {"noise", "noise+wind"} for e in (first, second))
@@ -172,16 +173,16 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     # The refit itself: round 1's statistics are those of the randomize set; the saved (round-2)
     # student's label statistics must be the aggregate's, which adds a wind flight, so they differ.
     from tubenerf_flow.policy.dataset import ShardDataset
-    from tubenerf_flow.policy.net import load_student
+    from tubenerf_flow.policy.net import Student, load_student
     from tubenerf_flow.policy.train import fit_norm_stats
 
-    val_every = show(store, "train", *sel)["params"]["val_every"]
-    round1 = fit_norm_stats(ShardDataset(show(store, "randomize", *sel)["output_path"], "train", val_every))
-    model = load_student(Path(show(store, "train", *sel)["output_path"]) / "student.pt")
-    floor = model.config.std_floor  # the model floors what it stores
-    kept = np.concatenate([round1.u_mean, np.maximum(round1.u_std, floor), round1.x_mean,
-                           np.maximum(round1.x_std, floor)])
-    saved = np.concatenate([getattr(model, k).numpy().ravel() for k in ("u_mean", "u_std", "x_mean", "x_std")])
+    model = load_student(Path(train["output_path"]) / "student.pt")
+    round1 = Student(model.config)  # stores round 1's statistics as the model stores its own (floored)
+    round1.set_normalization(fit_norm_stats(ShardDataset(show(store, "randomize", *sel)["output_path"], "train",
+                                                         train["params"]["val_every"])))
+    labels = ("u_mean", "u_std", "x_mean", "x_std")
+    kept = np.concatenate([getattr(round1, k).numpy().ravel() for k in labels])
+    saved = np.concatenate([getattr(model, k).numpy().ravel() for k in labels])
     assert np.all(np.isfinite(saved)) and not np.allclose(saved, kept, rtol=1e-3, atol=1e-4)
 
 
