@@ -21,7 +21,7 @@ closed loop's tracking RMSE and tube containment. (c) is timed in ``--repeats`` 
 is printed with its load) and again interleaved with (a) and (b), whose calls evict its caches.
 The paper reports 30.3 ms for CVXPY/OSQP.
 
-The robustness section flies the expert in the PyBullet world (``tubenerf_flow.sim``) on T1 and
+The robustness section flies the expert in the PyBullet world (``tubenerf_flow.imitation.world_sim``) on T1 and
 T2, in the source domain (the paper's sensing noise) and in the target domain (noise and a
 constant wind force of 10–19 % of the weight in a random direction, ``sample_wind_force_n``),
 from x0 ~ x^des_0 + U(−0.1, 0.1)^8, ``--seeds`` seeds each (seed s draws the wind, then x0 and the
@@ -55,7 +55,7 @@ from tubenerf_flow.control.rtmpc import CvxpyRTMPC, MPCConfig, ancillary  # noqa
 from tubenerf_flow.control.simulate import rollout, sample_wind_ms2  # noqa: E402
 from tubenerf_flow.control.trajectories import extend_reference, reference  # noqa: E402
 from tubenerf_flow.control.tube import TubeConfig, design_tube  # noqa: E402
-from tubenerf_flow.sim import WorldSpec, fly_expert, open_world, task_reference  # noqa: E402
+from tubenerf_flow.imitation.world_sim import WorldSpec, fly_expert, open_world, task_reference  # noqa: E402
 
 Section = Callable[[argparse.Namespace, dict], dict]
 REL_FLOOR = 1e-2

@@ -42,8 +42,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-METHODS = ("bc", "dagger", "dr-bc", "dr-dagger", "tn100-bc", "tn100-dagger", "tn50-bc", "tn50-dagger")
-ENVS = ("noise", "noise+wind")
+from tubenerf_flow.imitation.methods import ENVS, METHODS  # noqa: E402
 STAGES = ("render", "randomize", "train", "evaluate")
 
 PAPER = {  # Table "analysis at convergence": success %, expert gap %, demonstrations to 70 % (None: "-")

@@ -90,7 +90,7 @@ def _fly(ctx: Context, params: Params, design):
     import numpy as np
 
     from tubenerf_flow.flow import StageError
-    from tubenerf_flow.sim import WorldSpec, fly_expert, demo_log, open_world, task_reference
+    from tubenerf_flow.imitation.world_sim import WorldSpec, fly_expert, demo_log, open_world, task_reference
     from tubenerf_flow.control.errors import ControlError
     from tubenerf_flow.world.disturbances import sample_wind_force_n
 
@@ -101,8 +101,7 @@ def _fly(ctx: Context, params: Params, design):
         raise StageError(f"demo.trajectory={params.trajectory}: {e}") from None
     rng = np.random.default_rng(params.seed)
     with open_world(spec) as sim:
-        weight = sim.world.params.mass_kg * sim.world.params.gravity_ms2
-        wind = sample_wind_force_n(rng, weight, (params.wind_weight_frac,) * 2) if params.wind_weight_frac else None
+        wind = sample_wind_force_n(rng, sim.world.params.weight_n, (params.wind_weight_frac,) * 2) if params.wind_weight_frac else None
         ctx.log.info("flying %s for %d steps", params.trajectory, params.steps)
         r = fly_expert(sim, design, x_des, params.steps, rng, params.noise_scale, wind, params.image_hz // 10)
     if r.violation is not None:

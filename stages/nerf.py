@@ -112,12 +112,12 @@ def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:
     """PSNR of NeRF vs world renders at states x ~ U(x̄*_t ⊕ Z) along the demo (built-in world only)."""
     import numpy as np
 
-    from tubenerf_flow.augment import sample_tube_states
+    from tubenerf_flow.imitation.augment import sample_tube_states
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.frames import T_IB
     from tubenerf_flow.logs.mcap_io import read_demo_mcap
     from tubenerf_flow.nerf.render import psnr, render
-    from tubenerf_flow.sim import WorldSpec, open_world
+    from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
 
     log = read_demo_mcap(demo.path / "demo.mcap")
     if "world" not in log.meta:

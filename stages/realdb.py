@@ -29,7 +29,8 @@ def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, task: Arti
     import numpy as np
 
     from tubenerf_flow.arrays import save_npz
-    from tubenerf_flow.augment import policy_images, real_candidates
+    from tubenerf_flow.imitation.augment import policy_images, real_candidates
+    from tubenerf_flow.imitation.plots import plot_inside_counts
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.logs.mcap_io import read_demo_mcap
 
@@ -45,27 +46,10 @@ def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, task: Arti
                                   tk["u_bar"].astype(float), design, params.seed)
     save_npz(ctx.out / "realdb.npz", **tk, **real, cand_ptr=ptr, cand_idx=idx, cand_u=u.astype(np.float32))
     counts = np.diff(ptr)
-    _plot_counts(ctx.out / "inside_per_step.png", counts, tk["x_bar"])
+    plot_inside_counts(ctx.out / "inside_per_step.png", counts, tk["x_bar"])
     ctx.metrics.update(observations=int(len(real["real_images"])), task=task.metrics.get("trajectory"),
                        inside_total=int(counts.sum()),
                        inside_max_per_step=int(counts.max(initial=0)), inside_min_per_step=int(counts.min(initial=0)))
-
-
-def _plot_counts(path, counts, x_bar) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
-    ax[0].plot(counts)
-    ax[0].set(xlabel="step t", ylabel="real observations with x̂ in x̄*_t ⊕ Z", title="tube-guided real views")
-    sc = ax[1].scatter(x_bar[:, 0], x_bar[:, 1], c=counts, s=8, cmap="viridis")
-    ax[1].set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title="count along x̄*")
-    fig.colorbar(sc, ax=ax[1])
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def view(rec, art: Artifact) -> list:

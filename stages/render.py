@@ -5,7 +5,8 @@ NeRF from T_IB(x⁺)·T̂_BC (a perturbed extrinsic).
 
 Work is split into shards by step (step t goes to shard t mod n_shards) and fanned out through
 the executor; every step draws from its own generator seeded by (seed, t) and is rendered in one
-batch, so the output is identical whatever the executor and the number of workers.
+batch, so the output is identical whatever the executor and the number of workers. The rows are
+made by :mod:`tubenerf_flow.imitation.trainset`, the same functions every later round uses.
 """
 
 from __future__ import annotations
@@ -58,72 +59,29 @@ def _load(nerf_path: str, device: str):
     return load(nerf_path, device)
 
 
-def _render_shard(field, job: dict) -> dict:
-    """Render one shard's steps and write it; returns its file name, sample count and seconds."""
-    import time
-
-    import numpy as np
-
-    from tubenerf_flow.arrays import save_npz
-    from tubenerf_flow.augment import n_real, o_other, tube_samples
-    from tubenerf_flow.camera import Camera
-    from tubenerf_flow.control.tube import TubeDesign
-    from tubenerf_flow.nerf.render import render
-
-    t0 = time.perf_counter()
-    design = TubeDesign.from_json(job["design"])
-    db = np.load(job["realdb"])
-    p = job["params"]
-    cam = Camera.from_json(job["camera"]) if job["camera"] else None
-    T_BC = np.array(job["T_BC"])
-    h, w = db["images"].shape[1:3]
-    rows = {k: [] for k in ("images", "o_other", "x_des", "u", "x", "source", "step")}
-    n_syn_total = 0
-    for t in job["steps"]:
-        lo, hi = db["cand_ptr"][t], db["cand_ptr"][t + 1]
-        k = int(n_real(np.array([hi - lo]), p["n_samples"], p["eps_bar"])[0])
-        sel = db["cand_idx"][lo:lo + k]
-        n_syn = p["n_samples"] - k
-        xs, us, poses = tube_samples(np.random.default_rng([p["seed"], t]), design, db["x_bar"][t].astype(float),
-                                     db["u_bar"][t].astype(float), n_syn, T_BC, p["rot_sigma_deg"], p["trans_sigma_m"])
-        imgs = render(field, poses, cam.scaled(w, h), supersample=p["supersample"]) if n_syn else \
-            np.zeros((0, h, w, 3), np.uint8)
-        n_syn_total += n_syn
-        rows["images"] += [db["real_images"][sel], imgs]
-        rows["o_other"] += [o_other(db["real_o_bar"][sel]), o_other(xs)]
-        rows["x_des"] += [np.repeat(db["x_des"][t][None], k + n_syn, axis=0)]
-        rows["u"] += [db["cand_u"][lo:lo + k], us]
-        rows["x"] += [db["real_x_hat"][sel], xs]
-        rows["source"] += [np.full(k, 1, np.uint8), np.full(n_syn, 2, np.uint8)]
-        rows["step"] += [np.full(k + n_syn, t, np.int32)]
-    out = {k: np.concatenate(v) if v else None for k, v in rows.items()}
-    f = f"shard-{job['shard']:05d}.npz"
-    save_npz(f"{job['out']}/{f}", **{k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in out.items()})
-    return {"file": f, "n": int(len(out["step"])), "n_synthetic": n_syn_total, "seconds": time.perf_counter() - t0}
-
-
 def run(ctx: Context, params: Params, realdb: Artifact, tube: Artifact, nerf: Artifact | None = None) -> None:
-    import json
     import time
 
     import numpy as np
 
-    from tubenerf_flow.augment import n_real
+    from tubenerf_flow.imitation.augment import n_real
+    from tubenerf_flow.imitation.trainset import render_shard, shard_steps
 
     db = np.load(realdb.path / "realdb.npz")
-    T = len(db["x_bar"])
-    cam = json.loads((nerf.path / "field.json").read_text())["camera"] if nerf else None
-    jobs = [{"shard": s, "steps": list(range(s, T, params.n_shards)), "design": tube.json("tube.json"),
-             "realdb": str(realdb.path / "realdb.npz"), "params": vars(params), "camera": cam,
-             "T_BC": db["T_BC"].tolist(), "out": str(ctx.out)} for s in range(min(params.n_shards, T))]
+    aug = {k: getattr(params, k) for k in ("n_samples", "eps_bar", "rot_sigma_deg", "trans_sigma_m")}
+    cam = nerf.json("field.json")["camera"] if nerf else None
+    jobs = [{"shard": s, "steps": steps.tolist(), "design": tube.json("tube.json"), "realdb": str(realdb.path / "realdb.npz"),
+             "augment": aug, "supersample": params.supersample, "seed": params.seed, "camera": cam,
+             "T_BC": db["T_BC"].tolist(), "out": str(ctx.out)}
+            for s, steps in enumerate(shard_steps(len(db["x_bar"]), params.n_shards))]
     t0 = time.perf_counter()
-    if nerf is None:
-        done = [_render_shard(None, j) for j in jobs]
+    if nerf is None:  # nothing to render (n_samples = 0): the shards hold the real views only
+        done = [render_shard(None, j) for j in jobs]
     else:
-        done = ctx.executor.map(_render_shard, jobs, setup=_load, setup_args=(str(nerf.path), ctx.device))
+        done = ctx.executor.map(render_shard, jobs, setup=_load, setup_args=(str(nerf.path), ctx.device))
     seconds = time.perf_counter() - t0
     shards = [{k: d[k] for k in ("file", "n", "n_synthetic")} for d in done]  # no timings: same bytes every run
-    ctx.write_json("index.json", {"format": "tubenerf-augmented/1", "shards": shards, "steps": T,
+    ctx.write_json("index.json", {"format": "tubenerf-augmented/1", "shards": shards, "steps": len(db["x_bar"]),
                                   "n_samples": params.n_samples, "eps_bar": params.eps_bar})
     n_syn = sum(d["n_synthetic"] for d in done)
     n_all = sum(d["n"] for d in done)

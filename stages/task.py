@@ -47,8 +47,8 @@ def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, nerf: Arti
     import numpy as np
 
     from tubenerf_flow.arrays import save_npz
-    from tubenerf_flow.augment import policy_images
     from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.imitation.augment import policy_images
     from tubenerf_flow.logs.mcap_io import read_demo_mcap
 
     design = TubeDesign.from_json(tube.json("tube.json"))
@@ -74,27 +74,16 @@ def _fly(ctx: Context, params: Params, design, log, nerf: Artifact) -> dict:
 
     from tubenerf_flow.control.errors import ControlError
     from tubenerf_flow.flow import StageError
-    from tubenerf_flow.imitation import CollectConfig, collect, labelled_rows, load_field, open_nerf_sim, parse_method
-    from tubenerf_flow.nerf.io import load_camera
-    from tubenerf_flow.sim import task_reference
+    from tubenerf_flow.imitation.collect import TaskFlightError, fly_task
 
     torch.set_num_threads(2)
-    try:
-        x_des = task_reference(design, params.trajectory, steps=params.steps)
-    except ControlError as e:
-        raise StageError(f"task.trajectory={params.trajectory}: {e}") from None
-    camera = load_camera(nerf.path)
-    h = params.image_width * camera.height // camera.width
     ctx.log.info("flying %s for %d steps in the NeRF-camera simulator", params.trajectory, params.steps)
-    with open_nerf_sim(load_field(nerf.path, ctx.device), camera, log.T_BC, (h, params.image_width)) as sim:
-        r = collect(sim, design, x_des, parse_method("bc"), CollectConfig(params.steps, params.noise_scale),
-                    params.seed)
-    if r.violation is not None:
-        raise StageError(f"task.trajectory={params.trajectory}: the expert failed in the NeRF-camera simulator at "
-                         f"{r.violation.message}; the trajectory does not fit the tube (tube.*) or the flight space")
-    rows = labelled_rows(r, demo=0)
-    return dict(images=rows["images"], x_hat=rows["x"], o_bar=r.o_bars[:len(rows["u"])], u=rows["u"],
-                x_des=rows["x_des"], x_bar=rows["x_bar"], u_bar=rows["u_bar"])
+    try:
+        d = fly_task(nerf.path, ctx.device, design, log.T_BC, params.trajectory, params.steps, params.image_width,
+                     params.noise_scale, params.seed)
+    except (ControlError, TaskFlightError) as e:
+        raise StageError(f"task.trajectory={params.trajectory}: {e}") from None
+    return {k: getattr(d, k) for k in ("images", "x_hat", "o_bar", "u", "x_des", "x_bar", "u_bar")}
 
 
 def view(rec, art: Artifact) -> list:

@@ -2,23 +2,10 @@
 state head, trained by imitation (paper Sec. V "Student policy" and Sec. VI-A: Adam, lr 1e-3,
 batch 32, ≤ 50 epochs, stop after 7 without improvement). Exports ONNX and checks it against PyTorch.
 
-A method is a preset of the whole graph (``pipeline.toml [presets."train.method"]``), one of
-``bc``, ``dagger``, ``dr-bc``, ``dr-dagger``, ``tn50-bc``, ``tn100-bc``, ``tn50-dagger``,
-``tn100-dagger`` (:mod:`tubenerf_flow.imitation`). Round 1 always trains on the randomize
-stage's set: the single demonstration, plus Tube-NeRF augmentation for ``tn*``
-(render.n_samples = 50 / 100; 0 for the others). Each further round (``rounds`` > 1) collects
-``demos_per_round`` = K new demonstrations in the NeRF-camera simulator (PyBullet dynamics, NeRF
-images) and updates the previous policy (paper "Evaluation details", K = 10 for the baselines,
-1 for Tube-NeRF):
-
-- ``bc``: K expert demonstrations; ``dr-bc``: the same under a wind force from W_T;
-- ``dagger`` / ``dr-dagger``: β = 0, the student flies and the expert labels in shadow mode;
-- ``tn*-bc`` / ``tn*-dagger``: one expert demonstration / student rollout plus its tube-guided
-  augmentation (the render stage's N_samples, ε̄ and extrinsic perturbation);
-- BC, DAgger and DR aggregate every round's data; Tube-NeRF trains on the new data only.
-
-Per round it records the demonstrations so far, the wall time so far (collection + training in
-this stage) and a quick closed-loop score in the NeRF-camera simulator (``rounds_log``).
+A method is a preset of the whole graph (``pipeline.toml [presets."train.method"]``, names in
+:mod:`tubenerf_flow.imitation.methods`). Round 1 trains on the randomize stage's set; each further
+round (``rounds`` > 1) collects ``demos_per_round`` new demonstrations in the NeRF-camera simulator
+and updates the policy (:mod:`tubenerf_flow.imitation.rounds`).
 """
 
 from __future__ import annotations
@@ -27,11 +14,11 @@ from dataclasses import dataclass
 from typing import Literal
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.imitation.methods import MethodName
 
 VERSIONS = ("torch", "numpy", "onnx", "onnxruntime", "pybullet", "osqp")
 USES_DEVICE = True
 
-MethodName = Literal["bc", "dagger", "dr-bc", "dr-dagger", "tn50-bc", "tn100-bc", "tn50-dagger", "tn100-dagger"]
 
 
 @dataclass(frozen=True)
@@ -118,10 +105,10 @@ def _scores(params: Params) -> bool:
 
 def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | None = None,
         tube: Artifact | None = None, nerf: Artifact | None = None, render: Artifact | None = None) -> None:
-    import time
-
     import torch
 
+    from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.imitation.rounds import Hooks, RoundsConfig, SimInputs, train_rounds
     from tubenerf_flow.policy.dataset import read_index
     from tubenerf_flow.policy.export import export_onnx
     from tubenerf_flow.policy.net import StudentConfig, save_student
@@ -132,153 +119,38 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     student = StudentConfig(arch=params.arch, image_hw=tuple(index.image_hw), horizon_points=index.horizon,
                             horizon_stride=params.horizon_stride)
     # Rounds 2..R refit the input and label statistics on their own training set: one demonstration
-    # spans far less than what later rounds visit (wind); with round 1's statistics dr-bc's
-    # normalized loss started at 150-220 instead of about 1, and its validation loss only rose.
-    cfg = TrainConfig(lr=params.lr, batch_size=params.batch_size, max_epochs=params.max_epochs,
-                      patience=params.patience, aux_weight=params.aux_weight, val_every=params.val_every,
-                      seed=params.seed, refit_normalization=True)
-    curves = {"train_loss": [], "val_loss": [], "round": [], "best_epoch": 0}
-    t0 = time.perf_counter()
-    result = _fit_round(ctx, randomize.path, student, cfg, None, 1, params.rounds, curves)
-    rounds_log = [_round_entry(1, 1, result, fit_s=time.perf_counter() - t0, collect_s=0.0, wall_s=time.perf_counter() - t0)]
+    # spans far less than what later rounds visit (wind).
+    train_cfg = TrainConfig(lr=params.lr, batch_size=params.batch_size, max_epochs=params.max_epochs,
+                            patience=params.patience, aux_weight=params.aux_weight, val_every=params.val_every,
+                            seed=params.seed, refit_normalization=True)
+    cfg = RoundsConfig(**{f: getattr(params, f) for f in RoundsConfig.__dataclass_fields__})
+    sim = None
     if nerf is not None:  # more rounds, or a single Tube-NeRF round to score (inputs())
-        result = _more_rounds(ctx, params, student, cfg, result, rounds_log, curves, randomize, realdb, tube, nerf, render)
-    save_student(result.model, ctx.out / "student.pt")
-    onnx_diff = export_onnx(result.model, ctx.out / "policy.onnx")
+        sim = SimInputs(realdb.path, TubeDesign.from_json(tube.json("tube.json")), nerf.path,
+                        render.params if render is not None else {}, randomize.params)
+    hooks = Hooks(progress=lambda it, desc: ctx.progress(it, desc=desc), log=ctx.log,
+                  on_epoch=lambda r, epoch, total, tl, vl: ctx.emit({"event": "task", "stage": ctx.stage, "done": epoch,
+                                                                      "desc": f"round {r}/{params.rounds} epochs",
+                                                                      "total": total}))
+    out = train_rounds(randomize.path, student, train_cfg, cfg, sim, ctx.device, hooks)
+    save_student(out.model, ctx.out / "student.pt")
+    onnx_diff = export_onnx(out.model, ctx.out / "policy.onnx")
     title = f"{params.method} ({params.arch})"
     if params.rounds == 1:
-        plot_curves(result, ctx.out / "curves.png", title=title)
+        plot_curves(out.last, ctx.out / "curves.png", title=title)
     else:
-        from tubenerf_flow.imitation import plot_rounds
+        from tubenerf_flow.imitation.plots import plot_rounds
 
-        plot_rounds(rounds_log, curves, ctx.out / "curves.png", title)
-    ctx.write_json("curves.json", curves)
-    ctx.write_json("rounds.json", rounds_log)
-    last = rounds_log[-1]
-    ctx.metrics.update(method=params.method, n_samples=int(index.meta.get("n_samples", 0)), demos=last["demos"],
-                       rounds=params.rounds, epochs=len(curves["round"]),
-                       train_s=round(last["wall_s"], 2), fit_s=round(sum(r["fit_s"] for r in rounds_log), 2),
-                       collect_s=round(sum(r["collect_s"] for r in rounds_log), 2), val_loss=last["val_loss"],
-                       n_train=result.n_train, n_val=result.n_val, images_per_s=round(result.images_per_s, 1),
-                       onnx_max_abs_diff=float(onnx_diff), rounds_log=rounds_log)
-
-
-def _fit_round(ctx: Context, folder, student, cfg, init_state, round_no: int, rounds: int, curves: dict):
-    """One BC update on ``folder`` (from ``init_state`` after round 1); appends to ``curves``."""
-    from tubenerf_flow.policy.train import train_student
-
-    def progress(epoch, total, train_loss, val_loss):
-        ctx.emit({"event": "task", "stage": ctx.stage, "desc": f"round {round_no}/{rounds} epochs", "total": total,
-                  "done": epoch})
-        ctx.log.info("round %d epoch %d/%d train %.4f val %.4f", round_no, epoch, total, train_loss, val_loss)
-
-    result = train_student(folder, student, cfg, device=ctx.device, init_state=init_state, progress=progress)
-    curves["best_epoch"] = len(curves["round"]) + result.best_epoch
-    curves["train_loss"] += result.train_loss
-    curves["val_loss"] += result.val_loss
-    curves["round"] += [round_no] * result.epochs_run
-    return result
-
-
-def _round_entry(round_no: int, demos: int, result, fit_s: float, collect_s: float, wall_s: float, **extra) -> dict:
-    val = result.val_loss[result.best_epoch] if result.val_loss else float("nan")
-    return {"round": round_no, "demos": demos, "epochs": result.epochs_run, "val_loss": round(float(val), 5),
-            "n_train": result.n_train, "n_val": result.n_val, "fit_s": round(fit_s, 2),
-            "collect_s": round(collect_s, 2), "wall_s": round(wall_s, 2), **extra}
-
-
-def _more_rounds(ctx: Context, params: Params, student, cfg, result, rounds_log: list, curves: dict,
-                 randomize: Artifact, realdb: Artifact, tube: Artifact, nerf: Artifact, render: Artifact | None):
-    """Score round 1 in the NeRF-camera simulator; then rounds 2 … R: collect K demonstrations
-    there, write them (and their augmentation) as a training set, update the policy, score it."""
-    import tempfile
-    import time
-    from pathlib import Path
-
-    import numpy as np
-
-    from tubenerf_flow.control.tube import TubeDesign
-    from tubenerf_flow.imitation import (AugmentConfig, CollectConfig, collect, combine_trainsets, load_field,
-                                         open_nerf_sim, parse_method, reference_from_windows, write_round)
-    from tubenerf_flow.nerf.io import load_camera
-    from tubenerf_flow.policy.controller import StudentController
-
-    method = parse_method(params.method)
-    if realdb is None or tube is None or nerf is None or (method.augments and render is None):
-        from tubenerf_flow.flow import StageError
-
-        raise StageError(f"train: rounds = {params.rounds} with score_episodes = {params.score_episodes} needs the "
-                         f"realdb, tube and nerf inputs (and render for {params.method}); check inputs() in "
-                         "stages/train.py")
-    design = TubeDesign.from_json(tube.json("tube.json"))
-    db = np.load(realdb.path / "realdb.npz")
-    x_ref = reference_from_windows(db["x_des"])
-    steps_demo = len(db["x_des"])
-    collect_cfg = CollectConfig(steps=params.collect_steps or steps_demo, noise_scale=params.collect_noise_scale,
-                                wind_weight_frac=tuple(params.wind_weight_frac))
-    rp = render.params if render is not None else {}
-    augment = AugmentConfig(rp["n_samples"], rp["eps_bar"], rp["rot_sigma_deg"], rp["trans_sigma_m"]) if method.augments else None
-    camera = load_camera(nerf.path)
-    field = load_field(nerf.path, ctx.device)
-    image_cfg = _randomize_config(randomize.params)
-    sets = [Path(randomize.path)]
-    wall = rounds_log[-1]["wall_s"]
-    demos = 1
-    with tempfile.TemporaryDirectory(prefix="tubenerf-train-") as tmp, \
-            open_nerf_sim(field, camera, db["T_BC"], student.image_hw, supersample=int(rp.get("supersample", 1))) as sim:
-        rounds_log[-1]["score"], rounds_log[-1]["score_s"] = _score(sim, design, result, x_ref, params, steps_demo, ctx)
-        for r in range(2, params.rounds + 1):
-            t0 = time.perf_counter()
-            policy = StudentController(result.model, ctx.device) if method.student_flies else None
-            rollouts = []
-            for k in ctx.progress(range(params.demos_per_round), desc=f"round {r}/{params.rounds} demos"):
-                rollouts.append(collect(sim, design, x_ref, method, collect_cfg, (params.seed, r, k), student=policy))
-            folder = Path(tmp) / f"round{r:03d}"
-            counts = write_round(folder, sim, design, rollouts, demos, int(db["x_des"].shape[1]), augment,
-                                 int(rp.get("n_shards", 4)), (params.seed, r), image_cfg)
-            collect_s = time.perf_counter() - t0
-            sets.append(folder)
-            train_on = combine_trainsets(sets, Path(tmp) / f"all{r:03d}") if method.aggregates else folder
-            t1 = time.perf_counter()
-            result = _fit_round(ctx, train_on, student, cfg, result.model.state_dict(), r, params.rounds, curves)
-            fit_s = time.perf_counter() - t1
-            demos += len(rollouts)
-            wall += collect_s + fit_s
-            entry = _round_entry(r, demos, result, fit_s, collect_s, wall, collected=counts,
-                                 collect_lengths=[int(x.episode_length) for x in rollouts],
-                                 collect_violations=sum(x.violation is not None for x in rollouts),
-                                 wind_force_n=[None if x.wind_force_n is None else np.round(x.wind_force_n, 3).tolist()
-                                               for x in rollouts])
-            entry["score"], entry["score_s"] = _score(sim, design, result, x_ref, params, steps_demo, ctx)
-            rounds_log.append(entry)
-            ctx.log.info("round %d: %d demos, %s, wall %.1f s, score %s", r, demos, counts, wall, entry["score"])
-    return result
-
-
-def _score(sim, design, result, x_ref, params: Params, steps_demo: int, ctx: Context) -> tuple[dict, float]:
-    import time
-
-    from tubenerf_flow.imitation import score_policy
-    from tubenerf_flow.policy.controller import StudentController
-
-    if not _scores(params):
-        return {}, 0.0
-    t0 = time.perf_counter()
-    score = score_policy(sim, design, StudentController(result.model, ctx.device), x_ref,
-                         result.model.config.horizon_points, tuple(params.score_envs), params.score_episodes,
-                         params.score_steps or steps_demo, seed=10_000 + params.seed, noise_scale=1.0,
-                         wind_weight_frac=tuple(params.wind_weight_frac))
-    return score, round(time.perf_counter() - t0, 2)
-
-
-def _randomize_config(rp: dict):
-    """The randomize stage's image-space randomization, applied to collected data as well (None if off)."""
-    from tubenerf_flow.vision.randomize import RandomizeConfig
-
-    if not rp.get("enabled", True):
-        return None
-    return RandomizeConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in rp.items()
-                              if k not in ("enabled", "seed")})
+        plot_rounds(out.rounds_log, out.curves, ctx.out / "curves.png", title)
+    ctx.write_json("curves.json", out.curves)
+    ctx.write_json("rounds.json", out.rounds_log)
+    last, log = out.last, out.rounds_log
+    ctx.metrics.update(method=params.method, n_samples=int(index.meta.get("n_samples", 0)), demos=log[-1]["demos"],
+                       rounds=params.rounds, epochs=len(out.curves["round"]),
+                       train_s=round(log[-1]["wall_s"], 2), fit_s=round(sum(r["fit_s"] for r in log), 2),
+                       collect_s=round(sum(r["collect_s"] for r in log), 2), val_loss=log[-1]["val_loss"],
+                       n_train=last.n_train, n_val=last.n_val, images_per_s=round(last.images_per_s, 1),
+                       onnx_max_abs_diff=float(onnx_diff), rounds_log=log)
 
 
 def view(rec, art: Artifact) -> list:

@@ -12,16 +12,18 @@ import torch
 from tubenerf_flow.control.expert import Expert
 from tubenerf_flow.control.tube import TubeConfig, design_tube
 from tubenerf_flow.frames import O_OTHER_IDX, T_IB
-from tubenerf_flow.imitation import (METHODS, AugmentConfig, CollectConfig, ImitationError, collect,
-                                     combine_trainsets, open_nerf_sim, parse_method, reference_from_windows,
-                                     rollout_samples, write_round)
+from tubenerf_flow.imitation.augment import AugmentConfig
+from tubenerf_flow.imitation.collect import CollectConfig, collect
+from tubenerf_flow.imitation.methods import METHODS, ImitationError, parse_method
+from tubenerf_flow.imitation.nerf_sim import open_nerf_sim, reference_from_windows
+from tubenerf_flow.imitation.trainset import Demonstration, combine_trainsets, write_round
 from tubenerf_flow.nerf.field import scene_box
 from tubenerf_flow.nerf.render import render
 from tubenerf_flow.nerf.train import NerfConfig, fit
 from tubenerf_flow.policy.dataset import ShardDataset, load_shard, read_index
 from tubenerf_flow.policy.net import StudentConfig
 from tubenerf_flow.policy.train import TrainConfig, train_student
-from tubenerf_flow.sim import WorldSpec, open_world, task_reference
+from tubenerf_flow.imitation.world_sim import WorldSpec, open_world, task_reference
 from tubenerf_flow.world.params import MultirotorParams
 
 STEPS = 8
@@ -131,7 +133,7 @@ def test_dagger_rollout_is_flown_by_the_student_and_labelled_by_the_expert(env, 
 def test_dr_collection_flies_under_wind_from_W_T(env, sim, expert_demo):
     dr = collect(sim, env["design"], env["x_des"], parse_method("dr-bc"), CollectConfig(steps=STEPS), seed=3)
     assert expert_demo.wind_force_n is None and dr.wind_force_n is not None
-    frac = np.linalg.norm(dr.wind_force_n) / (MultirotorParams().mass_kg * MultirotorParams().gravity_ms2)
+    frac = np.linalg.norm(dr.wind_force_n) / MultirotorParams().weight_n
     assert 0.10 <= frac <= 0.19
     np.testing.assert_array_equal(dr.x0, expert_demo.x0)  # same seed: same x0 and noise, only the wind differs
     np.testing.assert_array_equal(dr.o_bars[0], expert_demo.o_bars[0])
@@ -147,10 +149,62 @@ def test_tube_guided_augmentation_of_a_rollout(env, sim, expert_demo, tmp_path):
     assert counts["real_samples"] <= STEPS * 1  # ⌊ε̄ N_samples⌋ = 1 real view per step at most
     idx = read_index(tmp_path / "tn")
     s = {k: np.concatenate([load_shard(idx.folder, f)[k] for f, _ in idx.shards]) for k in ("x", "u", "source", "step", "images")}
-    base = rollout_samples(expert_demo, 1)
+    base = Demonstration.from_rollout(expert_demo)
     x_bar = np.array([i.x_bar for i in expert_demo.infos])
     syn = s["source"] == 2
     dev = s["x"][syn].astype(float) - x_bar[s["step"][syn]]
     assert np.all((dev >= d.z.lo - 1e-5) & (dev <= d.z.hi + 1e-5))
     assert np.all((s["u"] >= d.u.lo - 1e-5) & (s["u"] <= d.u.hi + 1e-5))
-    assert s["images"][syn].std() > 2.0 and len(base["u"]) == STEPS
+    assert s["images"][syn].std() > 2.0 and base.n_steps == STEPS
+
+
+def test_round_one_is_the_same_bytes_through_the_stages_and_through_write_trainset(env, expert_demo, tmp_path):
+    """The render and randomize stages (split over two artifacts) and a later round's one-pass
+    writer build round 1 with the same functions: on the same demonstration, field and seeds the
+    training shards are byte-identical, randomization included."""
+    import json
+
+    import stages.randomize as randomize_stage
+    import stages.render as render_stage
+    from tubenerf_flow.arrays import save_npz
+    from tubenerf_flow.flow import Artifact, Context
+    from tubenerf_flow.flow.executors import SerialExecutor
+    from tubenerf_flow.imitation.nerf_sim import load_field
+    from tubenerf_flow.imitation.rounds import randomize_config
+    from tubenerf_flow.imitation.trainset import RealViews, write_trainset
+    from tubenerf_flow.nerf.io import save
+
+    demo = Demonstration.from_rollout(expert_demo)
+    real = RealViews.own(demo, env["design"], seed=0)
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731 - realdb stores float32, as the stage does
+    folders = {n: tmp_path / n for n in ("realdb", "tube", "nerf", "render", "randomize", "one_pass")}
+    for f in folders.values():
+        f.mkdir()
+    save_npz(folders["realdb"] / "realdb.npz", images=demo.images, o_bar=f32(demo.o_bar), x_des=f32(demo.x_des),
+             u=f32(demo.u), x_hat=f32(demo.x_hat), x_bar=f32(demo.x_bar), u_bar=f32(demo.u_bar), T_BC=env["T_BC"],
+             real_images=real.images, real_o_bar=f32(real.o_bar), real_x_hat=f32(real.x_hat), cand_ptr=real.ptr,
+             cand_idx=real.idx, cand_u=f32(real.u))
+    (folders["tube"] / "tube.json").write_text(json.dumps(env["design"].to_json()))
+    save(env["field"], folders["nerf"], env["camera"])
+    rp, zp = render_stage.Params(n_samples=3, eps_bar=0.34, n_shards=3, seed=7), randomize_stage.Params(seed=11)
+    art = lambda n, p=None: Artifact(n, folders[n], "", vars(p) if p else {})  # noqa: E731
+    render_stage.run(Context("render", folders["render"], executor=SerialExecutor()), rp, art("realdb"), art("tube"),
+                     art("nerf"))
+    randomize_stage.run(Context("randomize", folders["randomize"]), zp, art("render", rp), art("realdb"))
+
+    torch.set_num_threads(1)  # as the render stage's workers
+    db = np.load(folders["realdb"] / "realdb.npz")
+    d1, r1 = Demonstration.from_arrays(db), RealViews.from_arrays(db)
+    field = load_field(folders["nerf"], "cpu")
+    cam = env["camera"].scaled(HW[1], HW[0])
+    write_trainset(folders["one_pass"], [d1], [r1], env["design"], db["T_BC"], lambda poses: render(field, poses, cam),
+                   AugmentConfig(3, 0.34), rp.n_shards, [(rp.seed,)], lambda s: (zp.seed, s),
+                   randomize_config(vars(zp)), meta={"n_samples": 3, "eps_bar": 0.34, "randomized": True})
+    torch.set_num_threads(2)
+    staged, one = read_index(folders["randomize"]), read_index(folders["one_pass"])
+    assert staged.shards == one.shards and len(one.shards) == 3
+    assert (folders["randomize"] / "index.json").read_bytes() == (folders["one_pass"] / "index.json").read_bytes()
+    for file, _ in one.shards:
+        assert (folders["randomize"] / file).read_bytes() == (folders["one_pass"] / file).read_bytes(), file
+    s = load_shard(one.folder, one.shards[0][0])
+    assert {0, 2} <= set(np.unique(s["source"]).tolist())  # the demonstration and its NeRF views, mixed

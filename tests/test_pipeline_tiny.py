@@ -154,7 +154,7 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     """train.rounds = 2 for dr-bc: round 2 flies one expert demonstration in the NeRF-camera simulator
     under a wind force from W_T, aggregates it with round 1's set, refits the normalization on the
     aggregate, and is scored after each round."""
-    from tubenerf_flow.imitation import weight_n
+    from tubenerf_flow.world.params import MultirotorParams
 
     sel = ("-s", "train.method=dr-bc", "-s", "train.rounds=2", "-s", "train.demos_per_round=1",
            "-s", "train.collect_steps=15", "-s", "train.score_steps=15", "-s", "train.score_episodes=1")
@@ -167,7 +167,7 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     assert second["n_train"] + second["n_val"] == first["n_train"] + first["n_val"] + 15  # aggregated
     lo, hi = train["params"]["wind_weight_frac"]
     (wind,) = second["wind_force_n"]
-    assert lo * weight_n() - 1e-3 <= np.linalg.norm(wind) <= hi * weight_n() + 1e-3  # |F| in W_T
+    assert lo * MultirotorParams().weight_n - 1e-3 <= np.linalg.norm(wind) <= hi * MultirotorParams().weight_n + 1e-3  # |F| in W_T
     assert all(set(e["score"]) == {"noise", "noise+wind"} for e in (first, second))
     assert np.isfinite(second["val_loss"]) and second["val_loss"] < 10  # normalized on the aggregate
     # The refit itself: round 1's statistics are those of the randomize set; the saved (round-2)

@@ -88,3 +88,10 @@ def perturb_pose(t: np.ndarray, rot_rad: np.ndarray, trans_m: np.ndarray) -> np.
     d[:3, :3] = k
     d[:3, 3] = trans_m
     return t @ d
+
+
+def random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 3) unit vectors uniform on the sphere (normalized Gaussian draws): the direction of every
+    wind sampler (W_T in the world, the tube's Monte Carlo, the model-level rollouts)."""
+    d = rng.standard_normal((n, 3))
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)

@@ -18,30 +18,9 @@ dynamics (8 N, equalities), state boxes (8 (N+1)), input boxes (3 N). The initia
 x̄_0 ∈ X̄ are both boxes on x̄_0, so they share the first 8 state rows:
 max(X̄.lo, x̂ − S_init.hi) ≤ x̄_0 ≤ min(X̄.hi, x̂ − S_init.lo).
 
-Solver settings, measured by replaying 600–900 recorded closed-loop steps (T1 with wind, T1, T2)
-against the CVXPY/Clarabel oracle:
-
-* OSQP's own warm start (it keeps its iterates x, z, y between solves) is the best start; an
-  explicit start from the shifted previous primal and dual took more iterations (32 vs 19),
-  because ``warm_start`` resets z = A x and the dual of the active rows is large.
-* A condensed formulation (98 variables, dense state rows), with or without the LQR
-  pre-stabilization ū = K x̄ + c and whitened to an identity Hessian, took 80–130 iterations.
-* At OSQP's default alpha 1.6: eps_abs 1e-6 with eps_rel 1e-5, rho = 1 and a check every 5
-  iterations: 15 iterations, ū*_0 within 2.5e-4 relative (‖u‖ floored at 0.01) of the oracle,
-  0.21 ms a solve; a check every 3 (rho 2): 0.23 ms, 4e-4; every 4 or 6: 0.22 ms; rho = 2 with a
-  check every 5 left 3 of 900 steps beyond 1e-3; eps 1e-5: 1.0e-3 (too close). Polishing costs a
-  KKT factorization (0.18 ms, as much as the iterations).
-* The ADMM relaxation alpha = 1.45 (OSQP's default 1.6) stops at 10 iterations instead of 15 with
-  the same tolerances (2,100 replayed steps, two seeds, T1 and T2 with and without wind: 9.9
-  iterations mean, ū*_0 within 2.4e-4 of the oracle); 1.42–1.47 behave alike, 1.5 needs 13, 1.3 12.
-* rho = 1 or 2 needs no rho update in a whole episode (each update refactors the KKT matrix).
-* A solve costs ~39 µs + 9 µs an iteration + 14 µs a termination check. Dropping the state
-  boxes of x̄_1..x̄_N (and checking them afterwards) only saves 1 µs an iteration: the KKT
-  solve of the 338 variables and 240 dynamics rows costs, not the box rows.
-* The initial set S_init = Z ⊖ [I 0] S of the alternative tube (``TubeConfig.initial_set``)
-  pins x̄_0 near x̂ and keeps that constraint active: 30–38 iterations.
-* A step calls the compiled solver object directly when it is there (osqp 1.x), which saves
-  35 µs of the 60 µs that the Python wrapper spends per solve.
+Solver settings (OSQP's own warm start, alpha 1.45, rho 1, a termination check every 5
+iterations, no polishing) were chosen by replaying recorded closed-loop steps against the
+CVXPY/Clarabel oracle: ``benchmarks/NOTES.md`` has the figures.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ import numpy as np
 from tubenerf_flow.control.errors import ControlError
 from tubenerf_flow.control.expert import Expert, ExpertStep
 from tubenerf_flow.control.tube import TubeDesign
-from tubenerf_flow.frames import GRAVITY_MS2, NX
+from tubenerf_flow.frames import GRAVITY_MS2, NX, random_directions
 
 
 def sample_wind_ms2(
@@ -32,8 +32,7 @@ def sample_wind_ms2(
     if mode not in ("constant", "iid"):
         raise ValueError(f'mode must be "constant" or "iid", got {mode!r}')
     n_draw = 1 if mode == "constant" else n_steps
-    d = rng.standard_normal((n_draw, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = random_directions(rng, n_draw)
     mag = rng.uniform(frac_range[0], frac_range[1], size=(n_draw, 1)) * gravity_ms2
     return np.broadcast_to(d * mag, (n_steps, 3)).copy()
 

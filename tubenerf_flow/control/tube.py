@@ -52,7 +52,7 @@ import scipy.signal
 from tubenerf_flow.control.errors import ControlError, EmptySetError, UnstableDesignError
 from tubenerf_flow.control.model import MultirotorModel
 from tubenerf_flow.control.sets import Box
-from tubenerf_flow.frames import NU, NX, STATE_NAMES, INPUT_NAMES
+from tubenerf_flow.frames import INPUT_NAMES, NU, NX, STATE_NAMES, random_directions
 
 V_3SIGMA_PAPER = (0.6, 0.6, 0.4, 0.2, 0.2, 0.2, 0.05, 0.05)
 
@@ -232,17 +232,13 @@ def sample_wind_accel(
     Each trajectory draws a uniform random direction and re-draws it at every step with
     probability 1 / hold_steps_mean (piecewise-constant wind with geometric hold times).
     """
-    def directions(n: int) -> np.ndarray:
-        d = rng.standard_normal((n, 3))
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
-
     out = np.empty((n_traj, n_steps, 3))
-    cur = directions(n_traj)
+    cur = random_directions(rng, n_traj)
     p_switch = min(1.0, 1.0 / hold_steps_mean)
     for t in range(n_steps):
         switch = rng.random(n_traj) < p_switch
         if switch.any():
-            cur[switch] = directions(int(switch.sum()))
+            cur[switch] = random_directions(rng, int(switch.sum()))
         out[:, t] = cur
     return out * accel_ms2
 

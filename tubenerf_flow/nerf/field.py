@@ -121,9 +121,8 @@ class GradSink:
     """A table's gradient kept across optimizer steps and cleared only where it was written.
 
     Training adds each step's gradient row by row (the corners its samples read, the TV pairs)
-    instead of autograd allocating and zeroing a dense gradient of the whole table every step: on
-    the NeRF benchmark's 3-million-row table that was 48 MB of zeros and a 2-D scatter, about
-    13 ms of a 71 ms step. The optimizer still sees a dense gradient (zero in untouched rows).
+    instead of autograd allocating and zeroing a dense gradient of the whole table every step
+    (``benchmarks/NOTES.md``). The optimizer still sees a dense gradient (zero in untouched rows).
     """
 
     def __init__(self, table: torch.Tensor):

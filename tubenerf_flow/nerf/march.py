@@ -91,8 +91,7 @@ def _skip_free(field: Field, t: torch.Tensor, a_dist: torch.Tensor, b_dist: torc
 
 EVAL_CHUNK = 1 << 16
 """Samples a render evaluates at a time: the corner values gathered for a chunk (8 MB) are still in
-cache when they are interpolated and activated. On the NeRF benchmark's field, the 680k samples
-of a first window took 23 ms in chunks of 64k against 52 ms in one pass."""
+cache when they are interpolated and activated."""
 
 
 def _evaluate(n: int, fn: Callable[[slice], tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -21,8 +21,7 @@ def _directions(camera: Camera, device: str) -> torch.Tensor:
 
 RENDER_T_MIN = 0.1
 """Rendering stops a ray at this transmittance, checked at the end of each window: the 10 % left
-would mostly fall on the same surface. On the NeRF benchmark's field it costs 0.015 dB of held-out
-PSNR against 1e-3 (25.313 vs 25.328) and renders 1.04x faster than 0.05."""
+would mostly fall on the same surface (its cost in PSNR: ``benchmarks/NOTES.md``)."""
 
 
 def settings_of(field: Field, t_min: float = RENDER_T_MIN) -> MarchSettings:

@@ -78,6 +78,12 @@ def _fields(image_hw: tuple[int, int], horizon: int) -> dict[str, tuple[np.dtype
 
 
 FIELDS = tuple(_fields((1, 1), 1))
+"""The fields of every shard, in order."""
+
+
+def trainset_dtypes() -> dict[str, np.dtype]:
+    """The dtype of every field of :data:`FIELDS`."""
+    return {k: dtype for k, (dtype, _) in _fields((1, 1), 1).items()}
 
 
 def _atomic_write_bytes(path: Path, write: Callable) -> None:

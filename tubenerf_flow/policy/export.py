@@ -15,13 +15,12 @@ because that is what a camera driver hands over: no conversion on the robot. B i
 The model's ``StudentConfig`` is stored as JSON in the ONNX metadata key ``student_config``.
 
 What is exported is :func:`tubenerf_flow.policy.fold.fold_student` of the model: BatchNorm and the
-input/output normalization folded into the weights, and no Concat inside the SqueezeNet (about
-12 % less ONNX Runtime time). ``fold=False`` exports the module as written, for comparison.
+input/output normalization folded into the weights, and no Concat inside the SqueezeNet (less
+ONNX Runtime time: ``benchmarks/NOTES.md``). ``fold=False`` exports the module as written.
 
-Exporter: torch 2.13 still has the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``,
-deprecated); it is the default because it folds BatchNorm into the convolutions and exports in
-about 1 s. ``exporter="dynamo"`` uses the torch.export-based exporter (onnxscript, opset >= 18):
-same outputs (3e-8 apart) and the same ONNX Runtime latency, about 10 s to export.
+Exporter: the TorchScript exporter (``torch.onnx.export(..., dynamo=False)``) is the default: it
+folds BatchNorm into the convolutions and is fast. ``exporter="dynamo"`` uses the torch.export-based
+exporter (onnxscript, opset >= 18), with the same outputs, slower to export.
 """
 
 from __future__ import annotations

@@ -14,9 +14,7 @@
 - the horizon selection and the X_des / o_other normalization are folded into the first MLP layer,
   and the output de-normalization into the heads.
 
-Measured on 2 CPU threads (``benchmarks/policy.py``): the Concat nodes alone took about 13 % of the
-SqueezeNet's ONNX Runtime time, the normalization ops another 7 %; folding the last subtraction into
-the stem's bias saved about 2 % more.
+What each fold saves in ONNX Runtime is in ``benchmarks/NOTES.md`` (``benchmarks/policy.py`` measures it).
 """
 
 from __future__ import annotations

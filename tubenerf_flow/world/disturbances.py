@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tubenerf_flow.frames import NX
+from tubenerf_flow.frames import NX, random_directions
 from tubenerf_flow.world.errors import WorldConfigError
 
 SIGMA_3_CAM = (0.6, 0.6)
@@ -63,8 +63,7 @@ def sample_wind_force_n(rng: np.random.Generator, weight_n: float,
         raise WorldConfigError(f"fraction_range must be 0 <= lo <= hi, got {fraction_range!r}")
     if not np.isfinite(weight_n) or weight_n <= 0.0:
         raise WorldConfigError(f"weight_n must be positive, got {weight_n!r}")
-    direction = rng.normal(size=3)
-    direction /= max(float(np.linalg.norm(direction)), 1e-12)
+    direction = random_directions(rng, 1)[0]
     return rng.uniform(lo, hi) * weight_n * direction
 
 

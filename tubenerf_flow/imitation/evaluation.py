@@ -1,0 +1,162 @@
+"""Closed-loop evaluation of a student against the expert (paper Sec. VI-A).
+
+Each episode flies the task reference for ``steps`` control steps from x0 ~ x^des_0 + U(−0.1, 0.1)^8
+in the PyBullet world, whose camera is the "real" one, with sensing noise and optionally a constant
+wind force drawn from W_T. The same episode (same x0, noise and wind draws) is flown by the expert,
+so the expert gap compares like with like:
+
+    success        no violation of X for the whole episode
+    episode length steps flown before the first violation
+    stage cost     J = Σ_t ‖x_t − x^des_t‖²_Q + ‖u_t‖²_R
+    expert gap     (J_student − J_expert) / J_expert
+
+:func:`score_policy` is the quick score of the same two environments in the NeRF-camera simulator
+that the train stage takes after every round.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import weakref
+
+import numpy as np
+
+from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, ImitationError
+
+
+def stage_cost(xs: np.ndarray, us: np.ndarray, x_des: np.ndarray, q: np.ndarray, r: np.ndarray) -> float:
+    """Σ_t ‖x_t − x^des_t‖²_Q + ‖u_t‖²_R over the flown steps (xs (L+1, 8), us (L, 3))."""
+    n = len(us)
+    e = xs[1:n + 1] - x_des[1:n + 1]
+    return float(np.einsum("ti,ij,tj->", e, q, e) + np.einsum("ti,ij,tj->", us, r, us))
+
+
+def env_wind(env: str, rng: np.random.Generator, weight_n: float,
+             wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC) -> np.ndarray | None:
+    """The constant force (3,) N of an episode of ``env`` (None without wind), drawn from ``rng``."""
+    from tubenerf_flow.world.disturbances import sample_wind_force_n
+
+    if env not in ENVS:
+        raise ImitationError(f"environment {env!r}: use one of {ENVS}")
+    return sample_wind_force_n(rng, weight_n, tuple(wind_weight_frac)) if env == "noise+wind" else None
+
+
+def plan_episodes(envs, episodes: int, steps: int, x_des: np.ndarray, noise_scale: float,
+                  wind_weight_frac: tuple[float, float], seed: int) -> list[dict]:
+    """The evaluation episodes, as plain JSON for the executor: per environment ``episodes`` of
+    them, episode k of env e seeded ``seed + 1000 e' + k`` (e' = 1 with wind), winds drawn in order
+    from generator ``seed``."""
+    from tubenerf_flow.world.params import MultirotorParams
+
+    rng = np.random.default_rng(seed)
+    weight_n = MultirotorParams().weight_n
+    eps = []
+    for env in envs:
+        for k in range(episodes):
+            wind = env_wind(env, rng, weight_n, wind_weight_frac)
+            eps.append({"env": env, "seed": int(seed + 1000 * (env == "noise+wind") + k), "steps": steps,
+                        "x_des": x_des.tolist(), "noise_scale": noise_scale,
+                        "wind_force_n": None if wind is None else wind.tolist()})
+    return eps
+
+
+class EpisodeWorker:
+    """Once per executor worker: the world (PyBullet client and room), the trained student and,
+    optionally, an untrained one of the same architecture. The world is disconnected when the
+    worker is dropped or its process exits."""
+
+    def __init__(self, job: dict):
+        import torch
+
+        from tubenerf_flow.control.tube import TubeDesign
+        from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
+        from tubenerf_flow.policy.controller import StudentController
+        from tubenerf_flow.policy.net import load_student, untrained_like
+
+        torch.set_num_threads(1)
+        stack = contextlib.ExitStack()
+        self.sim = stack.enter_context(open_world(WorldSpec.from_json(job["world"])))
+        weakref.finalize(self, stack.close)
+        trained = load_student(job["student"])
+        self.policy = StudentController(trained, job["device"])
+        self.untrained = StudentController(untrained_like(trained), job["device"]) if job["untrained"] else None
+        self.design = TubeDesign.from_json(job["design"])
+
+    def fly_student(self, policy, ep: dict):
+        from tubenerf_flow.imitation.collect import student_controller
+        from tubenerf_flow.world.rollout import fly
+
+        sim, design, x_des = self.sim, self.design, np.array(ep["x_des"])
+        cam = sim.spec.policy_camera()
+        return fly(sim.world, student_controller(policy, x_des), x_des, ep["steps"], np.random.default_rng(ep["seed"]),
+                   noise_scale=ep["noise_scale"], wind_force_n=_wind(ep), render_fn=sim.renderer(cam),
+                   T_BC=sim.spec.T_BC, state_lo=design.x.lo, state_hi=design.x.hi, camera=cam)
+
+
+def _wind(ep: dict) -> np.ndarray | None:
+    return None if ep["wind_force_n"] is None else np.array(ep["wind_force_n"])
+
+
+def episode(worker: EpisodeWorker, ep: dict) -> dict:
+    """One episode flown by the student and by the expert (and the untrained student, if any)."""
+    from tubenerf_flow.imitation.world_sim import fly_expert
+
+    design, x_des = worker.design, np.array(ep["x_des"])
+    r = worker.fly_student(worker.policy, ep)
+    e = fly_expert(worker.sim, design, x_des, ep["steps"], np.random.default_rng(ep["seed"]), ep["noise_scale"],
+                   _wind(ep))
+    n = min(r.episode_length, e.episode_length)
+    j_s = stage_cost(r.xs[:n + 1], r.us[:n], x_des, design.q, design.r)
+    j_e = stage_cost(e.xs[:n + 1], e.us[:n], x_des, design.q, design.r)
+    extra = {}
+    if worker.untrained is not None:
+        r0 = worker.fly_student(worker.untrained, ep)
+        extra["untrained_episode_length"] = int(r0.episode_length)
+        extra["untrained_rmse_m"] = r0.position_rmse_m(x_des).tolist()
+    return {**extra, "env": ep["env"], "seed": ep["seed"], "success": bool(r.success), "episode_length": int(r.episode_length),
+            "expert_success": bool(e.success), "expert_episode_length": int(e.episode_length),
+            "expert_gap": (j_s - j_e) / j_e if n > 0 and j_e > 0 else float("nan"),
+            "rmse_m": r.position_rmse_m(x_des).tolist(), "expert_rmse_m": e.position_rmse_m(x_des).tolist(),
+            "xy": r.xs[:, :2].tolist(), "expert_xy": e.xs[:, :2].tolist(),
+            "violation": r.violation.message if r.violation else ""}
+
+
+def summarize(rows: list[dict], env: str, steps: int) -> dict:
+    mine = [r for r in rows if r["env"] == env]
+    gaps = [r["expert_gap"] for r in mine if np.isfinite(r["expert_gap"])]
+    return {
+        "env": env,
+        "episodes": len(mine),
+        "success_rate": float(np.mean([r["success"] for r in mine])),
+        "episode_length_mean": float(np.mean([r["episode_length"] for r in mine])),
+        "expert_success_rate": float(np.mean([r["expert_success"] for r in mine])),
+        "expert_gap": float(np.mean(gaps)) if gaps else float("nan"),
+        "rmse_m": np.mean([r["rmse_m"] for r in mine], axis=0).round(4).tolist(),
+        "expert_rmse_m": np.mean([r["expert_rmse_m"] for r in mine], axis=0).round(4).tolist(),
+        "steps": steps,
+        **({"untrained_episode_length_mean": float(np.mean([r["untrained_episode_length"] for r in mine])),
+            "untrained_rmse_m": np.mean([r["untrained_rmse_m"] for r in mine], axis=0).round(4).tolist()}
+           if mine and "untrained_episode_length" in mine[0] else {}),
+    }
+
+
+def score_policy(sim, design, student, x_des: np.ndarray, envs: tuple[str, ...], episodes: int, steps: int,
+                 seed: int, noise_scale: float = 1.0,
+                 wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC) -> dict[str, dict]:
+    """Quick closed-loop score of a student in the NeRF-camera simulator ``sim``, per environment:
+    success rate and mean episode length over ``episodes`` episodes of ``steps`` steps (episode k of
+    environment e uses generators ``[seed, e, k, 0]`` for x0 and noise, ``[seed, e, k, 1]`` for the wind)."""
+    from tubenerf_flow.imitation.collect import student_controller
+
+    out = {}
+    for e, env in enumerate(envs):
+        lengths, succ = [], []
+        for k in range(episodes):
+            wind = env_wind(env, np.random.default_rng([seed, e, k, 1]), sim.world.params.weight_n, wind_weight_frac)
+            r = sim.fly(student_controller(student, x_des), x_des, steps, np.random.default_rng([seed, e, k, 0]), design,
+                        noise_scale, wind)
+            lengths.append(r.episode_length)
+            succ.append(r.success)
+        out[env] = {"success_rate": float(np.mean(succ)), "episode_length_mean": float(np.mean(lengths)),
+                    "episodes": episodes, "steps": steps}
+    return out

@@ -1,0 +1,134 @@
+"""The stages' reports: PNG plots (matplotlib, Agg) and Markdown tables. They only read results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _figure(figsize, dpi: int = 110):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_rounds(rounds_log: list[dict], curves: dict, path: str | Path, title: str) -> Path:
+    """PNG: per-epoch losses across rounds (round boundaries marked) and, per environment, the
+    quick score's episode length against demonstrations and against training wall time."""
+    fig = _figure((13, 3.6))
+    ax = fig.subplots(1, 3)
+    ep = np.arange(1, len(curves["train_loss"]) + 1)
+    ax[0].plot(ep, curves["train_loss"], ".-", label="train")
+    if np.any(np.isfinite(curves["val_loss"])):
+        ax[0].plot(ep, curves["val_loss"], ".-", label="validation")
+    for b in np.flatnonzero(np.diff(curves["round"])) + 1.5:
+        ax[0].axvline(b, color="0.6", ls=":", lw=1)
+    ax[0].set(yscale="log", xlabel="epoch (all rounds)", ylabel="loss", title=title)
+    ax[0].legend(fontsize=7)
+    envs = sorted({e for r in rounds_log for e in r.get("score", {})})
+    for env in envs:
+        demos = [r["demos"] for r in rounds_log if env in r.get("score", {})]
+        wall = [r["wall_s"] for r in rounds_log if env in r.get("score", {})]
+        length = [r["score"][env]["episode_length_mean"] for r in rounds_log if env in r.get("score", {})]
+        ax[1].plot(demos, length, "o-", label=env)
+        ax[2].plot(wall, length, "o-", label=env)
+    ax[1].set(xlabel="demonstrations", ylabel="episode length (steps)", title="NeRF-camera simulator score")
+    ax[2].set(xlabel="collection + training wall time (s)", ylabel="episode length (steps)")
+    for a in ax[1:]:
+        a.grid(alpha=0.3)
+        if envs:
+            a.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+def image_grid(path: str | Path, images: np.ndarray, cols: int = 8) -> None:
+    """PNG: ``images`` (n, H, W, 3) uint8 RGB tiled ``cols`` to a row on white (nothing for n = 0)."""
+    import cv2
+
+    n = len(images)
+    if n == 0:
+        return
+    rows = -(-n // cols)
+    h, w = images.shape[1:3]
+    canvas = np.full((rows * h, cols * w, 3), 255, np.uint8)
+    for i, im in enumerate(images):
+        canvas[(i // cols) * h:(i // cols + 1) * h, (i % cols) * w:(i % cols + 1) * w] = im
+    cv2.imwrite(str(path), canvas[..., ::-1])
+
+
+def plot_inside_counts(path: str | Path, counts: np.ndarray, x_bar: np.ndarray) -> None:
+    """PNG: real observations inside the tube per step, and the same along x̄* (top view)."""
+    fig = _figure((10, 3.5))
+    ax = fig.subplots(1, 2)
+    ax[0].plot(counts)
+    ax[0].set(xlabel="step t", ylabel="real observations with x̂ in x̄*_t ⊕ Z", title="tube-guided real views")
+    sc = ax[1].scatter(x_bar[:, 0], x_bar[:, 1], c=counts, s=8, cmap="viridis")
+    ax[1].set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title="count along x̄*")
+    fig.colorbar(sc, ax=ax[1])
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def evaluation_report(out: Path, results: list[dict], rows: list[dict], x_des: np.ndarray, design) -> None:
+    """``rollouts.png`` (top views, student against the reference and X), ``bars.png`` (success
+    and episode length) and ``report.md`` in ``out``."""
+    from matplotlib.patches import Rectangle
+
+    envs = [r["env"] for r in results]
+    fig = _figure((6 * len(envs), 4))
+    axes = fig.subplots(1, len(envs), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        ax.plot(x_des[:, 0], x_des[:, 1], "k--", lw=1, label="reference")
+        for i, r in enumerate([r for r in rows if r["env"] == env]):
+            xy = np.array(r["xy"])
+            ax.plot(xy[:, 0], xy[:, 1], color="tab:green" if r["success"] else "tab:red", lw=0.8,
+                    label="student" if i == 0 else None)
+        ax.add_patch(Rectangle(design.x.lo[:2], *(design.x.hi[:2] - design.x.lo[:2]), fill=False, color="gray"))
+        ax.set(title=f"{env}: top view", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+        ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "rollouts.png")
+    fig = _figure((9, 3.5))
+    ax = fig.subplots(1, 2)
+    ax[0].bar(envs, [r["success_rate"] * 100 for r in results], color="tab:blue")
+    ax[0].set(ylabel="success rate (%)", ylim=(0, 105))
+    ax[1].bar(envs, [r["episode_length_mean"] for r in results], color="tab:orange")
+    ax[1].set(ylabel="mean episode length (steps)", ylim=(0, results[0]["steps"] * 1.05))
+    fig.tight_layout()
+    fig.savefig(out / "bars.png")
+    lines = ["# Closed-loop evaluation", "", *results_table(results), "", "![rollouts](rollouts.png)", "",
+             "![success and episode length](bars.png)", ""]
+    (out / "report.md").write_text("\n".join(lines))
+
+
+def results_table(results: list[dict], label: str = "") -> list[str]:
+    """Markdown rows of evaluation results (with a leading variant column when ``label`` is given)."""
+    cols = ["method", "N_samples", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)",
+            "expert success"]
+    cols = ["variant"] * bool(label) + cols
+    lines = ["| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
+    for r in results:
+        lines.append((f"| {label} " if label else "") +
+                     f"| {r['method']} | {r.get('n_samples', '?')} | {r.get('trajectory', '?')} | {r['env']} | "
+                     f"{100 * r['success_rate']:.0f} % | "
+                     f"{r['episode_length_mean']:.0f} | {100 * r['expert_gap']:.1f} % | "
+                     f"{' / '.join(f'{v:.2f}' for v in r['rmse_m'])} | {100 * r['expert_success_rate']:.0f} % |")
+    return lines
+
+
+def sweep_table(variants: list[tuple[str, list[dict], Path]]) -> str:
+    """One Markdown report of a sweep: every variant's results in one table, then their reports."""
+    lines = ["# Closed-loop evaluation of a sweep", ""]
+    for i, (label, results, _) in enumerate(variants):
+        rows = results_table(results, label or "(base)")
+        lines += rows if i == 0 else rows[2:]
+    lines += ["", "Per-variant reports, rollouts and plots:", ""]
+    lines += [f"- {label or '(base)'}: {folder / 'report.md'}" for label, _, folder in variants]
+    return "\n".join(lines) + "\n"
