@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tubenerf_flow.flow import Artifact, Context
-from tubenerf_flow.vision.randomize import RandomizeConfig  # numpy only: cheap to import
+from tubenerf_flow.vision.randomize_config import RandomizeConfig  # no numpy: loading a stage stays cheap
 
 VERSIONS = ("numpy", "opencv-python-headless")
 

@@ -143,7 +143,7 @@ def cmd_run(args) -> int:
         return 0
     with ui:
         events = pipe.execute(order, jobs=args.jobs, force=force, report=report, on_progress=ui.progress,
-                              rerun_addr=args.rerun)
+                              after_stage=_rerun_hook(args.rerun))
     failed = [e for e in events if e.status == "failed"]
     if failed:
         e = failed[0]
@@ -151,6 +151,11 @@ def cmd_run(args) -> int:
         return 2 if e.bad_input else 1
     _sweep_reports(pipe, order, args.targets, profile)
     return 0
+
+
+def _rerun_hook(addr: str | None) -> dict | None:
+    """``run --rerun ADDR``: each stage that runs streams its output, through its ``view``, to the viewer."""
+    return {"call": "tubenerf_flow.logs.rerun_view:stream_artifact", "arg": addr} if addr else None
 
 
 def _sweep_reports(pipe, order, targets, profile) -> None:

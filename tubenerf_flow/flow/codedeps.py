@@ -2,94 +2,191 @@
 transitively, found by parsing the source (imports inside functions count too).
 
 Hashing only the stage function would leave caches stale when a helper changes
-(redun #23, #99). Results are cached by (size, mtime_ns) so a no-op rerun reads no source.
+(redun #23, #99). A file's digest is of its normalised syntax tree, not its bytes: comments,
+docstrings and every other statement that is only a string literal (the field docstrings
+under ``Params``) are left out, and so are line numbers, so editing documentation or moving
+code reruns nothing. The tree is written out as ``ast.dump`` writes it without attributes and
+without empty fields (Python 3.13's default), so it reads the same on every Python the
+project supports.
 
 A stage module's presentation hooks (``view`` and ``sweep_report``: top-level functions that
 only read finished artifacts) are left out of its digest, with the imports inside them, so
 restyling a Rerun view or a report never reruns a stage.
+
+Everything is cached in the store (``cache/code.json``): per file, its digest and imports by
+(size, mtime_ns); per dotted import name, the files it resolves to, checked against the
+mtimes of the folders that resolution looked in. A no-op run stats each project file and
+folder it depends on once and reads no source. Only a name whose top-level package or module
+is under the project root is looked up at all (``numpy.linalg`` costs a set lookup).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
+from tubenerf_flow.flow.graph import GraphError
 from tubenerf_flow.flow.hashing import hash_bytes
 
 PRESENTATION_HOOKS = ("view", "sweep_report")
+CACHE_FORMAT = "codedeps/2"
 
 
 class CodeIndex:
-    """Resolves project modules under ``root`` and caches per-file digests and imports."""
+    """Resolves project modules under ``root`` and caches per-file digests and imports.
+
+    ``cache`` is the JSON-able dict this index keeps its entries in (the caller saves it when
+    ``dirty``); one written by another format is started afresh.
+    """
 
     def __init__(self, root: Path, cache: dict | None = None):
         self.root = root
+        self._root = str(root)
         self.cache: dict = cache if cache is not None else {}
         self.dirty = False
+        if self.cache.get("format") != CACHE_FORMAT:
+            self.cache.clear()
+            self.cache.update(format=CACHE_FORMAT, files={}, modules={}, tops={})
+            self.dirty = True
+        self._stats: dict[str, list[int] | None] = {}   # this run's stat of each path, relative to root
+        self._resolved: dict[str, list[str]] = {}       # this run's resolution of each dotted name
+        self._known: dict[str, tuple[str, list[str]]] = {}  # this run's (digest, imported files) per file
+        self._tops: set[str] | None = None
 
-    def _entry(self, path: Path, stage: bool = False) -> dict:
-        rel = path.relative_to(self.root).as_posix()
-        st = path.stat()
-        sig = [st.st_size, st.st_mtime_ns]
+    # --- file system, each path stat'ed at most once per run ---------------------------------
+    def _sig(self, rel: str) -> list[int] | None:
+        """[size, mtime_ns] of ``rel`` (``""`` is the root), None if it does not exist."""
+        if rel not in self._stats:
+            try:
+                st = os.stat(os.path.join(self._root, rel) if rel else self._root)
+                self._stats[rel] = [st.st_size, st.st_mtime_ns]
+            except (FileNotFoundError, NotADirectoryError):
+                self._stats[rel] = None
+        return self._stats[rel]
+
+    def _top_names(self) -> set[str]:
+        """Top-level names importable from the root: its folders and its ``*.py`` files."""
+        if self._tops is None:
+            hit, sig = self.cache["tops"], self._sig("")
+            if hit.get("sig") != sig:
+                names = {e.name[:-3] if e.name.endswith(".py") else e.name for e in os.scandir(self._root)
+                         if (e.name.endswith(".py") and e.is_file()) or (e.name.isidentifier() and e.is_dir())}
+                hit = self.cache["tops"] = {"sig": sig, "names": sorted(names)}
+                self.dirty = True
+            self._tops = set(hit["names"])
+        return self._tops
+
+    # --- resolution ---------------------------------------------------------------------------
+    def _module_files(self, dotted: str) -> list[str]:
+        """Files (relative) a project import executes: each package ``__init__`` on the way, then
+        the module. Nothing for a name outside the project."""
+        if dotted.partition(".")[0] not in self._top_names():
+            return []
+        files = self._resolved.get(dotted)
+        if files is None:
+            hit = self.cache["modules"].get(dotted)
+            if hit and all(self._sig(d) == sig for d, sig in hit["dirs"]) and all(self._sig(f) for f in hit["files"]):
+                files = hit["files"]
+            else:
+                files, dirs = _resolve(self.root, dotted)
+                self.cache["modules"][dotted] = {"files": files, "dirs": [[d, self._sig(d)] for d in dirs]}
+                self.dirty = True
+            self._resolved[dotted] = files
+        return files
+
+    # --- per-file entries ---------------------------------------------------------------------
+    def _entry(self, rel: str, stage: bool = False) -> dict:
+        sig = self._sig(rel)
         ckey = f"{rel}#stage" if stage else rel
-        hit = self.cache.get(ckey)
+        hit = self.cache["files"].get(ckey)
         if hit and hit["sig"] == sig:
             return hit
-        src = path.read_bytes()
-        if stage:
-            src = _without_hooks(src, rel)
-        entry = {"sig": sig, "sha": hash_bytes(src), "imports": sorted(_imports(src, rel))}
-        self.cache[ckey] = entry
+        try:
+            sha, imports = _digest_source((self.root / rel).read_bytes(), rel, stage)
+        except SyntaxError as e:
+            raise GraphError(f"{rel}:{e.lineno}: {e.msg}; fix the syntax (the code digest parses every imported module)") from None
+        entry = {"sig": sig, "sha": sha, "imports": imports}
+        self.cache["files"][ckey] = entry
         self.dirty = True
         return entry
 
-    def _module_files(self, dotted: str) -> list[Path]:
-        """Files a project import executes: each package ``__init__`` on the way, then the module."""
-        parts = dotted.split(".")
-        files = []
-        for i in range(1, len(parts) + 1):
-            base = self.root.joinpath(*parts[:i])
-            if (base / "__init__.py").is_file():
-                files.append(base / "__init__.py")
-            elif base.with_suffix(".py").is_file():
-                files.append(base.with_suffix(".py"))
-                break
-            elif not base.is_dir():
-                break
-        return files
+    def _direct(self, rel: str, stage: bool) -> tuple[str, list[str]]:
+        """(digest, project files it imports) of one file, worked out once per run."""
+        ckey = f"{rel}#stage" if stage else rel
+        hit = self._known.get(ckey)
+        if hit is None:
+            entry = self._entry(rel, stage)
+            hit = self._known[ckey] = (entry["sha"], [f for d in entry["imports"] for f in self._module_files(d)])
+        return hit
 
     def digest(self, module_file: Path) -> dict[str, str]:
         """{relative path: sha256} of ``module_file`` and its transitive project imports."""
+        first = module_file.relative_to(self.root).as_posix()
         seen: dict[str, str] = {}
-        todo = [module_file]
+        todo = [first]
         while todo:
-            path = todo.pop()
-            rel = path.relative_to(self.root).as_posix()
-            if rel in seen:
-                continue
-            entry = self._entry(path, stage=path == module_file)
-            seen[rel] = entry["sha"]
-            for dotted in entry["imports"]:
-                todo.extend(self._module_files(dotted))
+            rel = todo.pop()
+            if rel not in seen:
+                seen[rel], files = self._direct(rel, stage=rel == first)
+                todo.extend(files)
         return dict(sorted(seen.items()))
 
 
-def _without_hooks(src: bytes, rel: str) -> bytes:
-    """The source with its top-level presentation hooks (and their decorators) blanked out."""
-    import ast
+def _resolve(root: Path, dotted: str) -> tuple[list[str], list[str]]:
+    """(files, folders looked in), both relative to ``root``, for a dotted import name."""
+    parts = dotted.split(".")
+    files, dirs = [], [""]
+    for i in range(1, len(parts) + 1):
+        rel = "/".join(parts[:i])
+        base = root / rel
+        if (base / "__init__.py").is_file():
+            files.append(f"{rel}/__init__.py")
+            dirs.append(rel)
+        elif base.with_suffix(".py").is_file():
+            files.append(f"{rel}.py")
+            break
+        elif base.is_dir():
+            dirs.append(rel)  # a namespace package
+        else:
+            break
+    return files, dirs
 
-    lines = src.split(b"\n")
-    for node in ast.parse(src, filename=rel).body:
-        if isinstance(node, ast.FunctionDef) and node.name in PRESENTATION_HOOKS:
-            first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
-            lines[first - 1:node.end_lineno] = [b""] * (node.end_lineno - first + 1)
-    return b"\n".join(lines)
 
-
-def _imports(src: bytes, rel: str) -> set[str]:
-    """Dotted names a module may import (``from a import b`` yields a and a.b)."""
+def _digest_source(src: bytes, rel: str, stage: bool) -> tuple[str, list[str]]:
+    """(sha256 of the normalised tree, sorted dotted imports) of one module's source. For a stage
+    module, its top-level presentation hooks (and their decorators and imports) are left out."""
     import ast
 
     tree = ast.parse(src, filename=rel)
+    if stage:
+        tree.body = [n for n in tree.body
+                     if not (isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.name in PRESENTATION_HOOKS)]
+    return hash_bytes(_dump(tree).encode()), sorted(_imports(tree, rel))
+
+
+def _dump(node) -> str:
+    """``ast.dump(node)`` without attributes, empty fields or string-literal statements."""
+    import ast
+
+    if isinstance(node, ast.AST):
+        fields = (f"{k}={_dump(v)}" for k, v in ast.iter_fields(node) if v is not None and v != [])
+        return f"{type(node).__name__}({', '.join(fields)})"
+    if isinstance(node, list):
+        return "[" + ", ".join(_dump(v) for v in node if not _is_string_statement(v)) + "]"
+    return repr(node)
+
+
+def _is_string_statement(node) -> bool:
+    """A docstring, or any other statement that is only a string literal (it does nothing)."""
+    import ast
+
+    return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
+
+
+def _imports(tree, rel: str) -> set[str]:
+    """Dotted names a module may import (``from a import b`` yields a and a.b)."""
+    import ast
+
     package = rel[:-3].replace("/", ".").rsplit(".", 1)[0] if "/" in rel else ""
     if rel.endswith("__init__.py"):
         package = rel[: -len("/__init__.py")].replace("/", ".")
@@ -107,4 +204,3 @@ def _imports(src: bytes, rel: str) -> set[str]:
                 names.add(base)
                 names.update(f"{base}.{a.name}" for a in node.names if a.name != "*")
     return names
-

@@ -17,6 +17,7 @@ import sys
 import typing
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Callable
 
 from tubenerf_flow.flow.api import Artifact
@@ -84,19 +85,29 @@ def field_docs(spec: "StageSpec") -> dict[str, str]:
     return docs
 
 
-def load_stage(name: str, file: Path) -> StageSpec:
+def load_module(name: str, file: Path) -> ModuleType:
+    """The stage module ``stages/<name>.py``, executed once per process as ``stages.<name>``.
+
+    The one place stage modules are imported: the runner, the worker and the viewer all come here.
+    """
     modname = f"stages.{name}"
     mod = sys.modules.get(modname)
-    if mod is None or getattr(mod, "__file__", None) != str(file):
-        spec = importlib.util.spec_from_file_location(modname, file)
-        assert spec and spec.loader
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[modname] = mod
-        try:
-            spec.loader.exec_module(mod)
-        except Exception as e:
-            del sys.modules[modname]
-            raise GraphError(f"stages/{name}.py failed to import: {type(e).__name__}: {e}") from e
+    if mod is not None and getattr(mod, "__file__", None) == str(file):
+        return mod
+    spec = importlib.util.spec_from_file_location(modname, file)
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = mod
+    try:
+        spec.loader.exec_module(mod)
+    except Exception as e:
+        del sys.modules[modname]
+        raise GraphError(f"stages/{name}.py failed to import: {type(e).__name__}: {e}") from e
+    return mod
+
+
+def load_stage(name: str, file: Path) -> StageSpec:
+    mod = load_module(name, file)
     where = f"stages/{name}.py"
     params_cls = getattr(mod, "Params", None)
     if params_cls is None or not dataclasses.is_dataclass(params_cls):

@@ -225,8 +225,10 @@ class Pipeline:
     # --- execution ------------------------------------------------------------------------
     def execute(self, order: list[Node], jobs: int = 1, force: set[str] = frozenset(),
                 report: Callable[[Event], None] = lambda e: None,
-                on_progress: Callable[[dict], None] = lambda e: None, rerun_addr: str | None = None) -> list[Event]:
-        """Build what is not fresh, dependencies first, up to ``jobs`` stages at once."""
+                on_progress: Callable[[dict], None] = lambda e: None, after_stage: dict | None = None) -> list[Event]:
+        """Build what is not fresh, dependencies first, up to ``jobs`` stages at once. ``after_stage``
+        (``{"call": "package.module:function", "arg": ...}``) runs in each stage's process once its
+        output is finished (see ``flow/worker.py``)."""
         import threading
         from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
@@ -245,7 +247,7 @@ class Pipeline:
                                 break
                             if all(u.plan_id in done for u in node.inputs.values()):
                                 pending.remove(node)
-                                fut = pool.submit(self._build, node, node.stage in force, on_progress, stop, rerun_addr)
+                                fut = pool.submit(self._build, node, node.stage in force, on_progress, stop, after_stage)
                                 running[fut] = node
                     if not running:
                         break
@@ -285,7 +287,7 @@ class Pipeline:
             out.append(path)
         return out
 
-    def _build(self, node: Node, forced: bool, on_progress, stop, rerun_addr) -> Event:
+    def _build(self, node: Node, forced: bool, on_progress, stop, after_stage) -> Event:
         t0 = time.perf_counter()
         key = node.compute_key()
         assert key is not None, "upstream must be built first"
@@ -299,7 +301,7 @@ class Pipeline:
                 self.store.quarantine(self.store.object_path(m["output_digest"]))
             staging = self.store.new_staging(key)
             log_path = self.store.log_path(node.stage, key)
-            result = self._run_worker(node, staging, log_path, on_progress, stop, rerun_addr)
+            result = self._run_worker(node, staging, log_path, on_progress, stop, after_stage)
             seconds = time.perf_counter() - t0
             if result.get("status") != "ok":
                 from tubenerf_flow.flow.store import _rmtree
@@ -336,7 +338,7 @@ class Pipeline:
             if self.store.ref(scope, node.stage)[:1] != [node.key]:
                 self.store.push_ref(scope, node.stage, node.key)
 
-    def _run_worker(self, node: Node, staging: Path, log_path: Path, on_progress, stop, rerun_addr) -> dict:
+    def _run_worker(self, node: Node, staging: Path, log_path: Path, on_progress, stop, after_stage) -> dict:
         import subprocess
         import tempfile
 
@@ -354,7 +356,7 @@ class Pipeline:
             "device": self.device,
             "executor": self.executor,
             "log_path": str(log_path),
-            "rerun": rerun_addr,
+            "after_stage": after_stage,
             "runner_pid": os.getpid(),
         }
         with tempfile.TemporaryDirectory(prefix="tnf-") as tmp:

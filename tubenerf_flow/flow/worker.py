@@ -3,6 +3,11 @@
 Its stdout, stderr and logging go to the stage log; progress events go to the pipe FD as
 JSON lines; the outcome goes to the spec's result file. A stage process that dies leaves
 only its staging folder behind.
+
+The spec may name an after-stage hook, ``{"call": "package.module:function", "arg": ...}``: once
+the stage's output is finished, ``function(arg, stage_module, artifact)`` runs in this process
+(the CLI streams each output to a viewer this way). The engine only resolves and calls it; a hook that
+fails is a warning in the stage log, never a failed stage.
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ def main(spec_path: str, fd: int) -> int:
 
     from tubenerf_flow.flow.api import Artifact, Context, StageError
     from tubenerf_flow.flow.executors import make_executor
-    from tubenerf_flow.flow.graph import load_stage
+    from tubenerf_flow.flow.graph import load_module, load_stage
 
     root = Path(spec["root"])
     sys.path.insert(0, str(root))
@@ -55,8 +60,9 @@ def main(spec_path: str, fd: int) -> int:
         logging.getLogger(f"stage.{spec['stage']}").info("running with params %s", spec["params"])
         stage.run(ctx, params, **inputs)
         result = {"status": "ok", "metrics": json.loads(json.dumps(ctx.metrics, default=_plain))}
-        if spec.get("rerun"):
-            _stream_to_viewer(stage, spec, result["metrics"])
+        if spec.get("after_stage"):
+            _after_stage(spec["after_stage"], load_module(spec["stage"], Path(spec["file"])),
+                         Artifact(spec["stage"], Path(spec["out"]), "", spec["params"], result["metrics"]))
     except StageError as e:
         result = {"status": "bad_input", "message": str(e)}
         traceback.print_exc()
@@ -100,27 +106,16 @@ def _plain(o):
     raise TypeError(f"metric of type {type(o).__name__} is not JSON")
 
 
-def _stream_to_viewer(stage, spec: dict, metrics: dict) -> None:
-    """Log the finished output through the stage's ``view`` hook to a listening Rerun viewer.
-    A viewer that is not there costs a warning in the log, never the stage."""
+def _after_stage(hook: dict, module, artifact) -> None:
+    """Resolve ``hook["call"]`` (``package.module:function``) and call it on the finished output."""
     import importlib
 
-    from tubenerf_flow.flow.api import Artifact
-
-    hook = getattr(importlib.import_module(f"stages.{spec['stage']}"), "view", None)
-    if hook is None:
-        return
     try:
-        import rerun as rr
-
-        rec = rr.RecordingStream(application_id="tubenerf-flow", recording_id="tubenerf-flow-run")
-        rec.connect_grpc(spec["rerun"])
-        hook(rec, Artifact(spec["stage"], Path(spec["out"]), "", spec["params"], metrics))
-        rec.flush()
-        rec.disconnect()
-    except Exception as e:  # noqa: BLE001 - streaming is best effort
-        logging.getLogger("tubenerf_flow.rerun").warning("could not stream to the Rerun viewer at %s: %s",
-                                                         spec["rerun"], e)
+        modname, _, name = hook["call"].partition(":")
+        getattr(importlib.import_module(modname), name)(hook.get("arg"), module, artifact)
+    except Exception as e:  # noqa: BLE001 - a hook is best effort: the output is already complete
+        logging.getLogger("tubenerf_flow.flow.worker").warning("after-stage hook %s failed: %s: %s",
+                                                               hook.get("call"), type(e).__name__, e)
 
 
 if __name__ == "__main__":

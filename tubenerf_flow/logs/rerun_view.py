@@ -4,29 +4,20 @@ Each stage module may define ``view(rec, artifact) -> list[blueprint views]``: i
 artifact (images as ``EncodedImage``, time on the ``step`` timeline) under ``/<stage>/``
 and returns the views that show it. The recording is written to a temporary file and
 renamed into place only when every stage logged completely, so a failure never leaves a
-half-logged file.
+half-logged file. ``stream_artifact`` is the engine's after-stage hook for ``run --rerun``: it
+sends each stage's output, as it finishes, to a viewer that is listening.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+from tubenerf_flow.flow.graph import load_module
 
-
-def _stage_module(name: str, file: Path):
-    import sys
-
-    mod = sys.modules.get(f"stages.{name}")
-    if mod is not None and getattr(mod, "__file__", None) == str(file):
-        return mod
-    spec = importlib.util.spec_from_file_location(f"stages.{name}", file)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[f"stages.{name}"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def write_recording(out: Path, stages: list[tuple[str, Path, dict]]) -> None:
@@ -42,7 +33,7 @@ def write_recording(out: Path, stages: list[tuple[str, Path, dict]]) -> None:
     rec.save(tmp)
     try:
         for name, file, m in stages:
-            mod = _stage_module(name, file)
+            mod = load_module(name, file)
             art = Artifact(name, Path(m["output_path"]), m["output_digest"], m["params"], m["metrics"])
             rec.log(f"{name}/manifest", rr.TextDocument(_manifest_text(m), media_type="text/markdown"), static=True)
             hook = getattr(mod, "view", None)
@@ -56,6 +47,36 @@ def write_recording(out: Path, stages: list[tuple[str, Path, dict]]) -> None:
         raise
     rec.disconnect()
     os.replace(tmp, out)
+
+
+def stream_artifact(addr: str, module, artifact) -> None:
+    """Log a finished stage output through its module's ``view`` to the Rerun viewer at ``addr``
+    (the worker calls this after a stage when the CLI was given ``run --rerun``)."""
+    hook = getattr(module, "view", None)
+    if hook is None:
+        return
+    _check_listening(addr)
+    import rerun as rr
+
+    rec = rr.RecordingStream(application_id="tubenerf-flow", recording_id="tubenerf-flow-run")
+    rec.connect_grpc(addr)
+    try:
+        hook(rec, artifact)
+        rec.flush()
+    finally:
+        rec.disconnect()
+
+
+def _check_listening(addr: str, timeout_s: float = 1.0) -> None:
+    """Fail fast where nothing listens at ``addr`` (the SDK would retry for about 10 s a stage)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    url = urlsplit(addr.removeprefix("rerun+"))
+    try:
+        socket.create_connection((url.hostname or "127.0.0.1", url.port or 9876), timeout=timeout_s).close()
+    except OSError as e:
+        raise ConnectionError(f"no Rerun viewer listening at {addr} ({e.strerror or e}); start one with: rerun") from None
 
 
 def spawn_viewer(rrd: Path) -> str:
