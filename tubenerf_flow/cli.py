@@ -101,8 +101,8 @@ def open_pipeline(args):
     from tubenerf_flow.flow.store import LocalStore
 
     root = find_root(args.project)
-    config = load_config(root / "pipeline.toml")
     store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").resolve()
+    config = load_config(root / "pipeline.toml", cache=store_dir / "cache" / "config.json")
     executor = dict(config.section("executor")) or {"kind": "local"}
     if getattr(args, "executor", None):
         executor["kind"] = args.executor
@@ -129,7 +129,7 @@ def cmd_run(args) -> int:
         pipe.save_caches()
         return 0
     todo = [n for n in order if n.state != "fresh"]
-    ui = _make_ui(args.json, todo)
+    ui = _make_ui(args.json, todo) if todo else _PlainUI(args.json)  # a no-op imports no rich
 
     def report(ev: Event) -> None:
         ui.stage_done(ev)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,18 +47,45 @@ class PipelineConfig:
         return self.data.get(name, {})
 
 
-def load_config(path: Path) -> PipelineConfig:
+def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
+    """``path`` parsed and checked. With ``cache`` (a JSON file in the store), an unchanged file is
+    read back from there: a no-op run imports no TOML parser."""
     if not path.is_file():
         return PipelineConfig(path, {})
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path.name}: not valid TOML ({e}); fix the line it names") from None
+    data = _read_toml(path, cache)
     known = {"default_profile", "profiles", "presets", "executor"}
     for k in data:
         if k not in known:
             raise ConfigError(f"{path.name}: unknown top-level key `{k}`{_nearest(k, known)}; allowed: {', '.join(sorted(known))}")
     return PipelineConfig(path, data)
+
+
+def _read_toml(path: Path, cache: Path | None) -> dict:
+    import json
+    import os
+
+    st = path.stat()
+    sig = [str(path), st.st_size, st.st_mtime_ns]
+    try:
+        hit = json.loads(cache.read_text()) if cache is not None else None
+    except (OSError, ValueError):
+        hit = None
+    if isinstance(hit, dict) and hit.get("sig") == sig:
+        return hit["data"]
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path.name}: not valid TOML ({e}); fix the line it names") from None
+    if cache is not None and cache.parent.is_dir():  # a store in use; never create one for this
+        tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(json.dumps({"sig": sig, "data": data}))
+            os.replace(tmp, cache)
+        except (OSError, TypeError, ValueError):  # a read-only store, or TOML dates (not JSON): no cache
+            tmp.unlink(missing_ok=True)
+    return data
 
 
 def _nearest(word: str, choices) -> str:

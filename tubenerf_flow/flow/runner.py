@@ -389,9 +389,11 @@ def _short(v: Any) -> str:
 
 
 def _site_mtime() -> int:
-    import sysconfig
+    """mtime of the environment's site-packages folder: an install or an uninstall changes it.
+    (``site`` is loaded already; ``sysconfig`` would cost a no-op 2 ms to import.)"""
+    import site
 
     try:
-        return os.stat(sysconfig.get_paths()["purelib"]).st_mtime_ns
-    except OSError:
+        return os.stat(site.getsitepackages()[0]).st_mtime_ns
+    except (OSError, AttributeError, IndexError):
         return 0
