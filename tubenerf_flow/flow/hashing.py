@@ -23,6 +23,9 @@ def canonical(obj: Any) -> bytes:
 
 
 def _norm(obj: Any) -> Any:
+    t = type(obj)
+    if t is str or t is int or t is bool or obj is None:  # most of a key: digests and plain params
+        return obj
     if isinstance(obj, dict):
         return {str(k): _norm(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -31,7 +34,7 @@ def _norm(obj: Any) -> Any:
         if not math.isfinite(obj):
             raise ValueError(f"cannot hash non-finite float {obj!r}")
         return {"f": repr(obj)}  # keeps 1.0 and 1 distinct, and is exact
-    if obj is None or isinstance(obj, (bool, int, str)):
+    if isinstance(obj, (bool, int, str)):
         return obj
     raise TypeError(f"cannot hash {type(obj).__name__}: {obj!r}")
 
@@ -56,12 +59,14 @@ def hash_file(path: str | os.PathLike) -> str:
 def list_tree(root: Path) -> list[tuple[str, int, int]]:
     """Files under ``root`` as sorted (relative posix path, size, mtime_ns)."""
     out = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    base = os.fspath(root)
+    cut = len(os.path.join(base, ""))
+    for dirpath, dirnames, filenames in os.walk(base):
         dirnames.sort()
         for name in filenames:
-            p = Path(dirpath) / name
-            st = p.stat()
-            out.append((p.relative_to(root).as_posix(), st.st_size, st.st_mtime_ns))
+            path = os.path.join(dirpath, name)
+            st = os.stat(path)
+            out.append((path[cut:].replace(os.sep, "/"), st.st_size, st.st_mtime_ns))
     out.sort()
     return out
 
