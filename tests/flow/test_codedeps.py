@@ -87,5 +87,13 @@ def test_presentation_hooks_and_their_imports_are_left_out(tmp_path):
     shutil.copytree(TOY, root, ignore=shutil.ignore_patterns("__pycache__"))
     i = root / "stages" / "i.py"
     before = CodeIndex(root, {}).digest(i)
-    i.write_text(i.read_text() + "\n\ndef view(rec, artifact):\n    from helpers.special import TAG\n    return [TAG]\n")
+    hook = "\n\ndef view(rec, artifact):\n    from helpers.special import TAG\n    return [TAG]\n"
+    i.write_text(i.read_text() + hook)
     assert CodeIndex(root, {}).digest(i) == before
+
+
+def test_a_syntax_error_in_an_imported_helper_is_one_line_and_exit_2(toy):
+    (toy.root / "helpers" / "util.py").write_text("def combine(*parts:\n")
+    r = toy.cli("status")
+    assert r.rc == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.startswith("error: helpers/util.py:1: ") and "fix the syntax" in r.stderr

@@ -104,7 +104,8 @@ class CodeIndex:
         try:
             sha, imports = _digest_source((self.root / rel).read_bytes(), rel, stage)
         except SyntaxError as e:
-            raise GraphError(f"{rel}:{e.lineno}: {e.msg}; fix the syntax (the code digest parses every imported module)") from None
+            raise GraphError(f"{rel}:{e.lineno}: {e.msg}; fix the syntax (every module a stage imports is parsed)"
+                             ) from None
         entry = {"sig": sig, "sha": sha, "imports": imports}
         self.cache["files"][ckey] = entry
         self.dirty = True

@@ -76,7 +76,8 @@ def _check_listening(addr: str, timeout_s: float = 1.0) -> None:
     try:
         socket.create_connection((url.hostname or "127.0.0.1", url.port or 9876), timeout=timeout_s).close()
     except OSError as e:
-        raise ConnectionError(f"no Rerun viewer listening at {addr} ({e.strerror or e}); start one with: rerun") from None
+        why = e.strerror or e
+        raise ConnectionError(f"no Rerun viewer listening at {addr} ({why}); start one with: rerun") from None
 
 
 def spawn_viewer(rrd: Path) -> str:
