@@ -13,7 +13,7 @@ from typing import Literal
 
 from tubenerf_flow.flow import Artifact, Context, InputFile
 
-VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap")
+VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap", "mcap-ros2-support")
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,21 @@ class Params:
     """Seed of the procedural room."""
     textured: bool = True
     """False: the room in flat colours (COLMAP must then refuse it)."""
+    ros_image_topic: str = "/camera/color/image_raw/compressed"
+    """ROS 2 flight (rosbag2 MCAP): topic of the images, sensor_msgs/msg/CompressedImage (jpeg, png) or Image
+    (rgb8, bgr8, mono8); their header.frame_id is the camera's optical frame."""
+    ros_camera_info_topic: str = "/camera/color/camera_info"
+    """ROS 2 flight: topic of the sensor_msgs/msg/CameraInfo (plumb_bob, or rational_polynomial with k3..k6 = 0)."""
+    ros_estimator_topic: str = "/odom"
+    """ROS 2 flight: topic of the estimator, nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped."""
+    ros_expert_topic: str = "/tubenerf/expert_step"
+    """ROS 2 flight: topic of the expert's steps, tubenerf_msgs/msg/ExpertStep (tubenerf_flow/ros2/tubenerf_msgs)."""
+    ros_ground_truth_topic: str = "/ground_truth/odom"
+    """ROS 2 flight: optional topic of the true body pose (Odometry or PoseStamped; simulation only); empty: none."""
+    ros_body_frame: str = "base_link"
+    """ROS 2 flight: the body frame (FLU, REP 103): the TF chain to the camera starts here; Odometry's child_frame_id."""
+    ros_world_frame: str = "odom"
+    """ROS 2 flight: the world frame (z up, REP 105) of the estimator's poses (their header.frame_id)."""
 
     def __post_init__(self):
         if not 10 <= self.steps <= 300:
@@ -57,8 +72,6 @@ class Params:
 
 
 def run(ctx: Context, params: Params, tube: Artifact) -> None:
-    import shutil
-
     import numpy as np
 
     from tubenerf_flow.control.tube import TubeDesign
@@ -69,10 +82,10 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
     out = ctx.out / "demo.mcap"
     if params.source:
         try:
-            log = read_demo_mcap(params.source, DemoReadConfig(step_dt_s=design.ts_s))
+            log = read_demo_mcap(params.source, DemoReadConfig(step_dt_s=design.ts_s), _ros2_mapping(params))
         except DemoLogError as e:
             raise StageError(str(e)) from None
-        shutil.copyfile(params.source, out)
+        write_demo_mcap(out, log)  # the flight as read, in the contract's own form (a ROS 2 bag too)
     else:
         log = _fly(ctx, params, design)
         write_demo_mcap(out, log)
@@ -84,6 +97,15 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
         violations=int(np.sum(~inside)), steps=int(log.n_steps), images=int(log.n_images),
         mpc_ms_mean=round(float(np.mean(log.solve_ms)), 4), source="mcap" if params.source else "world",
     )
+
+
+def _ros2_mapping(params: Params):
+    from tubenerf_flow.logs.ros2 import Ros2Mapping
+
+    return Ros2Mapping(image_topic=params.ros_image_topic, camera_info_topic=params.ros_camera_info_topic,
+                       estimator_topic=params.ros_estimator_topic, expert_topic=params.ros_expert_topic,
+                       ground_truth_topic=params.ros_ground_truth_topic, body_frame=params.ros_body_frame,
+                       world_frame=params.ros_world_frame)
 
 
 def _fly(ctx: Context, params: Params, design):

@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE.rrd", help="where to write the recording (default: in the store)")
     p.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (needs a display)")
     _selection(p)
+    p = sub.add_parser("inspect", help="check a flight (Foxglove JSON or ROS 2 MCAP) against the import contract")
+    p.add_argument("file", metavar="FILE.mcap")
+    p.add_argument("--json", action="store_true", help="the report as one JSON object")
+    _selection(p)
     p = sub.add_parser("params", help="every stage parameter with its default and docstring")
     p.add_argument("--markdown", action="store_true")
     _selection(p)
@@ -350,7 +354,23 @@ def cmd_view(args) -> int:
     return 0
 
 
-VERBS = {"run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
+def cmd_inspect(args) -> int:
+    """Every problem of a flight file, each with its fix; exit 0 when ``-s demo.source=FILE`` would import it."""
+    from tubenerf_flow.flow.config import Resolver
+    from tubenerf_flow.logs.inspect import inspect_flight
+    from tubenerf_flow.logs.mcap_io import DemoReadConfig
+
+    pipe, profile = open_pipeline(args)
+    if "demo" not in pipe.specs:
+        raise UsageError("inspect reads the topic names from the demo stage's parameters, and this project has no stages/demo.py")
+    demo = Resolver(pipe.specs, pipe.config).variants(profile, args.overrides)[0].params["demo"]
+    mapping = sys.modules["stages.demo"]._ros2_mapping(demo)  # the stage's own mapping of its ros_* parameters
+    report = inspect_flight(args.file, DemoReadConfig(step_dt_s=0.1), mapping)
+    print(json.dumps(report.to_json(), indent=1) if args.json else report.render())
+    return 0 if report.usable else 2
+
+
+VERBS = {"run": cmd_run, "inspect": cmd_inspect, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
          "gc": cmd_gc, "params": cmd_params}
 
 

@@ -318,13 +318,18 @@ def _check_summary_crc(f: IO[bytes], c: _Container) -> None:
 
 
 # === reading: the contract ===================================================================
-def read_demo_mcap(path: str | os.PathLike, config: DemoReadConfig = DemoReadConfig()) -> DemoLog:
+def read_demo_mcap(path: str | os.PathLike, config: DemoReadConfig = DemoReadConfig(), ros2_mapping=None) -> DemoLog:
     """Import a demonstration MCAP following the contract (``CONTRACT.md``) as a :class:`DemoLog`.
 
+    A ROS 2 recording (rosbag2) is read by ``logs.ros2`` with ``ros2_mapping`` (a ``Ros2Mapping``).
     Raises DemoLogError, and nothing else, for any file that is unreadable, corrupt or off contract.
     """
     path = Path(path)
     c = _read_container(path)
+    from tubenerf_flow.logs import ros2  # the ROS 2 profile: ros2msg schemas, cdr messages
+
+    if ros2.is_ros2_container(list(c.channels.values()), c.schemas):
+        return ros2.read_ros2_demo(path, c, config, ros2_mapping)
 
     def load(topic: str, parse: Callable[[dict], Any]) -> list[Any]:
         required = topic in REQUIRED_TOPICS or (topic == TOPIC_GT_POSE and config.require_ground_truth)
