@@ -348,14 +348,22 @@ def _jpeg_size(jpeg: bytes) -> tuple[int, int] | None:
 
 
 # --- calibration ---------------------------------------------------------------------------------
+class CameraInfoError(ValueError):
+    """A CameraInfo this project cannot use: ``problem`` and ``fix``."""
+
+    def __init__(self, problem: str, fix: str = "publish the calibration of the images as logged"):
+        self.problem, self.fix = problem, fix
+        super().__init__(f"{problem}: {fix}")
+
+
 def _read_camera_info(scan: Ros2Scan, msgs: _Decoded) -> None:
     topic = scan.mapping.camera_info_topic
     cams = []
     for i, (_, _, msg) in enumerate(msgs):
         try:
             cams.append(camera_from_info(msg))
-        except ValueError as e:
-            scan.add(topic, f"message {i}: {e}", "publish the calibration of the images as logged")
+        except CameraInfoError as e:
+            scan.add(topic, f"message {i}: {e.problem}", e.fix)
             return
     if any(cam != cams[0] for cam in cams):
         scan.add(topic, "the calibration changes mid-flight", "publish one fixed calibration (repeating it is fine)")
@@ -364,33 +372,35 @@ def _read_camera_info(scan: Ros2Scan, msgs: _Decoded) -> None:
     scan.camera_frame = msgs[0][2].header.frame_id
 
 
+_ACCEPTED_MODELS = "plumb_bob (k1, k2, p1, p2, k3 = 0) and rational_polynomial (k1, k2, p1, p2, k3..k6 = 0)"
+
+
 def camera_from_info(msg: Any) -> Camera:
     """A ``sensor_msgs/msg/CameraInfo`` as the OPENCV :class:`Camera` (pixel centres at +0.5).
 
-    Raises ValueError naming the field, and for a distortion model that is not OPENCV: other
-    models, or k3..k6 ≠ 0, would need a camera model the NeRF and COLMAP stages do not use.
+    Raises CameraInfoError naming the field, and for a distortion model that is not OPENCV: other
+    models, or k3..k6 ≠ 0, would need a camera model the COLMAP and NeRF stages do not use.
     """
     model, d = msg.distortion_model, [float(v) for v in msg.d]
-    accepted = "plumb_bob (k1, k2, p1, p2, k3 = 0) and rational_polynomial (k1, k2, p1, p2, k3..k6 = 0)"
+    recalibrate = f"recalibrate with the OPENCV model: {_ACCEPTED_MODELS}"
     if model == "" and not any(d):
         d = [0.0] * 5
     elif model not in ZERO_HIGH_ORDER:
-        raise ValueError(f"distortion_model '{model}' is not supported: accepted are {accepted}; recalibrate with one of them")
+        raise CameraInfoError(f"distortion_model '{model}' is not supported (accepted: {_ACCEPTED_MODELS})", recalibrate)
     elif len(d) != ZERO_HIGH_ORDER[model] and not (model == "plumb_bob" and len(d) == 4):
-        raise ValueError(f"{model} has {len(d)} coefficients in d, expected {ZERO_HIGH_ORDER[model]}")
+        raise CameraInfoError(f"{model} has {len(d)} coefficients in d, expected {ZERO_HIGH_ORDER[model]}")
     if any(d[4:]):
-        raise ValueError(f"{model} has k3..k6 = {d[4:]}: the OPENCV model has none; recalibrate with them fixed to 0 "
-                         f"(accepted: {accepted})")
+        raise CameraInfoError(f"{model} has k3..k6 = {d[4:]}: the OPENCV model has none", recalibrate + ", those fixed to 0")
     w, h = int(msg.width), int(msg.height)
     if w <= 0 or h <= 0:
-        raise ValueError(f"width and height are {w}x{h}: both must be positive")
+        raise CameraInfoError(f"width and height are {w}x{h}: both must be positive")
     if max(int(msg.binning_x), 1) != 1 or max(int(msg.binning_y), 1) != 1:
-        raise ValueError(f"binning {msg.binning_x}x{msg.binning_y}: publish the calibration of the binned images instead")
+        raise CameraInfoError(f"binning is {msg.binning_x}x{msg.binning_y}", "publish the calibration of the binned images instead")
     k = [float(v) for v in msg.k]
     if k[1] != 0.0 or k[3] != 0.0 or k[6:] != [0.0, 0.0, 1.0]:
-        raise ValueError(f"k is {k}: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] (no skew)")
+        raise CameraInfoError(f"k is {k}: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] (no skew)")
     if k[0] <= 0 or k[4] <= 0:
-        raise ValueError(f"k has fx = {k[0]!r}, fy = {k[4]!r}: focal lengths must be positive")
+        raise CameraInfoError(f"k has fx = {k[0]!r}, fy = {k[4]!r}: focal lengths must be positive")
     return Camera(w, h, k[0], k[4], k[2] + PIXEL_CENTRE_OFFSET, k[5] + PIXEL_CENTRE_OFFSET, tuple(d[:4]))
 
 
