@@ -193,3 +193,25 @@ def test_unmapped_topic_names_say_which_parameter_maps_them(tmp_path):
         read_demo_mcap(bag)
     assert "-s demo.ros_image_topic=TOPIC" in e.value.fix
     assert read_demo_mcap(bag, ros2_mapping=RAW).n_images == 20
+
+
+def test_an_expert_step_of_another_definition_is_a_problem_not_a_crash(tmp_path, monkeypatch):
+    from . import rosbag
+
+    old = rosbag.MSGS["tubenerf_msgs/ExpertStep"].replace("float64 solve_ms", "")
+    monkeypatch.setitem(rosbag.MSGS, "tubenerf_msgs/ExpertStep", old)
+    bag = write_ros2_bag(tmp_path / "old.mcap", make_log())
+    with pytest.raises(DemoLogError) as e:
+        read_demo_mcap(bag)
+    assert e.value.topic == "/tubenerf/expert_step" and "solve_ms" in e.value.problem
+
+
+def test_the_shipped_ros2_package_declares_the_message_it_builds():
+    pkg = Path(__file__).resolve().parents[2] / "tubenerf_flow" / "ros2" / "tubenerf_msgs"
+    assert "<name>tubenerf_msgs</name>" in (pkg / "package.xml").read_text()
+    assert '"msg/ExpertStep.msg"' in (pkg / "CMakeLists.txt").read_text()
+    fields = [line.split()[1] for line in (pkg / "msg" / "ExpertStep.msg").read_text().splitlines()
+              if line.strip() and not line.startswith("#")]
+    from tubenerf_flow.logs.foxglove import EXPERT_STEP_SCHEMA
+
+    assert set(fields) - {"header"} == set(EXPERT_STEP_SCHEMA["properties"]) - {"timestamp"}

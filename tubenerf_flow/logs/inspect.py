@@ -22,6 +22,8 @@ from tubenerf_flow.logs import ros2
 from tubenerf_flow.logs.ros2 import Problem, Ros2Mapping
 
 ROS2, FOXGLOVE = "ros2", "foxglove-json"
+YAW_NOTE_DEG = 10.0
+"""An estimator yaw beyond this is noted (not refused): the contract's state holds yaw at 0."""
 
 
 @dataclass
@@ -98,9 +100,18 @@ def _camera_json(cam, model: str, topic: str) -> dict[str, Any]:
             "cx": cam.cx, "cy": cam.cy, "dist_k1_k2_p1_p2": list(cam.dist)}
 
 
+def _rounded(v: np.ndarray, digits: int = 6) -> list[float]:
+    return [round(float(x), digits) + 0.0 for x in v]  # + 0.0: no "-0.0"
+
+
 def _extrinsic_json(frames: list[str], T_BC: np.ndarray) -> dict[str, Any]:
-    return {"frames": frames, "translation_m": [round(float(v), 6) for v in T_BC[:3, 3]],
-            "optical_axis_in_body": [round(float(v), 6) for v in T_BC[:3, 2]], "T_BC": T_BC.tolist()}
+    return {"frames": frames, "translation_m": _rounded(T_BC[:3, 3]), "optical_axis_in_body": _rounded(T_BC[:3, 2]),
+            "T_BC": T_BC.tolist()}
+
+
+def _yaw_deg_range(T_IB: np.ndarray) -> list[float]:
+    yaw = np.rad2deg(ros2.estimator_yaw_rad(T_IB))
+    return _rounded(np.array([yaw.min(), yaw.max()]), 3)
 
 
 def _span(*stamps_ns: list[int] | None) -> list[float] | None:
@@ -121,15 +132,14 @@ def _ros2_facts(report: FlightReport, scan: ros2.Ros2Scan) -> None:
     if scan.T_BC is not None:
         report.tf_chain = _extrinsic_json(scan.tf_chain, scan.T_BC)
     if scan.est_T_IB is not None:
-        yaw = ros2.estimator_yaw_rad(scan.est_T_IB)
         speed = np.linalg.norm(scan.est_x[:, 3:6], axis=1)
         report.estimator = {"topic": m.estimator_topic, "count": len(scan.est_ns), "velocity": scan.est_velocity,
-                            "max_speed_ms": round(float(speed.max()), 4),
-                            "yaw_deg_range": [round(float(np.rad2deg(yaw.min())), 3), round(float(np.rad2deg(yaw.max())), 3)],
+                            "max_speed_ms": round(float(speed.max()), 4), "yaw_deg_range": _yaw_deg_range(scan.est_T_IB),
                             "ground_truth": scan.gt_T_IB is not None}
-        if np.abs(yaw).max() > np.deg2rad(10):
-            report.notes.append(f"{m.estimator_topic}: yaw reaches {np.rad2deg(np.abs(yaw).max()):.1f}°; the contract's "
-                                "state holds yaw at 0 (roll and pitch are read from the quaternion as Rz(yaw) Ry Rx)")
+        yaw_max = max(abs(v) for v in report.estimator["yaw_deg_range"])
+        if yaw_max > YAW_NOTE_DEG:
+            report.notes.append(f"{m.estimator_topic}: yaw reaches {yaw_max:.1f}°; the contract's state holds yaw at 0 "
+                                "(roll and pitch are read from the quaternion as R = Rz(yaw) Ry(pitch) Rx(roll))")
     if scan.steps is not None:
         report.expert = _expert_json(m.expert_topic, scan.step_ns, scan.steps["x_des"].shape[1] - 1,
                                      scan.steps["x_true"] is not None)
@@ -179,6 +189,7 @@ def _foxglove_facts(report: FlightReport, path: Path, c: Any, config: io.DemoRea
         if bad:
             add(Problem(io.TOPIC_EST_POSE, f"frame_id {bad}, expected '{io.WORLD_FRAME}'", "log body poses in the world frame"))
         report.estimator = {"topic": io.TOPIC_EST_POSE, "count": len(est), "velocity": "x_hat of the expert steps",
+                            "yaw_deg_range": _yaw_deg_range(np.stack([T for _, _, T in est])),
                             "ground_truth": bool(parsed[io.TOPIC_GT_POSE])}
     if steps:
         step_ns = [s["t_ns"] for s in steps]
@@ -250,7 +261,8 @@ def _render_lines(r: FlightReport) -> list[str]:
                      f"optical axis {t['optical_axis_in_body']} in '{t['frames'][0]}'")
     if r.estimator:
         e = r.estimator
-        extra = f", max speed {e['max_speed_ms']} m/s, yaw {e['yaw_deg_range']}°" if "max_speed_ms" in e else ""
+        extra = f", max speed {e['max_speed_ms']} m/s" if "max_speed_ms" in e else ""
+        extra += f", yaw {e['yaw_deg_range'][0]}..{e['yaw_deg_range'][1]}°"
         lines.append(f"estimator:   {e['topic']}: {e['count']} poses, velocity from {e['velocity']}{extra}, "
                      f"ground truth {'yes' if e['ground_truth'] else 'no'}")
     if r.expert:
@@ -260,7 +272,8 @@ def _render_lines(r: FlightReport) -> list[str]:
                      f"x_true {'yes' if x['x_true'] else 'no'}")
     if r.time_span_s:
         a, b = r.time_span_s
-        lines.append(f"time span:   {a:.3f} .. {b:.3f} s ({b - a:.3f} s, header stamps)")
+        stamps = "header stamps" if r.format == ROS2 else "timestamp fields"
+        lines.append(f"time span:   {a:.3f} .. {b:.3f} s ({b - a:.3f} s, {stamps})")
     lines += [f"note: {n}" for n in r.notes]
     if r.problems:
         lines.append(f"problems ({len(r.problems)}):")

@@ -170,23 +170,37 @@ def scan_ros2(path: Path, c: Any, config: Any, mapping: Ros2Mapping) -> Ros2Scan
     """Check every topic of a ROS 2 container against the contract; collect every problem."""
     scan = Ros2Scan(mapping)
     m = mapping
-    images = _decoded(scan, c, m.image_topic, IMAGE_TYPES, "ros_image_topic", required=True)
-    if images is not None:
-        _read_images(scan, images)
-    infos = _decoded(scan, c, m.camera_info_topic, CAMERA_INFO_TYPES, "ros_camera_info_topic", required=True)
-    if infos is not None:
-        _read_camera_info(scan, infos)
+
+    def read(topic: str, types: tuple[str, ...], param: str, required: bool, use: Callable[[_Decoded], Any]) -> None:
+        msgs = _decoded(scan, c, topic, types, param, required)
+        if msgs is None:
+            return
+        try:
+            use(msgs)
+        except (AttributeError, TypeError) as e:  # a definition of the right name with other fields
+            scan.add(topic, f"its {msgs[0][1]} definition lacks what the contract reads ({e})",
+                     f"record with the standard definition of {msgs[0][1]} (tubenerf_msgs from tubenerf_flow/ros2)")
+
+    def poses(topic: str, into: str) -> Callable[[_Decoded], None]:
+        def use(msgs: _Decoded) -> None:
+            got = _read_poses(scan, topic, msgs)
+            if got is not None and into == "est":
+                scan.est_ns, scan.est_T_IB, scan.est_x, scan.est_velocity = got
+            elif got is not None:
+                scan.gt_ns, scan.gt_T_IB = got[:2]
+        return use
+
+    read(m.image_topic, IMAGE_TYPES, "ros_image_topic", True, lambda msgs: _read_images(scan, msgs))
+    read(m.camera_info_topic, CAMERA_INFO_TYPES, "ros_camera_info_topic", True, lambda msgs: _read_camera_info(scan, msgs))
     tfs = [msg for topic in TF_TOPICS for msg in (_decoded(scan, c, topic, TF_TYPES, "", required=False) or [])]
-    _read_tf(scan, tfs)
-    est = _decoded(scan, c, m.estimator_topic, POSE_TYPES, "ros_estimator_topic", required=True)
-    if est is not None:
-        scan.est_ns, scan.est_T_IB, scan.est_x, scan.est_velocity = _read_poses(scan, m.estimator_topic, est) or (None,) * 4
-    gt = _decoded(scan, c, m.ground_truth_topic, POSE_TYPES, "ros_ground_truth_topic", required=False) if m.ground_truth_topic else None
-    if gt:
-        scan.gt_ns, scan.gt_T_IB, _, _ = _read_poses(scan, m.ground_truth_topic, gt) or (None,) * 4
-    steps = _decoded(scan, c, m.expert_topic, EXPERT_TYPES, "ros_expert_topic", required=True)
-    if steps is not None:
-        _read_steps(scan, steps)
+    try:
+        _read_tf(scan, tfs)
+    except (AttributeError, TypeError) as e:
+        scan.add("/tf_static", f"a TFMessage lacks what the contract reads ({e})", "record the standard tf2_msgs/msg/TFMessage")
+    read(m.estimator_topic, POSE_TYPES, "ros_estimator_topic", True, poses(m.estimator_topic, "est"))
+    if m.ground_truth_topic:
+        read(m.ground_truth_topic, POSE_TYPES, "ros_ground_truth_topic", False, poses(m.ground_truth_topic, "gt"))
+    read(m.expert_topic, EXPERT_TYPES, "ros_expert_topic", True, lambda msgs: _read_steps(scan, msgs))
     _check_together(scan, config)
     _read_meta(scan, path, c)
     if not scan.problems:
