@@ -365,7 +365,8 @@ def cmd_inspect(args) -> int:
         raise UsageError("inspect reads the topic names from the demo stage's parameters, and this project has no stages/demo.py")
     demo = Resolver(pipe.specs, pipe.config).variants(profile, args.overrides)[0].params["demo"]
     mapping = sys.modules["stages.demo"]._ros2_mapping(demo)  # the stage's own mapping of its ros_* parameters
-    report = inspect_flight(args.file, DemoReadConfig(step_dt_s=0.1), mapping)
+    expert_period_s = 0.1  # the tube's T_s (control.model's ts_s), which the demo stage checks the steps against
+    report = inspect_flight(args.file, DemoReadConfig(step_dt_s=expert_period_s), mapping)
     print(json.dumps(report.to_json(), indent=1) if args.json else report.render())
     return 0 if report.usable else 2
 

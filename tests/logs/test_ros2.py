@@ -12,7 +12,7 @@ import pytest
 from tubenerf_flow.frames import T_IB_batch, camera_extrinsic, rot_rpy
 from tubenerf_flow.logs.demo_log import decode_jpeg
 from tubenerf_flow.logs.mcap_io import DemoLogError, _read_container, read_demo_mcap, write_demo_mcap
-from tubenerf_flow.logs.ros2 import Ros2Mapping, estimator_states, is_ros2_file, scan_ros2
+from tubenerf_flow.logs.ros2 import Ros2Mapping, estimator_states, is_ros2_container, scan_ros2
 from tubenerf_flow.logs.mcap_io import DemoReadConfig
 
 from .rosbag import MSGS, SEPARATOR, schema_text, tf_chain, write_ros2_bag
@@ -48,7 +48,9 @@ def test_a_ros2_bag_reads_as_the_same_flight_as_its_foxglove_file(tmp_path, imag
     log = make_log()
     foxglove = read_demo_mcap(write_demo_mcap(tmp_path / "fx.mcap", log))
     bag = write_ros2_bag(tmp_path / "flight.mcap", log, image=image)
-    assert is_ros2_file(bag) and not is_ros2_file(tmp_path / "fx.mcap")
+    for file, ros in ((bag, True), (tmp_path / "fx.mcap", False)):
+        c = _read_container(file)
+        assert is_ros2_container(list(c.channels.values()), c.schemas) is ros
     got = read_demo_mcap(bag, ros2_mapping=mapping)
     # the 3-link chain composes to T_BC up to rounding; every other field is bit for bit the Foxglove file's
     assert np.abs(got.T_BC - foxglove.T_BC).max() < 1e-12

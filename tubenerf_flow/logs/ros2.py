@@ -128,27 +128,6 @@ def is_ros2_container(channels: list[Channel], schemas: dict[int, Schema]) -> bo
     return False
 
 
-def is_ros2_file(path: str | Path) -> bool:
-    """True when the MCAP at ``path`` holds ROS 2 channels (read from its summary, or its first records)."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
-        if summary is not None:
-            return is_ros2_container(list(summary.channels.values()), summary.schemas)
-    from mcap.stream_reader import StreamReader
-
-    schemas: dict[int, Schema] = {}
-    channels: list[Channel] = []
-    with open(path, "rb") as f:
-        for record in StreamReader(f).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels.append(record)
-    return is_ros2_container(channels, schemas)
-
-
 def read_ros2_demo(path: Path, container: Any, config: Any, mapping: Ros2Mapping | None = None) -> DemoLog:
     """The DemoLog of a CRC-checked ROS 2 container (``mcap_io._read_container``), validated.
 
