@@ -217,3 +217,11 @@ def test_the_shipped_ros2_package_declares_the_message_it_builds():
     from tubenerf_flow.logs.foxglove import EXPERT_STEP_SCHEMA
 
     assert set(fields) - {"header"} == set(EXPERT_STEP_SCHEMA["properties"]) - {"timestamp"}
+
+
+def test_ground_truth_is_optional_unless_required(tmp_path):
+    bag = write_ros2_bag(tmp_path / "real.mcap", make_log(ground_truth=False))
+    assert read_demo_mcap(bag).gt_t_s is None
+    with pytest.raises(DemoLogError) as e:
+        read_demo_mcap(bag, DemoReadConfig(require_ground_truth=True))
+    assert e.value.topic == "/ground_truth/odom" and e.value.problem == "is missing"

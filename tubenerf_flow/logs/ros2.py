@@ -177,8 +177,9 @@ def scan_ros2(path: Path, c: Any, config: Any, mapping: Ros2Mapping) -> Ros2Scan
     except (AttributeError, TypeError) as e:
         scan.add("/tf_static", f"a TFMessage lacks what the contract reads ({e})", "record the standard tf2_msgs/msg/TFMessage")
     read(m.estimator_topic, POSE_TYPES, "ros_estimator_topic", True, poses(m.estimator_topic, "est"))
-    if m.ground_truth_topic:
-        read(m.ground_truth_topic, POSE_TYPES, "ros_ground_truth_topic", False, poses(m.ground_truth_topic, "gt"))
+    if m.ground_truth_topic or config.require_ground_truth:
+        read(m.ground_truth_topic, POSE_TYPES, "ros_ground_truth_topic", config.require_ground_truth,
+             poses(m.ground_truth_topic, "gt"))
     read(m.expert_topic, EXPERT_TYPES, "ros_expert_topic", True, lambda msgs: _read_steps(scan, msgs))
     _check_together(scan, config)
     _read_meta(scan, path, c)
