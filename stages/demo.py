@@ -82,7 +82,7 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
     out = ctx.out / "demo.mcap"
     if params.source:
         try:
-            log = read_demo_mcap(params.source, DemoReadConfig(step_dt_s=design.ts_s), _ros2_mapping(params))
+            log = read_demo_mcap(params.source, DemoReadConfig(step_dt_s=design.ts_s), ros2_mapping(params))
         except DemoLogError as e:
             raise StageError(str(e)) from None
         write_demo_mcap(out, log)  # the flight as read, in the contract's own form (a ROS 2 bag too)
@@ -99,7 +99,8 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
     )
 
 
-def _ros2_mapping(params: Params):
+def ros2_mapping(params: Params):
+    """The topic and frame names of a ROS 2 flight, from the ``ros_*`` parameters (also used by ``inspect``)."""
     from tubenerf_flow.logs.ros2 import Ros2Mapping
 
     return Ros2Mapping(image_topic=params.ros_image_topic, camera_info_topic=params.ros_camera_info_topic,

@@ -364,15 +364,15 @@ def cmd_inspect(args) -> int:
     if "demo" not in pipe.specs:
         raise UsageError("inspect reads the topic names from the demo stage's parameters, and this project has no stages/demo.py")
     demo = Resolver(pipe.specs, pipe.config).variants(profile, args.overrides)[0].params["demo"]
-    mapping = sys.modules["stages.demo"]._ros2_mapping(demo)  # the stage's own mapping of its ros_* parameters
+    mapping = sys.modules["stages.demo"].ros2_mapping(demo)  # the stage's own mapping of its ros_* parameters
     expert_period_s = 0.1  # the tube's T_s (control.model's ts_s), which the demo stage checks the steps against
     report = inspect_flight(args.file, DemoReadConfig(step_dt_s=expert_period_s), mapping)
     print(json.dumps(report.to_json(), indent=1) if args.json else report.render())
     return 0 if report.usable else 2
 
 
-VERBS = {"run": cmd_run, "inspect": cmd_inspect, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
-         "gc": cmd_gc, "params": cmd_params}
+VERBS = {"run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
+         "gc": cmd_gc, "params": cmd_params, "inspect": cmd_inspect}
 
 
 def main(argv: list[str] | None = None) -> int:
