@@ -8,8 +8,10 @@ Exit codes: 0 success, 1 a stage failed (its message and log path are printed),
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -26,6 +28,52 @@ class UsageError(Exception):
     pass
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error on one line (the verb's --help has the rest)."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message}; see {self.prog} --help\n")
+
+
+def _at_least(lo: int, flag: str):
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if n < lo:
+            raise argparse.ArgumentTypeError(f"{flag} must be >= {lo}, got {n}")
+        return n
+    return parse
+
+
+_DEVICE = re.compile(r"cpu|mps|cuda(:\d+)?")
+
+
+def check_device(device: str, source: str) -> str:
+    """The syntax of a torch device name, checked before anything runs."""
+    if not _DEVICE.fullmatch(device):
+        raise UsageError(f"{source} {device!r}: not a device; use cpu, cuda, cuda:N or mps")
+    return device
+
+
+def check_device_present(device: str) -> None:
+    """Refuse, before a stage runs on it, a device this machine does not have (imports torch)."""
+    import torch
+
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            why = "torch was built without CUDA" if torch.version.cuda is None else "no CUDA device is visible"
+            raise UsageError(f"--device {device}: this machine cannot run it ({why}, torch {torch.__version__}); "
+                             "use --device cpu, or install a CUDA build of torch on a machine with a GPU")
+        n = torch.cuda.device_count()
+        index = int(device.split(":")[1]) if ":" in device else 0
+        if index >= n:
+            raise UsageError(f"--device {device}: this machine has {n} CUDA device(s), cuda:0 to cuda:{n - 1}; pick one")
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise UsageError("--device mps: Apple's Metal backend is not available here; use --device cpu")
+
+
 def _selection(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("selection (the same for every verb)")
     g.add_argument("--profile", help="profile from pipeline.toml: tiny, quick (default) or paper")
@@ -38,14 +86,16 @@ def _selection(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="tubenerf-flow", description=__doc__.split("\n")[0],
+    ap = _Parser(prog="tubenerf-flow", description=__doc__.split("\n")[0],
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="verb", metavar="VERB")
     p = sub.add_parser("run", help="build targets and what they need")
     p.add_argument("targets", nargs="+", metavar="TARGET")
-    p.add_argument("-j", "--jobs", type=int, default=1, help="stages run in parallel (default 1)")
+    p.add_argument("-j", "--jobs", type=_at_least(1, "-j"), default=1, help="stages run in parallel (default 1)")
     p.add_argument("--force", action="append", default=[], metavar="STAGE", help="rebuild this stage even if fresh")
     p.add_argument("--dry-run", action="store_true", help="say what would run and why; build nothing")
+    p.add_argument("--verify", action="store_true",
+                   help="rehash every output it reuses (catches damage that kept size and mtime); a damaged one is rebuilt")
     p.add_argument("--json", action="store_true", help="one JSON object per line per stage event")
     p.add_argument("--executor", choices=["local", "serial", "ray"], help="fan-out executor (default from pipeline.toml)")
     p.add_argument("--rerun", nargs="?", const="rerun+http://127.0.0.1:9876/proxy", metavar="ADDR",
@@ -63,9 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dot", action="store_true", help="Graphviz dot output")
     _selection(p)
     p = sub.add_parser("verify", help="rehash every stored artifact and name the corrupted ones")
+    p.add_argument("--repair", action="store_true",
+                   help="then rebuild every corrupted artifact of the selection (default profile unless --profile)")
+    p.add_argument("-j", "--jobs", type=_at_least(1, "-j"), default=1, help="stages rebuilt in parallel (default 1)")
     _selection(p)
     p = sub.add_parser("gc", help="remove what no current artifact of any profile needs")
-    p.add_argument("--keep-last", type=int, default=1, metavar="N", help="also keep the last N builds per stage and profile")
+    p.add_argument("--keep-last", type=_at_least(0, "--keep-last"), default=1, metavar="N",
+                   help="also keep the last N builds per stage and profile (N >= 0)")
     _selection(p)
     p = sub.add_parser("view", help="a Rerun recording of what the stages produced")
     p.add_argument("stages", nargs="*", metavar="STAGE", help="stages to show (default: all that are built)")
@@ -94,22 +148,46 @@ def find_root(arg: str | None) -> Path:
     raise UsageError("no pipeline.toml with a stages/ folder here or above; cd into the project or pass --project")
 
 
-def open_pipeline(args):
-    from tubenerf_flow.flow.config import load_config
+def open_pipeline(args, write: bool = False):
+    """The project, its checked pipeline.toml and its store, opened for reading (a verb that
+    builds calls ``store.ensure_writable`` once it knows it will write) or for writing."""
+    from tubenerf_flow.flow.config import check_config, load_config
     from tubenerf_flow.flow.graph import discover
     from tubenerf_flow.flow.runner import Pipeline
-    from tubenerf_flow.flow.store import LocalStore
+    from tubenerf_flow.flow.store import open_store
 
+    if args.device:
+        device = check_device(args.device, "--device")
+    else:
+        device = check_device(os.environ.get("TUBENERF_DEVICE") or "cpu", "TUBENERF_DEVICE=")
     root = find_root(args.project)
     config = load_config(root / "pipeline.toml")
-    store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").resolve()
+    specs = discover(root)
+    check_config(config, specs)
+    flag = "--store" if args.store else ("TUBENERF_STORE=" if os.environ.get("TUBENERF_STORE") else "the default store")
+    store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").expanduser().resolve()
+    store = open_store(store_dir, write=write, flag=flag)
     executor = dict(config.section("executor")) or {"kind": "local"}
     if getattr(args, "executor", None):
         executor["kind"] = args.executor
-    device = args.device or os.environ.get("TUBENERF_DEVICE") or "cpu"
-    pipe = Pipeline(root, discover(root), config, LocalStore(store_dir), device=device, executor=executor)
+    pipe = Pipeline(root, specs, config, store, device=device, executor=executor,
+                    rehash=True if getattr(args, "verify", False) else None)
     profile = args.profile or config.default_profile
     return pipe, profile
+
+
+def _before_building(pipe, todo) -> None:
+    """What a run checks once it knows it will build ``todo``, before any stage starts: the store
+    is writable, the device is there, the executor is installed."""
+    import importlib.util
+
+    from tubenerf_flow.flow.store import ensure_writable
+
+    ensure_writable(pipe.store, f"--store {pipe.store.root}")
+    if pipe.device != "cpu" and any(n.spec.uses_device for n in todo):
+        check_device_present(pipe.device)
+    if pipe.executor.get("kind") == "ray" and importlib.util.find_spec("ray") is None:
+        raise UsageError("executor kind \"ray\": Ray is not installed; pip install '.[ray]', or use --executor local")
 
 
 def cmd_run(args) -> int:
@@ -134,6 +212,8 @@ def cmd_run(args) -> int:
     def report(ev: Event) -> None:
         ui.stage_done(ev)
 
+    if todo:
+        _before_building(pipe, todo)
     for n in order:
         if n.state == "fresh":
             report(Event(n.stage, "cached", n.key, 0.0))
@@ -260,7 +340,7 @@ def cmd_show(args) -> int:
 
 
 def cmd_dag(args) -> int:
-    pipe, _ = open_pipeline(args)
+    pipe, _ = open_pipeline(args)  # the store is checked too: the same selection as every verb
     if args.dot:
         print("digraph tubenerf {\n  rankdir=LR;")
         for s in pipe.specs.values():
@@ -280,17 +360,86 @@ def _one_line(doc: str, width: int = 90) -> str:
 
 
 def cmd_verify(args) -> int:
-    pipe, _ = open_pipeline(args)
-    bad = pipe.store.verify()
-    total = sum(1 for _ in pipe.store.manifests())
+    """Rehash every artifact. A corrupted one is moved to corrupt/ (when the store is writable),
+    so the next run of a target that needs it rebuilds it; ``--repair`` rebuilds them now.
+    Exit 0 all intact, 1 corrupted artifacts, 2 entries the store did not write (named, untouched)."""
+    pipe, profile = open_pipeline(args, write=args.repair)
+    store = pipe.store
+    findings = store.audit()
+    for f in findings:
+        print(f"not the store's: {_rel(store, f.path)}: {f.problem} (left as it is)")
+    bad = store.verify()
+    total = sum(1 for _ in store.manifests())
+    moved = store.writable
     for m in bad:
-        print(f"corrupted: {m['stage']} key {m['key'][:16]} at {m['output_path']} (run will rebuild it)")
-    print(f"verified {total} artifacts: {len(bad)} corrupted")
-    return 1 if bad else 0
+        obj = store.object_path(m["output_digest"])
+        if moved and obj.exists():
+            obj = store.quarantine(obj)
+        print(_corrupt_line(store, m, obj, moved, args.repair))
+    print(f"verified {total} artifacts: {len(bad)} corrupted" + (f", {len(findings)} entries not the store's" if findings else ""))
+    rc = 1 if bad else 0
+    if bad and args.repair:
+        rc = _repair(pipe, profile, args, {(m["stage"], m["key"]) for m in bad})
+    if findings:
+        f = findings[0]
+        print(f"error: {store.root} holds {len(findings)} entr{'y' if len(findings) == 1 else 'ies'} the store did not "
+              f"write (first: {_rel(store, f.path)}: {f.problem}); nothing was changed there: move them out of the store",
+              file=sys.stderr)
+        return 2
+    return rc
+
+
+def _rel(store, path: Path) -> str:
+    return path.relative_to(store.root).as_posix()
+
+
+def _corrupt_line(store, m: dict, obj: Path, moved: bool, repairing: bool) -> str:
+    head = f"corrupted: {m['stage']} key {m['key'][:16]}"
+    scopes = sorted({s.split("~")[0] for s in m.get("scopes") or [] if isinstance(s, str)})
+    sel = f" --profile {scopes[0]}" if len(scopes) == 1 else ""
+    if not moved:
+        return (f"{head} at {obj}: the store is read-only, so it stays in place and no run here can rebuild it; "
+                f"make the store writable, then: tubenerf-flow verify --repair{sel}")
+    if repairing:
+        return f"{head}: moved to {_rel(store, obj)}; rebuilding it now"
+    return (f"{head}: moved to {_rel(store, obj)}; the next run of a target that needs {m['stage']} rebuilds it"
+            f" (now: tubenerf-flow verify --repair{sel})")
+
+
+def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:
+    """Rebuild the corrupted artifacts that the selection's plan holds, and below them what was
+    built on them; name those it cannot rebuild (another profile or an older key)."""
+    order = pipe.plan(list(pipe.specs), profile, args.overrides)
+    todo = pipe.repair_set(order)
+    in_plan = {(n.stage, n.key) for n in todo}
+    if todo:
+        _before_building(pipe, todo)
+        ui = _PlainUI(False)
+        events = pipe.execute(order, jobs=args.jobs, report=ui.stage_done, only={n.plan_id for n in todo})
+        failed = [e for e in events if e.status == "failed"]
+        if failed:
+            e = failed[0]
+            print(f"error: repairing {e.stage} failed: {e.message}\n  log: {e.log_path}", file=sys.stderr)
+            return 2 if e.bad_input else 1
+        for n in todo:
+            if (n.stage, n.key) in bad:
+                print(f"repaired: {n.stage} key {n.key[:16]} (rebuilt)")
+    left = sorted(bad - in_plan)
+    for stage, key in left:
+        print(f"not repaired: {stage} key {key[:16]} is not built by this selection (profile {profile}"
+              f"{''.join(' -s ' + o for o in args.overrides)}); the run that built it rebuilds it, or pass its --profile and -s")
+    pipe.save_caches()
+    return 1 if left else 0
 
 
 def cmd_gc(args) -> int:
-    pipe, _ = open_pipeline(args)
+    pipe, _ = open_pipeline(args, write=True)
+    findings = pipe.store.audit()
+    if findings:
+        f = findings[0]
+        raise UsageError(f"gc: {pipe.store.root} holds {len(findings)} entr{'y' if len(findings) == 1 else 'ies'} the "
+                         f"store did not write (first: {_rel(pipe.store, f.path)}: {f.problem}); nothing was deleted: "
+                         "move them out of the store (tubenerf-flow verify lists them), then rerun gc")
     keep: set[tuple[str, str]] = set()
     for profile in pipe.config.profiles or [pipe.config.default_profile]:
         for n in pipe.plan(list(pipe.specs), profile, []):
@@ -361,13 +510,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from tubenerf_flow.flow.config import ConfigError
     from tubenerf_flow.flow.graph import GraphError
+    from tubenerf_flow.flow.store import StoreError
 
     try:
         return VERBS[args.verb](args)
-    except (ConfigError, GraphError, UsageError) as e:
+    except (ConfigError, GraphError, UsageError, StoreError) as e:
         if args.debug:
             raise
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a store changed under us (permissions, a read-only remount): name it, no traceback
+        if args.debug or e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT):
+            raise
+        print(f"error: {e.strerror}: {e.filename}; fix its permissions or free space, or pass --store DIR elsewhere",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # planning, hashing or building: the store only ever holds whole artifacts
         if args.debug:

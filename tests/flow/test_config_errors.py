@@ -32,10 +32,11 @@ def test_bad_profile_and_toml(toy):
     cfg = toy.root / "pipeline.toml"
     cfg.write_text(cfg.read_text() + "\n[profiles.quick.e]\nnn = 2\n")
     line = _one_clean_line(toy.cli("run", "i"))
-    assert "pipeline.toml [profiles.quick.e]" in line and "`e.nn`" in line
+    n_lines = len(cfg.read_text().splitlines())
+    assert f"pipeline.toml:{n_lines} [profiles.quick.e.nn]" in line and "`e.nn`" in line
     cfg.write_text("this is = not [toml")
     line = _one_clean_line(toy.cli("run", "i"))
-    assert "pipeline.toml: not valid TOML" in line
+    assert "pipeline.toml:1: not valid TOML" in line
 
 
 def test_unknown_target(toy):

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass
@@ -35,6 +37,15 @@ class Variant:
 class PipelineConfig:
     path: Path
     data: dict
+    lines: dict = dataclasses.field(default_factory=dict)
+    """(table path…, key) -> line number in the file, for messages (see ``_locate``)."""
+
+    def where(self, *path: str) -> str:
+        """``pipeline.toml:12 [profiles.tiny.nerf]``: the file, the line of the longest known
+        prefix of ``path`` and the table."""
+        line = next((self.lines[path[:i]] for i in range(len(path), 0, -1) if path[:i] in self.lines), None)
+        table = ".".join(f'"{p}"' if "." in p else p for p in path)
+        return f"{self.path.name}{f':{line}' if line else ''} [{table}]"
 
     @property
     def profiles(self) -> list[str]:
@@ -48,18 +59,126 @@ class PipelineConfig:
         return self.data.get(name, {})
 
 
+TOP_KEYS = ("default_profile", "profiles", "presets", "executor")
+EXECUTOR_KINDS = ("local", "serial", "ray")
+
+
 def load_config(path: Path) -> PipelineConfig:
+    """Read ``pipeline.toml`` (absent: an empty config). Its encoding, syntax and top-level keys
+    are checked here; :func:`check_config` checks the rest against the stages."""
     if not path.is_file():
         return PipelineConfig(path, {})
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read it ({e.strerror}); fix its permissions") from None
+    try:
+        text = raw.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise ConfigError(f"{path.name}:{line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); save the file as UTF-8") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path.name}: not valid TOML ({e}); fix the line it names") from None
-    known = {"default_profile", "profiles", "presets", "executor"}
+        m = re.search(r"at line (\d+)", str(e))
+        raise ConfigError(f"{path.name}{':' + m.group(1) if m else ''}: not valid TOML ({e}); fix that line") from None
+    config = PipelineConfig(path, data, _locate(text))
     for k in data:
-        if k not in known:
-            raise ConfigError(f"{path.name}: unknown top-level key `{k}`{_nearest(k, known)}; allowed: {', '.join(sorted(known))}")
-    return PipelineConfig(path, data)
+        if k not in TOP_KEYS:
+            raise ConfigError(f"{config.where(k)}: unknown top-level key `{k}`{_nearest(k, TOP_KEYS)}; "
+                              f"allowed: {', '.join(TOP_KEYS)}")
+    return config
+
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"""^\s*((?:"[^"]*"|'[^']*'|[A-Za-z0-9_-]+)(?:\s*\.\s*(?:"[^"]*"|'[^']*'|[A-Za-z0-9_-]+))*)\s*=""")
+
+
+def _locate(text: str) -> dict[tuple, int]:
+    """Line numbers of the tables and keys of a TOML text, by table path: tomllib keeps none."""
+    lines: dict[tuple, int] = {}
+    table: tuple = ()
+    for i, line in enumerate(text.splitlines(), 1):
+        if m := _HEADER.match(line):
+            table = _dotted(m.group(1))
+            lines.setdefault(table, i)
+        elif m := _KEY.match(line):
+            lines.setdefault(table + _dotted(m.group(1)), i)
+    return lines
+
+
+def _dotted(s: str) -> tuple:
+    try:  # let TOML itself split a dotted key with quoted parts
+        d, path = tomllib.loads(f"{s} = 0"), []
+    except tomllib.TOMLDecodeError:
+        return (s,)
+    while isinstance(d, dict) and len(d) == 1:
+        k = next(iter(d))
+        path.append(k)
+        d = d[k]
+    return tuple(path)
+
+
+def check_config(config: PipelineConfig, specs: dict[str, StageSpec]) -> None:
+    """Check the whole of ``pipeline.toml`` against the stages before anything runs: sections,
+    every profile's values (types and ranges), preset selectors, options and bundles, and
+    ``[executor]``. Raises :class:`ConfigError` naming the file, the line, the key and the fix."""
+    data = config.data
+    _check_executor(config, data.get("executor", {}))
+    profiles = data.get("profiles", {})
+    if not isinstance(profiles, dict):
+        raise ConfigError(f"{config.where('profiles')}: expected tables [profiles.<name>.<stage>], got {profiles!r}")
+    default = data.get("default_profile", "quick")
+    if not isinstance(default, str) or (profiles and default not in profiles):
+        raise ConfigError(f"{config.where('default_profile')}: default_profile = {default!r} names no "
+                          f"[profiles.<name>]; profiles: {', '.join(sorted(profiles)) or '(none)'}")
+    resolver = Resolver(specs, config, checked=True)
+    for name, stages in profiles.items():
+        if not isinstance(stages, dict):
+            raise ConfigError(f"{config.where('profiles', name)}: expected a table of stages, got {stages!r}")
+        resolver._instantiate(resolver.profile_values(name), lambda stage, n=name: config.where("profiles", n, stage))
+    presets = data.get("presets", {})
+    if not isinstance(presets, dict):
+        raise ConfigError(f"{config.where('presets')}: expected tables [presets.\"stage.key\".<value>], got {presets!r}")
+    for selector, options in presets.items():
+        _check_preset(config, resolver, selector, options)
+
+
+def _check_executor(config: PipelineConfig, ex: Any) -> None:
+    if not isinstance(ex, dict):
+        raise ConfigError(f"{config.where('executor')}: expected a table with kind = \"local\", got {ex!r}")
+    for k, v in ex.items():
+        where = f"{config.where('executor', k)} {k}"
+        if k not in ("kind", "workers", "address"):
+            raise ConfigError(f"{where}: unknown key{_nearest(k, ('kind', 'workers', 'address'))}; keys: kind, workers, address")
+        if k == "kind" and v not in EXECUTOR_KINDS:
+            raise ConfigError(f"{where} = {v!r}: allowed values are {', '.join(EXECUTOR_KINDS)}{_nearest(str(v), EXECUTOR_KINDS)}")
+        if k == "workers" and (type(v) is not int or v < 1):
+            raise ConfigError(f"{where} = {v!r}: expected an int >= 1 (processes of the fan-out)")
+        if k == "address" and not isinstance(v, str):
+            raise ConfigError(f"{where} = {v!r}: expected a string such as \"auto\" or \"HEAD:6379\"")
+
+
+def _check_preset(config: PipelineConfig, resolver: "Resolver", selector: str, options: Any) -> None:
+    where = config.where("presets", selector)
+    if selector.count(".") < 1 or not all(selector.split(".", 1)):
+        raise ConfigError(f"{where}: a preset selector is stage.key, quoted: [presets.\"train.method\".<value>]")
+    stage, key = selector.split(".", 1)
+    f = resolver._field(stage, key, where)
+    if not isinstance(options, dict):
+        raise ConfigError(f"{where}: expected one table per value of {selector}, got {options!r}")
+    for option, bundle in options.items():
+        w = config.where("presets", selector, option)
+        coerce(option, f.type, f"{w}: the value {selector}")
+        if not isinstance(bundle, dict):
+            raise ConfigError(f"{w}: a preset bundle is a table of stage = {{ key = value }}, got {bundle!r}")
+        for target, table in bundle.items():
+            wt = config.where("presets", selector, option, target)
+            if not isinstance(table, dict):
+                raise ConfigError(f"{wt}: expected {target} = {{ key = value }}, got {table!r}")
+            for k, v in table.items():
+                tf = resolver._field(target, k, wt)
+                coerce(v, tf.type, f"{config.where('presets', selector, option, target, k)} {k}")
 
 
 def _nearest(word: str, choices) -> str:
@@ -114,7 +233,7 @@ def coerce(value: Any, t: Any, where: str) -> Any:
                 raise ValueError
             return int(value)
         if t is float:
-            if isinstance(value, bool):
+            if isinstance(value, bool) or not math.isfinite(float(value)):
                 raise ValueError
             return float(value)
         if isinstance(t, type) and issubclass(t, str):
@@ -156,8 +275,10 @@ def parse_overrides(items: list[str]) -> list[tuple[str, str, list[str]]]:
 class Resolver:
     """Turns a profile plus overrides into checked ``Params`` for every stage."""
 
-    def __init__(self, specs: dict[str, StageSpec], config: PipelineConfig):
+    def __init__(self, specs: dict[str, StageSpec], config: PipelineConfig, checked: bool = False):
         self.specs, self.config = specs, config
+        if not checked:
+            check_config(config, specs)
 
     def _field(self, stage: str, key: str, where: str) -> FieldInfo:
         if stage not in self.specs:
@@ -174,12 +295,13 @@ class Resolver:
             raise ConfigError(f"--profile {profile!r}: no [profiles.{profile}] in {self.config.path.name}; profiles: {', '.join(sorted(profiles))}{_nearest(profile, profiles)}")
         values: dict[str, dict[str, Any]] = {}
         for stage, table in profiles.get(profile, {}).items():
-            where_t = f"{self.config.path.name} [profiles.{profile}.{stage}]"
+            where_t = self.config.where("profiles", profile, stage)
             if not isinstance(table, dict):
                 raise ConfigError(f"{where_t}: expected a table of keys, got {table!r}")
             for key, val in table.items():
-                f = self._field(stage, key, where_t)
-                values.setdefault(stage, {})[key] = coerce(val, f.type, f"{where_t} {key}")
+                where_k = self.config.where("profiles", profile, stage, key)
+                f = self._field(stage, key, where_k)
+                values.setdefault(stage, {})[key] = coerce(val, f.type, f"{where_k} {key}")
         return values
 
     def _presets(self, values: dict[str, dict[str, Any]], profile_keys: set, cli_keys: set) -> None:
@@ -196,7 +318,7 @@ class Resolver:
             protected = cli_keys if (stage, key) in cli_keys else cli_keys | profile_keys
             for target, table in bundle.items():
                 for k, v in table.items():
-                    where = f"{self.config.path.name} [presets.\"{selector}\".{current}.{target}]"
+                    where = self.config.where("presets", selector, str(current), target, k)
                     tf = self._field(target, k, where)
                     if (target, k) not in protected:
                         values.setdefault(target, {})[k] = coerce(v, tf.type, f"{where} {k}")
@@ -219,7 +341,9 @@ class Resolver:
             out.append(Variant(label, self._instantiate(values), values))
         return out
 
-    def _instantiate(self, values: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    def _instantiate(self, values: dict[str, dict[str, Any]], where=None) -> dict[str, Any]:
+        """Every stage's Params from ``values``; a refused value names ``where(stage)`` (the
+        profile's table) and the keys set."""
         params = {}
         for name, spec in self.specs.items():
             kv = values.get(name, {})
@@ -227,7 +351,7 @@ class Resolver:
                 params[name] = spec.params_cls(**kv)
             except (ValueError, TypeError) as e:
                 keys = ", ".join(f"{name}.{k}={v!r}" for k, v in kv.items()) or "defaults"
-                raise ConfigError(f"{name} ({keys}): {e}") from None
+                raise ConfigError(f"{where(name) + ': ' if where else ''}{name} ({keys}): {e}") from None
         return params
 
 

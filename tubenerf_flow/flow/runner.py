@@ -42,6 +42,7 @@ class Node:
     manifest: dict | None = None
     state: str = "missing"
     reasons: list[str] = field(default_factory=list)
+    corrupt: bool = False  # its manifest is there but its output is damaged or gone
 
     def compute_key(self) -> str | None:
         digests = {}
@@ -91,22 +92,30 @@ class Pipeline:
     """A project (root with ``stages/`` and ``pipeline.toml``) bound to a store."""
 
     def __init__(self, root: Path, specs: dict[str, StageSpec], config: PipelineConfig, store: LocalStore,
-                 device: str = "cpu", executor: dict | None = None):
+                 device: str = "cpu", executor: dict | None = None, rehash: bool | None = None):
         self.root, self.specs, self.config, self.store = root, specs, config, store
         self.device = device
         self.executor = executor or {"kind": "local"}
+        self.rehash = bool(store.settings.get("rehash_on_run", False)) if rehash is None else rehash
+        """Rehash every reused output while planning (``run --verify``, or the store's setting
+        ``"rehash_on_run": true`` in tubenerf-store.json): catches damage that kept size and mtime."""
         self.cache_path = store.root / "cache" / "code.json"
-        cache = _read_json(self.cache_path) or {}
+        cache = _code_cache(_read_json(self.cache_path))
         env_sig = [sys.prefix, _site_mtime()]
-        self._versions_cache = cache.get("versions", {}) if cache.get("env") == env_sig else {}
+        self._versions_cache = cache["versions"] if cache["env"] == env_sig else {}
         self._env_sig = env_sig
-        self.code = CodeIndex(root, cache.get("files", {}))
+        self.code = CodeIndex(root, cache["files"])
         self._files = FileDigests(store.root)
 
     def save_caches(self) -> None:
+        """Save what planning learnt (code and file digests); skipped on a store this user cannot
+        write (the caches only save time)."""
+        if not self.store.writable:
+            return
         if self.code.dirty or self._versions_dirty:
             atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,
                                                 "versions": self._versions_cache})
+        self._files.save()
 
     _versions_dirty = False
 
@@ -179,16 +188,23 @@ class Pipeline:
         if key is not None:
             m = self.store.manifest(node.stage, key)
             if m is not None and node.stage not in force:
-                if self.store.intact(self.store.object_path(m["output_digest"]), m.get("files")):
+                if self._reusable(m):
                     node.manifest, node.state, node.reasons = m, "fresh", []
                     return
-                node.state, node.reasons = "stale", ["output corrupted or missing: will rebuild"]
+                node.state, node.corrupt = "stale", True
+                node.reasons = ["output corrupted or missing: the next run rebuilds it"]
                 return
         last = self._last_manifest(node)
         node.state = "stale" if last is not None else "missing"
         node.reasons = self._diff(node, last) if last is not None else ["never built"]
         if node.stage in force:
             node.reasons.insert(0, "forced")
+
+    def _reusable(self, m: dict) -> bool:
+        """The output ``m`` names is there as recorded (size and mtime of every file; with
+        ``rehash``, every byte)."""
+        path = self.store.object_path(m["output_digest"])
+        return self.store.intact(path, m["files"]) and (not self.rehash or self.store.rehash_ok(path, m["output_digest"]))
 
     def _last_manifest(self, node: Node) -> dict | None:
         for scope in node.scopes:
@@ -225,15 +241,17 @@ class Pipeline:
     # --- execution ------------------------------------------------------------------------
     def execute(self, order: list[Node], jobs: int = 1, force: set[str] = frozenset(),
                 report: Callable[[Event], None] = lambda e: None,
-                on_progress: Callable[[dict], None] = lambda e: None, rerun_addr: str | None = None) -> list[Event]:
-        """Build what is not fresh, dependencies first, up to ``jobs`` stages at once."""
+                on_progress: Callable[[dict], None] = lambda e: None, rerun_addr: str | None = None,
+                only: set[str] | None = None) -> list[Event]:
+        """Build what is not fresh, dependencies first, up to ``jobs`` stages at once
+        (``only``: just these plan ids, e.g. :meth:`repair_set`)."""
         import threading
         from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
         events: list[Event] = []
         done: set[str] = {n.plan_id for n in order if n.state == "fresh" and n.stage not in force}
         failed: Event | None = None
-        pending = [n for n in order if n.plan_id not in done]
+        pending = [n for n in order if n.plan_id not in done and (only is None or n.plan_id in only)]
         running: dict = {}
         stop = threading.Event()
         with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
@@ -267,6 +285,16 @@ class Pipeline:
         self.save_caches()
         return events
 
+    def repair_set(self, order: list[Node]) -> list[Node]:
+        """The nodes ``verify --repair`` rebuilds: each whose output is corrupt, and below it each
+        that was built before (its key is known again once its inputs are rebuilt)."""
+        chosen: dict[str, Node] = {}
+        for n in order:  # dependencies first
+            if n.corrupt or (n.key is None and any(u.plan_id in chosen for u in n.inputs.values())
+                             and self._last_manifest(n) is not None):
+                chosen[n.plan_id] = n
+        return list(chosen.values())
+
     def sweep_reports(self, order: list[Node], targets: list[str], profile: str) -> list[Path]:
         """For a sweep, one report per target stage that defines ``sweep_report(variants)``:
         the built variants as (label, Artifact), written to ``<store>/reports/``."""
@@ -291,7 +319,7 @@ class Pipeline:
         assert key is not None, "upstream must be built first"
         with self.store.lock(key):
             m = self.store.manifest(node.stage, key)
-            if m is not None and not forced and self.store.intact(self.store.object_path(m["output_digest"]), m.get("files")):
+            if m is not None and not forced and self._reusable(m):
                 node.manifest = m
                 self._push_refs(node)
                 return Event(node.stage, "cached", key, time.perf_counter() - t0, log_path=m.get("log_path", ""))
@@ -379,6 +407,16 @@ class Pipeline:
         if not result:
             result = {"status": "error", "message": f"stage {node.stage} crashed (exit code {rc}); see {log_path}"}
         return result
+
+
+def _code_cache(data: Any) -> dict:
+    """cache/code.json as {"files", "env", "versions"}, its bad parts dropped (it is only a cache)."""
+    data = data if isinstance(data, dict) else {}
+    files = data.get("files") if isinstance(data.get("files"), dict) else {}
+    files = {k: v for k, v in files.items() if isinstance(v, dict) and isinstance(v.get("sig"), list)
+             and isinstance(v.get("sha"), str) and isinstance(v.get("imports"), list)}
+    versions = data.get("versions") if isinstance(data.get("versions"), dict) else {}
+    return {"files": files, "env": data.get("env"), "versions": {k: v for k, v in versions.items() if isinstance(v, str)}}
 
 
 def _short(v: Any) -> str:
