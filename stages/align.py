@@ -25,6 +25,8 @@ class Params:
     def __post_init__(self):
         if self.threshold_m < 0 or self.iterations < 1:
             raise ValueError(f"threshold_m >= 0 and iterations >= 1 required, got {self.threshold_m}, {self.iterations}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
 
 def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:

@@ -53,6 +53,11 @@ class Params:
             raise ValueError(f"overlap must be >= 1, got {self.overlap}")
         if not 0 < self.min_registered_ratio <= 1:
             raise ValueError(f"min_registered_ratio must be in (0, 1], got {self.min_registered_ratio}")
+        if self.max_features < 64 or self.threads < 1 or self.seed < 0:
+            raise ValueError(f"max_features >= 64, threads >= 1 and seed >= 0 required, got "
+                             f"{self.max_features}, {self.threads}, {self.seed}")
+        if not 0 < self.init_min_tri_angle_deg < 90:
+            raise ValueError(f"init_min_tri_angle_deg must be in (0, 90), got {self.init_min_tri_angle_deg}")
         if self.min_median_keypoints < 0:
             raise ValueError(f"min_median_keypoints must be >= 0, got {self.min_median_keypoints}")
         if not self.refine_intrinsics and not self.use_calibration_prior:

@@ -54,6 +54,10 @@ class Params:
             raise ValueError(f"noise_scale >= 0 and wind_weight_frac in [0, 1) required, got {self.noise_scale}, {self.wind_weight_frac}")
         if self.image_width % 4 or not 64 <= self.image_width <= 1920:
             raise ValueError(f"image_width must be a multiple of 4 in [64, 1920], got {self.image_width}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
+        if self.seed < 0 or self.scene_seed < 0:
+            raise ValueError(f"seed and scene_seed must be >= 0, got {self.seed}, {self.scene_seed}")
 
 
 def run(ctx: Context, params: Params, tube: Artifact) -> None:

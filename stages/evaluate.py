@@ -34,8 +34,10 @@ class Params:
         bad = [e for e in self.envs if e not in ("noise", "noise+wind")]
         if bad or not self.envs:
             raise ValueError(f"envs must be a non-empty subset of ('noise', 'noise+wind'), got {list(self.envs)}")
-        if self.episodes < 1 or self.steps < 1:
-            raise ValueError(f"episodes and steps must be >= 1, got {self.episodes}, {self.steps}")
+        if self.episodes < 1 or not 1 <= self.steps <= 300:
+            raise ValueError(f"episodes >= 1 and steps in [1, 300] required, got {self.episodes}, {self.steps}")
+        if self.noise_scale < 0 or self.seed < 0:
+            raise ValueError(f"noise_scale and seed must be >= 0, got {self.noise_scale}, {self.seed}")
         if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
             raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
 

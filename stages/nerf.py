@@ -47,6 +47,13 @@ class Params:
         if self.holdout_every < 2 or self.train_width < 16 or self.threads < 1:
             raise ValueError(f"holdout_every >= 2, train_width >= 16, threads >= 1 required, got "
                              f"{self.holdout_every}, {self.train_width}, {self.threads}")
+        if min(self.voxel_m) <= 0 or min(self.steps) < 1:
+            raise ValueError(f"voxel_m must be > 0 and steps >= 1 at every level, got {list(self.voxel_m)} and {list(self.steps)}")
+        if self.batch_rays < 1:
+            raise ValueError(f"batch_rays must be >= 1, got {self.batch_rays}")
+        if self.time_budget_s < 0 or self.box_margin_m < 0 or self.tube_views < 0 or self.seed < 0:
+            raise ValueError(f"time_budget_s, box_margin_m, tube_views and seed must be >= 0, got {self.time_budget_s}, "
+                             f"{self.box_margin_m}, {self.tube_views}, {self.seed}")
 
 
 def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Artifact) -> None:

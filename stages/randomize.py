@@ -27,6 +27,11 @@ class Params(RandomizeConfig):
     seed: int = 0
     """Seed of the randomizations."""
 
+    def __post_init__(self):
+        super().__post_init__()
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
 
 def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> None:
     import numpy as np

@@ -24,6 +24,10 @@ class Params:
     seed: int = 0
     """Seed of the per-step random order of the observations inside the tube."""
 
+    def __post_init__(self):
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
 
 def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, task: Artifact) -> None:
     import numpy as np

@@ -40,8 +40,11 @@ class Params:
             raise ValueError(f"n_samples must be >= 0, got {self.n_samples}")
         if not 0 < self.eps_bar <= 1:
             raise ValueError(f"eps_bar must be in (0, 1], got {self.eps_bar}")
-        if self.n_shards < 1 or self.supersample < 1:
-            raise ValueError(f"n_shards and supersample must be >= 1, got {self.n_shards}, {self.supersample}")
+        if self.n_shards < 1 or not 1 <= self.supersample <= 8:
+            raise ValueError(f"n_shards >= 1 and supersample in [1, 8] required, got {self.n_shards}, {self.supersample}")
+        if self.rot_sigma_deg < 0 or self.trans_sigma_m < 0 or self.seed < 0:
+            raise ValueError(f"rot_sigma_deg, trans_sigma_m and seed must be >= 0, got {self.rot_sigma_deg}, "
+                             f"{self.trans_sigma_m}, {self.seed}")
 
 
 def inputs(params: Params) -> list[str]:

@@ -36,6 +36,8 @@ class Params:
             raise ValueError(f"image_width must be a multiple of 4 in [16, 640], got {self.image_width}")
         if not 10 <= self.steps <= 300 or self.noise_scale < 0:
             raise ValueError(f"steps in [10, 300] and noise_scale >= 0 required, got {self.steps}, {self.noise_scale}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
 
 def inputs(params: Params) -> list[str]:

@@ -93,6 +93,11 @@ class Params:
         if self.collect_steps < 0 or self.score_steps < 0 or self.score_episodes < 0 or self.collect_noise_scale < 0:
             raise ValueError(f"collect_steps, score_steps, score_episodes, collect_noise_scale must be >= 0, got "
                              f"{self.collect_steps}, {self.score_steps}, {self.score_episodes}, {self.collect_noise_scale}")
+        if self.collect_steps > 300 or self.score_steps > 300:
+            raise ValueError(f"collect_steps and score_steps must be <= 300 (the whole trajectory), got "
+                             f"{self.collect_steps}, {self.score_steps}")
+        if self.val_every < 2 or self.seed < 0:
+            raise ValueError(f"val_every >= 2 and seed >= 0 required, got {self.val_every}, {self.seed}")
         if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
             raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
         bad = [e for e in self.score_envs if e not in ("noise", "noise+wind")]

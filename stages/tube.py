@@ -57,6 +57,17 @@ class Params:
             raise ValueError(f"w_hold_steps_mean must be >= 1, got {self.w_hold_steps_mean}")
         if self.mc_trajectories < 10 or self.mc_steps < 10:
             raise ValueError(f"mc_trajectories and mc_steps must be >= 10, got {self.mc_trajectories}, {self.mc_steps}")
+        if min(self.q_diag) < 0 or min(self.r_diag) <= 0:
+            raise ValueError(f"q_diag must be >= 0 and r_diag > 0, got {list(self.q_diag)} and {list(self.r_diag)}")
+        if self.observer_pole_rad_s <= 0 or self.seed < 0:
+            raise ValueError(f"observer_pole_rad_s > 0 and seed >= 0 required, got {self.observer_pole_rad_s}, {self.seed}")
+        if len(self.flight_lo_m) != 3 or len(self.flight_hi_m) != 3 or any(
+                lo >= hi for lo, hi in zip(self.flight_lo_m, self.flight_hi_m)):
+            raise ValueError(f"flight_lo_m and flight_hi_m need 3 values each, lo < hi, got "
+                             f"{list(self.flight_lo_m)} and {list(self.flight_hi_m)}")
+        if len(self.vel_max_ms) != 3 or min(self.vel_max_ms) <= 0 or not 0 < self.tilt_max_rad < 1.5:
+            raise ValueError(f"vel_max_ms needs 3 values > 0 and tilt_max_rad must be in (0, 1.5), got "
+                             f"{list(self.vel_max_ms)} and {self.tilt_max_rad}")
 
 
 def run(ctx: Context, params: Params) -> None:
