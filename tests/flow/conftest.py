@@ -66,3 +66,39 @@ def toy(tmp_path: Path) -> Toy:
     root = tmp_path / "proj"
     shutil.copytree(TOY, root, ignore=shutil.ignore_patterns("__pycache__"))
     return Toy(root, tmp_path / "store")
+
+
+@pytest.fixture(scope="module")
+def built_toy(tmp_path_factory) -> Toy:
+    """The toy project with every stage built (once per test module; copy it with ``complete``)."""
+    base = tmp_path_factory.mktemp("built")
+    shutil.copytree(TOY, base / "proj", ignore=shutil.ignore_patterns("__pycache__"))
+    toy = Toy(base / "proj", base / "store")
+    r = toy.cli("run", "i", "--json")
+    assert r.rc == 0, r.stderr
+    return toy
+
+
+def copy_toy(src: Toy, dest: Path) -> Toy:
+    """A copy of a built toy project and store (times kept, so the copy is fresh as it is)."""
+    shutil.copytree(src.root, dest / "proj", symlinks=True)
+    shutil.copytree(src.store, dest / "store", symlinks=True)
+    return Toy(dest / "proj", dest / "store")
+
+
+@pytest.fixture
+def complete(built_toy, tmp_path) -> Toy:
+    """A toy project whose store holds every stage, fresh."""
+    return copy_toy(built_toy, tmp_path)
+
+
+def listing(path: Path) -> list:
+    """Everything under ``path`` with size, mtime and mode: equal before and after = untouched."""
+    if not (path.exists() or path.is_symlink()):
+        return ["absent"]
+    out = []
+    for p in [path, *sorted(path.rglob("*"))] if path.is_dir() else [path]:
+        st = p.lstat()
+        out.append((p.relative_to(path).as_posix() if p != path else ".", st.st_size if p.is_file() else 0,
+                    st.st_mtime_ns, st.st_mode))
+    return out

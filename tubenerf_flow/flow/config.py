@@ -101,9 +101,13 @@ def _locate(text: str) -> dict[tuple, int]:
     for i, line in enumerate(text.splitlines(), 1):
         if m := _HEADER.match(line):
             table = _dotted(m.group(1))
-            lines.setdefault(table, i)
+            path = table
         elif m := _KEY.match(line):
-            lines.setdefault(table + _dotted(m.group(1)), i)
+            path = table + _dotted(m.group(1))
+        else:
+            continue
+        for n in range(1, len(path) + 1):  # a table's line is where it or its first part appears
+            lines.setdefault(path[:n], i)
     return lines
 
 

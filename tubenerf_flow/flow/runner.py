@@ -109,8 +109,8 @@ class Pipeline:
 
     def save_caches(self) -> None:
         """Save what planning learnt (code and file digests); skipped on a store this user cannot
-        write (the caches only save time)."""
-        if not self.store.writable:
+        write, or that no build has marked yet (the caches only save time)."""
+        if not self.store.marked or not self.store.writable:
             return
         if self.code.dirty or self._versions_dirty:
             atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,

@@ -144,6 +144,11 @@ class LocalStore:
         self.settings: dict = marker if isinstance(marker, dict) else {}
 
     @property
+    def marked(self) -> bool:
+        """Whether a build has marked the folder as a store (see :func:`ensure_writable`)."""
+        return (self.root / MARKER).is_file()
+
+    @property
     def writable(self) -> bool:
         """Whether this user can write in the store (False also when the folder does not exist yet)."""
         return not writability_problem(self.root)
