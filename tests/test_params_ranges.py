@@ -154,3 +154,18 @@ def test_the_cli_refuses_it_at_validation_before_any_stage_runs(tmp_path, overri
     assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
     assert override.split("=")[0].split(".")[1] in lines[0]
     assert not store.exists()  # nothing ran: the store was not even created
+
+
+def test_a_cuda_device_on_a_machine_without_one_is_refused_before_any_stage_runs(tmp_path):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA: --device cuda is valid here")
+    store = tmp_path / "store"
+    p = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "nerf", "--profile", "tiny", "--device", "cuda",
+                        "--project", str(REPO), "--store", str(store)],
+                       capture_output=True, text=True, timeout=120, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert "--device cuda" in lines[0] and "use --device cpu" in lines[0]
+    assert not store.exists()

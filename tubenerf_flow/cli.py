@@ -183,11 +183,11 @@ def _before_building(pipe, todo) -> None:
 
     from tubenerf_flow.flow.store import ensure_writable
 
-    ensure_writable(pipe.store, f"--store {pipe.store.root}")
     if pipe.device != "cpu" and any(n.spec.uses_device for n in todo):
         check_device_present(pipe.device)
     if pipe.executor.get("kind") == "ray" and importlib.util.find_spec("ray") is None:
         raise UsageError("executor kind \"ray\": Ray is not installed; pip install '.[ray]', or use --executor local")
+    ensure_writable(pipe.store, f"--store {pipe.store.root}")
 
 
 def cmd_run(args) -> int:
@@ -367,7 +367,10 @@ def cmd_verify(args) -> int:
     store = pipe.store
     findings = store.audit()
     for f in findings:
-        print(f"not the store's: {_rel(store, f.path)}: {f.problem} (left as it is)")
+        rel = _rel(store, f.path)
+        hint = (f"; if it was a current build of {f.path.parent.name}, the next run that needs it rebuilds it and writes "
+                "a valid manifest in its place") if rel.startswith("manifests/") and f.path.suffix == ".json" else ""
+        print(f"not the store's: {rel}: {f.problem} (left as it is{hint})")
     bad = store.verify()
     total = sum(1 for _ in store.manifests())
     moved = store.writable
@@ -393,10 +396,16 @@ def _rel(store, path: Path) -> str:
     return path.relative_to(store.root).as_posix()
 
 
+def _built_with(m: dict | None) -> str:
+    """``--profile P`` when the manifest names the one profile that built it (a sweep variant's
+    -s is not recorded: the run that built it knows it)."""
+    scopes = sorted({s.split("~")[0] for s in (m or {}).get("scopes") or [] if isinstance(s, str)})
+    return f" --profile {scopes[0]}" if len(scopes) == 1 else ""
+
+
 def _corrupt_line(store, m: dict, obj: Path, moved: bool, repairing: bool) -> str:
     head = f"corrupted: {m['stage']} key {m['key'][:16]}"
-    scopes = sorted({s.split("~")[0] for s in m.get("scopes") or [] if isinstance(s, str)})
-    sel = f" --profile {scopes[0]}" if len(scopes) == 1 else ""
+    sel = _built_with(m)
     if not moved:
         return (f"{head} at {obj}: the store is read-only, so it stays in place and no run here can rebuild it; "
                 f"make the store writable, then: tubenerf-flow verify --repair{sel}")
@@ -411,7 +420,6 @@ def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:
     built on them; name those it cannot rebuild (another profile or an older key)."""
     order = pipe.plan(list(pipe.specs), profile, args.overrides)
     todo = pipe.repair_set(order)
-    in_plan = {(n.stage, n.key) for n in todo}
     if todo:
         _before_building(pipe, todo)
         ui = _PlainUI(False)
@@ -424,12 +432,18 @@ def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:
         for n in todo:
             if (n.stage, n.key) in bad:
                 print(f"repaired: {n.stage} key {n.key[:16]} (rebuilt)")
-    left = sorted(bad - in_plan)
+    left = sorted((stage, key) for stage, key in bad if not _intact(pipe.store, stage, key))
     for stage, key in left:
         print(f"not repaired: {stage} key {key[:16]} is not built by this selection (profile {profile}"
-              f"{''.join(' -s ' + o for o in args.overrides)}); the run that built it rebuilds it, or pass its --profile and -s")
+              f"{''.join(' -s ' + o for o in args.overrides)}); the run that built it rebuilds it, or: "
+              f"tubenerf-flow verify --repair{_built_with(pipe.store.manifest(stage, key))} with the -s it was built with")
     pipe.save_caches()
     return 1 if left else 0
+
+
+def _intact(store, stage: str, key: str) -> bool:
+    m = store.manifest(stage, key)
+    return m is not None and store.rehash_ok(store.object_path(m["output_digest"]), m["output_digest"])
 
 
 def cmd_gc(args) -> int:
