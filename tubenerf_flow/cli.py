@@ -148,13 +148,14 @@ def find_root(arg: str | None) -> Path:
     raise UsageError("no pipeline.toml with a stages/ folder here or above; cd into the project or pass --project")
 
 
-def open_pipeline(args, write: bool = False):
+def open_pipeline(args, write: bool = False, check_store: bool = True, create: bool = True):
     """The project, its checked pipeline.toml and its store, opened for reading (a verb that
-    builds calls ``store.ensure_writable`` once it knows it will write) or for writing."""
+    builds calls ``store.ensure_writable`` once it knows it will write) or for writing; a verb
+    that never touches the store (``dag``, ``params``) passes ``check_store=False``."""
     from tubenerf_flow.flow.config import check_config, load_config
     from tubenerf_flow.flow.graph import discover
     from tubenerf_flow.flow.runner import Pipeline
-    from tubenerf_flow.flow.store import open_store
+    from tubenerf_flow.flow.store import LocalStore, open_store
 
     if args.device:
         device = check_device(args.device, "--device")
@@ -166,7 +167,7 @@ def open_pipeline(args, write: bool = False):
     check_config(config, specs)
     flag = "--store" if args.store else ("TUBENERF_STORE=" if os.environ.get("TUBENERF_STORE") else "the default store")
     store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").expanduser().resolve()
-    store = open_store(store_dir, write=write, flag=flag)
+    store = open_store(store_dir, write=write, flag=flag, create=create) if check_store else LocalStore(store_dir)
     executor = dict(config.section("executor")) or {"kind": "local"}
     if getattr(args, "executor", None):
         executor["kind"] = args.executor
@@ -340,7 +341,7 @@ def cmd_show(args) -> int:
 
 
 def cmd_dag(args) -> int:
-    pipe, _ = open_pipeline(args)  # the store is checked too: the same selection as every verb
+    pipe, _ = open_pipeline(args, check_store=False)
     if args.dot:
         print("digraph tubenerf {\n  rankdir=LR;")
         for s in pipe.specs.values():
@@ -363,7 +364,7 @@ def cmd_verify(args) -> int:
     """Rehash every artifact. A corrupted one is moved to corrupt/ (when the store is writable),
     so the next run of a target that needs it rebuilds it; ``--repair`` rebuilds them now.
     Exit 0 all intact, 1 corrupted artifacts, 2 entries the store did not write (named, untouched)."""
-    pipe, profile = open_pipeline(args, write=args.repair)
+    pipe, profile = open_pipeline(args, write=args.repair, create=False)
     store = pipe.store
     findings = store.audit()
     for f in findings:
@@ -447,7 +448,7 @@ def _intact(store, stage: str, key: str) -> bool:
 
 
 def cmd_gc(args) -> int:
-    pipe, _ = open_pipeline(args, write=True)
+    pipe, _ = open_pipeline(args, write=True, create=False)
     findings = pipe.store.audit()
     if findings:
         f = findings[0]
@@ -467,7 +468,7 @@ def cmd_gc(args) -> int:
 
 
 def cmd_params(args) -> int:
-    pipe, _ = open_pipeline(args)
+    pipe, _ = open_pipeline(args, check_store=False)
     from tubenerf_flow.flow.config import _type_name
     from tubenerf_flow.flow.graph import field_docs
 
@@ -533,12 +534,6 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:  # a store changed under us (permissions, a read-only remount): name it, no traceback
-        if args.debug or e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT):
-            raise
-        print(f"error: {e.strerror}: {e.filename}; fix its permissions or free space, or pass --store DIR elsewhere",
-              file=sys.stderr)
-        return 2
     except KeyboardInterrupt:  # planning, hashing or building: the store only ever holds whole artifacts
         if args.debug:
             raise
@@ -548,6 +543,12 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `tubenerf-flow show … | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as e:  # a store changed under us (permissions, a read-only remount): name it, no traceback
+        if args.debug or e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT):
+            raise
+        print(f"error: {e.strerror}: {e.filename}; fix its permissions or free space, or pass --store DIR elsewhere",
+              file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -68,6 +68,11 @@ def test_gc_never_deletes_a_foreign_folder_shaped_like_a_store(toy):
     _refused_untouched(toy, ("gc", "--keep-last", "0"), "not a tubenerf-flow store")
 
 
+@pytest.mark.parametrize("verb", [("gc",), ("verify", "--repair")], ids=lambda v: " ".join(v))
+def test_maintenance_of_a_store_that_is_not_there(toy, verb):
+    _refused_untouched(toy, verb, str(toy.store), "there is no store there")
+
+
 def test_an_empty_folder_is_a_store_and_is_marked_on_first_write(toy):
     toy.store.mkdir()
     assert toy.cli("status").rc == 0 and os.listdir(toy.store) == []  # status writes nothing

@@ -417,12 +417,13 @@ def _looks_like_a_store(root: Path, names: list[str]) -> bool:
     return any(_read_manifest(p)[0] is not None for p in itertools.islice((root / "manifests").glob("*/*.json"), 50))
 
 
-def open_store(root: Path, write: bool, flag: str = "--store") -> LocalStore:
+def open_store(root: Path, write: bool, flag: str = "--store", create: bool = True) -> LocalStore:
     """Check ``root`` before a verb uses it and return its store.
 
     It must be a folder (or not exist yet: a verb that writes creates it), readable, writable when
     ``write``, and either empty or a tubenerf-flow store. Raises :class:`StoreError` naming the
-    path and the fix. A verb that reads only is served by a read-only store."""
+    path and the fix. A verb that reads only is served by a read-only store; one that maintains a
+    store (``create=False``: gc, repair) refuses a path where there is none."""
     where = f"{flag} {root}"
     if root.exists() or root.is_symlink():
         if not root.is_dir():
@@ -434,6 +435,8 @@ def open_store(root: Path, write: bool, flag: str = "--store") -> LocalStore:
         above = next(p for p in root.parents if p.exists() or p.is_symlink())
         if not above.is_dir():
             raise StoreError(f"{where}: {above} is a file, so no folder can be made below it; pass a path outside it")
+        if write and not create:
+            raise StoreError(f"{where}: there is no store there (nothing was built in it); check the path")
         if not write:
             return LocalStore(root)  # nothing built yet: every stage is missing
     store = LocalStore(root)
