@@ -150,7 +150,7 @@ def find_root(arg: str | None) -> Path:
 
 def open_pipeline(args, write: bool = False, check_store: bool = True, create: bool = True):
     """The project, its checked pipeline.toml and its store, opened for reading (a verb that
-    builds calls ``store.ensure_writable`` once it knows it will write) or for writing; a verb
+    builds calls ``flow.store.ensure_writable`` once it knows it will write) or for writing; a verb
     that never touches the store (``dag``, ``params``) passes ``check_store=False``."""
     from tubenerf_flow.flow.config import check_config, load_config
     from tubenerf_flow.flow.graph import discover
@@ -160,12 +160,12 @@ def open_pipeline(args, write: bool = False, check_store: bool = True, create: b
     if args.device:
         device = check_device(args.device, "--device")
     else:
-        device = check_device(os.environ.get("TUBENERF_DEVICE") or "cpu", "TUBENERF_DEVICE=")
+        device = check_device(os.environ.get("TUBENERF_DEVICE") or "cpu", "TUBENERF_DEVICE")
     root = find_root(args.project)
     config = load_config(root / "pipeline.toml")
     specs = discover(root)
     check_config(config, specs)
-    flag = "--store" if args.store else ("TUBENERF_STORE=" if os.environ.get("TUBENERF_STORE") else "the default store")
+    flag = "--store" if args.store else ("TUBENERF_STORE" if os.environ.get("TUBENERF_STORE") else "the default store")
     store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").expanduser().resolve()
     store = open_store(store_dir, write=write, flag=flag, create=create) if check_store else LocalStore(store_dir)
     executor = dict(config.section("executor")) or {"kind": "local"}
@@ -188,7 +188,7 @@ def _before_building(pipe, todo) -> None:
         check_device_present(pipe.device)
     if pipe.executor.get("kind") == "ray" and importlib.util.find_spec("ray") is None:
         raise UsageError("executor kind \"ray\": Ray is not installed; pip install '.[ray]', or use --executor local")
-    ensure_writable(pipe.store, f"--store {pipe.store.root}")
+    ensure_writable(pipe.store)
 
 
 def cmd_run(args) -> int:
@@ -377,9 +377,13 @@ def cmd_verify(args) -> int:
     moved = store.writable
     for m in bad:
         obj = store.object_path(m["output_digest"])
-        if moved and obj.exists():
-            obj = store.quarantine(obj)
-        print(_corrupt_line(store, m, obj, moved, args.repair))
+        if not obj.exists():
+            what = "its output is missing"
+        elif moved:
+            what = f"moved to {_rel(store, store.quarantine(obj))}"
+        else:
+            what = f"at {obj}"
+        print(_corrupt_line(m, what, moved, args.repair))
     print(f"verified {total} artifacts: {len(bad)} corrupted" + (f", {len(findings)} entries not the store's" if findings else ""))
     rc = 1 if bad else 0
     if bad and args.repair:
@@ -404,16 +408,15 @@ def _built_with(m: dict | None) -> str:
     return f" --profile {scopes[0]}" if len(scopes) == 1 else ""
 
 
-def _corrupt_line(store, m: dict, obj: Path, moved: bool, repairing: bool) -> str:
-    head = f"corrupted: {m['stage']} key {m['key'][:16]}"
+def _corrupt_line(m: dict, what: str, writable: bool, repairing: bool) -> str:
+    head = f"corrupted: {m['stage']} key {m['key'][:16]}: {what}"
     sel = _built_with(m)
-    if not moved:
-        return (f"{head} at {obj}: the store is read-only, so it stays in place and no run here can rebuild it; "
+    if not writable:
+        return (f"{head}; the store is read-only, so it stays in place and no run here can rebuild it; "
                 f"make the store writable, then: tubenerf-flow verify --repair{sel}")
     if repairing:
-        return f"{head}: moved to {_rel(store, obj)}; rebuilding it now"
-    return (f"{head}: moved to {_rel(store, obj)}; the next run of a target that needs {m['stage']} rebuilds it"
-            f" (now: tubenerf-flow verify --repair{sel})")
+        return f"{head}; rebuilding it now"
+    return f"{head}; the next run of a target that needs {m['stage']} rebuilds it (now: tubenerf-flow verify --repair{sel})"
 
 
 def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:

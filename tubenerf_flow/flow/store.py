@@ -138,8 +138,10 @@ class Finding:
 class LocalStore:
     """Key -> manifest and digest -> folder, on a local file system."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, where: str = ""):
         self.root = root
+        self.where = where or f"--store {root}"
+        """How messages name the store: the flag or variable it came from, and its path."""
         marker = _read_json(root / MARKER)
         self.settings: dict = marker if isinstance(marker, dict) else {}
 
@@ -438,17 +440,16 @@ def open_store(root: Path, write: bool, flag: str = "--store", create: bool = Tr
         if write and not create:
             raise StoreError(f"{where}: there is no store there (nothing was built in it); check the path")
         if not write:
-            return LocalStore(root)  # nothing built yet: every stage is missing
-    store = LocalStore(root)
+            return LocalStore(root, where)  # nothing built yet: every stage is missing
+    store = LocalStore(root, where)
     if write:
-        ensure_writable(store, where)
+        ensure_writable(store)
     return store
 
 
-def ensure_writable(store: LocalStore, where: str = "") -> None:
+def ensure_writable(store: LocalStore) -> None:
     """Create the store folder if needed and check that this user can write in it; mark it a store."""
-    root = store.root
-    where = where or f"--store {root}"
+    root, where = store.root, store.where
     if not root.exists():
         above = next(p for p in root.parents if p.exists())
         if not os.access(above, os.W_OK | os.X_OK):
