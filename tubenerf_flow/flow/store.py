@@ -284,8 +284,8 @@ class LocalStore:
         if not self.root.is_dir():
             return out
         for p in sorted(self.root.iterdir()):
-            if p.name in _ROOT_FILES and p.is_file():
-                continue
+            if (p.name in _ROOT_FILES or _TMP.fullmatch(p.name)) and p.is_file():
+                continue  # the marker, the README, or a marker write a crash interrupted
             if p.name not in FOLDERS:
                 out.append(Finding(p, "not part of a tubenerf-flow store"))
             elif not p.is_dir() or p.is_symlink():
@@ -429,7 +429,8 @@ def open_store(root: Path, write: bool, flag: str = "--store", create: bool = Tr
     where = f"{flag} {root}"
     if root.exists() or root.is_symlink():
         if not root.is_dir():
-            raise StoreError(f"{where}: is a file, not a folder; pass a folder (a new one, or an existing store)")
+            kind = "a file" if root.exists() else "a link to nothing"
+            raise StoreError(f"{where}: is {kind}, not a folder; pass a folder (a new one, or an existing store)")
         if not os.access(root, os.R_OK | os.X_OK):
             raise StoreError(f"{where}: not readable by this user; fix its permissions (chmod u+rx) or pass another --store")
         _check_recognised(root, where)
