@@ -410,7 +410,7 @@ def _read_only_fs(p: Path) -> bool:
 
 
 def _looks_like_a_store(root: Path, names: list[str]) -> bool:
-    """A store written before the marker existed: only store folders, and a manifest in them."""
+    """A store written before the marker existed: only store folders, and a manifest or a code cache in them."""
     if any(n not in FOLDERS + _ROOT_FILES for n in names) or any((root / n).is_file() == (n in FOLDERS) for n in names):
         return False
     code = _read_json(root / "cache" / "code.json")
@@ -470,7 +470,7 @@ def ensure_writable(store: LocalStore) -> None:
 
 
 def _check_recognised(root: Path, where: str) -> None:
-    names = sorted(os.listdir(root))
+    names = sorted(n for n in os.listdir(root) if not _TMP.fullmatch(n))  # not a marker write cut short
     marker = root / MARKER
     if MARKER in names:
         data = _read_json(marker)
