@@ -2,10 +2,12 @@
 stage runs with exit 2 and one line on stderr, no traceback, and the store listing unchanged; a
 read-only store still serves the verbs that only read.
 
-The permission cases need a user whom the file modes bind. As root, the CLI runs under ``setpriv``
-without the capabilities that override file permissions (CAP_DAC_OVERRIDE and friends): the kernel
-then checks the modes as for any other user (a store chowned to ``nobody`` is another user's). A
-read-only file system is simulated as root with ``chattr +i`` (immutable: even root cannot write).
+The permission cases need a user whom the file modes bind. As root, the CLI runs as ``nobody``
+(``setpriv --reuid``) where that user can start this interpreter; where it cannot (an interpreter
+under a private home), as root without the capabilities that override file permissions
+(CAP_DAC_OVERRIDE and friends), which the kernel then checks as for any other user (a store chowned
+to ``nobody`` is another user's). A read-only file system is simulated as root with ``chattr +i``
+(immutable: even root cannot write).
 """
 
 from __future__ import annotations
@@ -210,34 +212,59 @@ def test_the_project_pipeline_toml_passes():
 
 # --- permissions and read-only stores ------------------------------------------------------
 _NO_DAC = "-dac_override,-dac_read_search,-fowner"
+NOBODY = 65534
 
 
-def _unprivileged_prefix() -> list[str] | None:
-    """A command prefix under which file modes bind this process, or None (then skip)."""
+def _unprivileged() -> tuple[list[str], str] | None:
+    """(command prefix, what it is) under which file modes bind the CLI, or None (then skip):
+    as a non-root user, this user; as root, the user nobody where it can start this interpreter,
+    else root without the capabilities that override file permissions."""
     if os.geteuid() != 0:
-        return []
+        return [], "this user"
     setpriv = shutil.which("setpriv")
     if setpriv is None:
         return None
-    prefix = [setpriv, f"--inh-caps={_NO_DAC}", f"--bounding-set={_NO_DAC}", "--"]
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    nobody = [setpriv, f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups", "--"]
+    if subprocess.run([*nobody, sys.executable, "-c", "import tubenerf_flow.cli"], env=env, cwd="/",
+                      capture_output=True).returncode == 0:
+        return nobody, "nobody"
+    no_dac = [setpriv, f"--inh-caps={_NO_DAC}", f"--bounding-set={_NO_DAC}", "--"]
     d = Path(tempfile.mkdtemp())
     try:
         d.chmod(0o555)
-        p = subprocess.run([*prefix, sys.executable, "-c", f"open({str(d / 'x')!r}, 'w')"], capture_output=True)
-        return prefix if p.returncode != 0 and b"PermissionError" in p.stderr else None
+        p = subprocess.run([*no_dac, sys.executable, "-c", f"open({str(d / 'x')!r}, 'w')"], capture_output=True)
+        return (no_dac, "root without CAP_DAC_OVERRIDE") if b"PermissionError" in p.stderr else None
     finally:
         d.chmod(0o755)
         shutil.rmtree(d)
 
 
-PREFIX = _unprivileged_prefix()
-needs_unprivileged = pytest.mark.skipif(PREFIX is None, reason="running as root without setpriv (or it cannot drop "
-                                        "CAP_DAC_OVERRIDE here): file modes cannot bind this test's CLI")
+UNPRIVILEGED = _unprivileged()
+PREFIX, AS_WHOM = UNPRIVILEGED or (None, "")
+needs_unprivileged = pytest.mark.skipif(PREFIX is None, reason="running as root without setpriv (or it can neither "
+                                        "switch to nobody nor drop CAP_DAC_OVERRIDE): file modes cannot bind the CLI")
 
 
-def _as(prefix, toy, *args) -> Result:
+@pytest.fixture
+def shared_toy(built_toy):
+    """A complete toy project and store under a folder every user can traverse (the unprivileged
+    CLI must reach them), restored and removed afterwards."""
+    base = Path(tempfile.mkdtemp())
+    base.chmod(0o755)
+    toy = copy_toy(built_toy, base)
+    yield toy
+    for p in [base, *base.rglob("*")]:
+        if os.geteuid() == 0:
+            os.lchown(p, 0, 0)
+        if not p.is_symlink():
+            p.chmod(p.lstat().st_mode | 0o700)
+    shutil.rmtree(base)
+
+
+def _as(toy, *args) -> Result:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.run([*prefix, *toy.cmd(*args)], capture_output=True, text=True, env=env, timeout=120)
+    p = subprocess.run([*PREFIX, *toy.cmd(*args)], capture_output=True, text=True, env=env, timeout=120, cwd="/")
     return Result(p.returncode, p.stdout, p.stderr)
 
 
@@ -259,40 +286,31 @@ def _serves_reads_refuses_writes(run, toy, *words) -> None:
 
 
 @needs_unprivileged
-def test_a_store_not_writable_by_this_user(complete):
-    _chmod_tree(complete.store, write=False)
-    try:
-        _serves_reads_refuses_writes(lambda *a: _as(PREFIX, complete, *a), complete, "not writable by this user")
-    finally:
-        _chmod_tree(complete.store, write=True)
+def test_a_store_not_writable_by_this_user(shared_toy):
+    _chmod_tree(shared_toy.store, write=False)
+    _serves_reads_refuses_writes(lambda *a: _as(shared_toy, *a), shared_toy, "not writable by this user")
 
 
 @needs_unprivileged
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root to give the store to another user")
-def test_a_store_owned_by_another_user(complete):
-    nobody = 65534
-    for p in [complete.store, *complete.store.rglob("*")]:
-        os.lchown(p, nobody, nobody)
-    try:
-        _serves_reads_refuses_writes(lambda *a: _as(PREFIX, complete, *a), complete, "not writable by this user")
-    finally:
-        for p in [complete.store, *complete.store.rglob("*")]:
-            os.lchown(p, 0, 0)
+def test_a_store_owned_by_another_user(shared_toy):
+    """Run as nobody, the store is root's; run as root without the override, the store is nobody's."""
+    if AS_WHOM != "nobody":
+        for p in [shared_toy.store, *shared_toy.store.rglob("*")]:
+            os.lchown(p, NOBODY, NOBODY)
+    _serves_reads_refuses_writes(lambda *a: _as(shared_toy, *a), shared_toy, "not writable by this user")
 
 
 @needs_unprivileged
-def test_a_new_store_in_a_folder_this_user_cannot_write(toy):
-    parent = toy.store.parent / "locked"
+def test_a_new_store_in_a_folder_this_user_cannot_write(shared_toy):
+    parent = shared_toy.store.parent / "locked"
     parent.mkdir()
-    inside = toy.__class__(toy.root, parent / "store")
     parent.chmod(0o555)
-    try:
-        _refused(_as(PREFIX, inside, "run", "i"), "cannot create it", str(parent), "not writable by this user")
-        st = _as(PREFIX, inside, "status", "--json")  # nothing built yet: every stage missing
-        assert st.rc == 0 and set(st.statuses().values()) == {"missing"}, st.stderr
-        assert os.listdir(parent) == []
-    finally:
-        parent.chmod(0o755)
+    inside = shared_toy.__class__(shared_toy.root, parent / "store")
+    _refused(_as(inside, "run", "i"), "cannot create it", str(parent), "not writable by this user")
+    st = _as(inside, "status", "--json")  # nothing built yet: every stage missing
+    assert st.rc == 0 and set(st.statuses().values()) == {"missing"}, st.stderr
+    assert os.listdir(parent) == []
 
 
 def _chattr(path: Path, flag: str) -> bool:
