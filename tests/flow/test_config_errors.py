@@ -33,7 +33,7 @@ def test_bad_profile_and_toml(toy):
     cfg.write_text(cfg.read_text() + "\n[profiles.quick.e]\nnn = 2\n")
     line = _one_clean_line(toy.cli("run", "i"))
     n_lines = len(cfg.read_text().splitlines())
-    assert f"pipeline.toml:{n_lines} [profiles.quick.e.nn]" in line and "`e.nn`" in line
+    assert f"pipeline.toml:{n_lines} [profiles.quick.e] nn" in line and "`e.nn`" in line
     cfg.write_text("this is = not [toml")
     line = _one_clean_line(toy.cli("run", "i"))
     assert "pipeline.toml:1: not valid TOML" in line

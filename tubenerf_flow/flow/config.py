@@ -40,12 +40,13 @@ class PipelineConfig:
     lines: dict = dataclasses.field(default_factory=dict)
     """(table path…, key) -> line number in the file, for messages (see ``_locate``)."""
 
-    def where(self, *path: str) -> str:
-        """``pipeline.toml:12 [profiles.tiny.nerf]``: the file, the line of the longest known
-        prefix of ``path`` and the table."""
-        line = next((self.lines[path[:i]] for i in range(len(path), 0, -1) if path[:i] in self.lines), None)
+    def where(self, *path: str, key: str | None = None) -> str:
+        """``pipeline.toml:12 [profiles.tiny.nerf] steps``: the file, the line of the longest
+        known prefix of ``path`` (and ``key``), the table and the key."""
+        full = path + ((key,) if key else ())
+        line = next((self.lines[full[:i]] for i in range(len(full), 0, -1) if full[:i] in self.lines), None)
         table = ".".join(f'"{p}"' if "." in p else p for p in path)
-        return f"{self.path.name}{f':{line}' if line else ''} [{table}]"
+        return f"{self.path.name}{f':{line}' if line else ''} [{table}]" + (f" {key}" if key else "")
 
     @property
     def profiles(self) -> list[str]:
@@ -152,7 +153,7 @@ def _check_executor(config: PipelineConfig, ex: Any) -> None:
     if not isinstance(ex, dict):
         raise ConfigError(f"{config.where('executor')}: expected a table with kind = \"local\", got {ex!r}")
     for k, v in ex.items():
-        where = f"{config.where('executor', k)} {k}"
+        where = config.where("executor", key=k)
         if k not in ("kind", "workers", "address"):
             raise ConfigError(f"{where}: unknown key{_nearest(k, ('kind', 'workers', 'address'))}; keys: kind, workers, address")
         if k == "kind" and v not in EXECUTOR_KINDS:
@@ -182,7 +183,7 @@ def _check_preset(config: PipelineConfig, resolver: "Resolver", selector: str, o
                 raise ConfigError(f"{wt}: expected {target} = {{ key = value }}, got {table!r}")
             for k, v in table.items():
                 tf = resolver._field(target, k, wt)
-                coerce(v, tf.type, f"{config.where('presets', selector, option, target, k)} {k}")
+                coerce(v, tf.type, config.where("presets", selector, option, target, key=k))
 
 
 def _nearest(word: str, choices) -> str:
@@ -303,9 +304,9 @@ class Resolver:
             if not isinstance(table, dict):
                 raise ConfigError(f"{where_t}: expected a table of keys, got {table!r}")
             for key, val in table.items():
-                where_k = self.config.where("profiles", profile, stage, key)
+                where_k = self.config.where("profiles", profile, stage, key=key)
                 f = self._field(stage, key, where_k)
-                values.setdefault(stage, {})[key] = coerce(val, f.type, f"{where_k} {key}")
+                values.setdefault(stage, {})[key] = coerce(val, f.type, where_k)
         return values
 
     def _presets(self, values: dict[str, dict[str, Any]], profile_keys: set, cli_keys: set) -> None:
@@ -322,10 +323,10 @@ class Resolver:
             protected = cli_keys if (stage, key) in cli_keys else cli_keys | profile_keys
             for target, table in bundle.items():
                 for k, v in table.items():
-                    where = self.config.where("presets", selector, str(current), target, k)
+                    where = self.config.where("presets", selector, str(current), target, key=k)
                     tf = self._field(target, k, where)
                     if (target, k) not in protected:
-                        values.setdefault(target, {})[k] = coerce(v, tf.type, f"{where} {k}")
+                        values.setdefault(target, {})[k] = coerce(v, tf.type, where)
 
     def variants(self, profile: str, overrides: list[str]) -> list[Variant]:
         base = self.profile_values(profile)
