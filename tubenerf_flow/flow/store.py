@@ -288,7 +288,7 @@ class LocalStore:
                 continue  # the marker, the README, or a marker write a crash interrupted
             if p.name not in FOLDERS:
                 out.append(Finding(p, "not part of a tubenerf-flow store"))
-            elif not p.is_dir() or p.is_symlink():
+            elif not p.is_dir():  # a link to a folder elsewhere (a bigger disk) is fine
                 out.append(Finding(p, "should be a folder"))
             else:
                 out += _AUDITS.get(p.name, lambda d: [])(p)
