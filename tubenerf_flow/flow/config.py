@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
+import re
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +36,16 @@ class Variant:
 class PipelineConfig:
     path: Path
     data: dict
+    lines: dict = dataclasses.field(default_factory=dict)
+    """(table path…, key) -> line number in the file, for messages (see ``_locate``)."""
+
+    def where(self, *path: str, key: str | None = None) -> str:
+        """``pipeline.toml:12 [profiles.tiny.nerf] steps``: the file, the line of the longest
+        known prefix of ``path`` (and ``key``), the table and the key."""
+        full = path + ((key,) if key else ())
+        line = next((self.lines[full[:i]] for i in range(len(full), 0, -1) if full[:i] in self.lines), None)
+        table = ".".join(f'"{p}"' if "." in p else p for p in path)
+        return f"{self.path.name}{f':{line}' if line else ''} [{table}]" + (f" {key}" if key else "")
 
     @property
     def profiles(self) -> list[str]:
@@ -47,20 +59,28 @@ class PipelineConfig:
         return self.data.get(name, {})
 
 
+TOP_KEYS = ("default_profile", "profiles", "presets", "executor")
+EXECUTOR_KINDS = ("local", "serial", "ray")
+
+
 def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
-    """``path`` parsed and checked. With ``cache`` (a JSON file in the store), an unchanged file is
-    read back from there: a no-op run imports no TOML parser."""
+    """Read ``pipeline.toml`` (absent: an empty config). Its encoding, syntax and top-level keys
+    are checked here; :func:`check_config` checks the rest against the stages. With ``cache`` (a
+    JSON file in the store), an unchanged file is read back from there: a no-op run imports no
+    TOML parser."""
     if not path.is_file():
         return PipelineConfig(path, {})
-    data = _read_toml(path, cache)
-    known = {"default_profile", "profiles", "presets", "executor"}
+    data, lines = _read_toml(path, cache)
+    config = PipelineConfig(path, data, lines)
     for k in data:
-        if k not in known:
-            raise ConfigError(f"{path.name}: unknown top-level key `{k}`{_nearest(k, known)}; allowed: {', '.join(sorted(known))}")
-    return PipelineConfig(path, data)
+        if k not in TOP_KEYS:
+            raise ConfigError(f"{config.where(k)}: unknown top-level key `{k}`{_nearest(k, TOP_KEYS)}; "
+                              f"allowed: {', '.join(TOP_KEYS)}")
+    return config
 
 
-def _read_toml(path: Path, cache: Path | None) -> dict:
+def _read_toml(path: Path, cache: Path | None) -> tuple[dict, dict]:
+    """The parsed file and its line locator, from ``cache`` when the file's size and mtime match."""
     import json
     import os
 
@@ -71,21 +91,129 @@ def _read_toml(path: Path, cache: Path | None) -> dict:
     except (OSError, ValueError):
         hit = None
     if isinstance(hit, dict) and hit.get("sig") == sig:
-        return hit["data"]
+        return hit["data"], {tuple(k): v for k, v in hit["lines"]}
     import tomllib
 
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read it ({e.strerror}); fix its permissions") from None
+    try:
+        text = raw.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise ConfigError(f"{path.name}:{line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); save the file as UTF-8") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path.name}: not valid TOML ({e}); fix the line it names") from None
+        m = re.search(r"at line (\d+)", str(e))
+        raise ConfigError(f"{path.name}{':' + m.group(1) if m else ''}: not valid TOML ({e}); fix that line") from None
+    lines = _locate(text)
     if cache is not None and cache.parent.is_dir():  # a store in use; never create one for this
         tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp")
         try:
-            tmp.write_text(json.dumps({"sig": sig, "data": data}))
+            tmp.write_text(json.dumps({"sig": sig, "data": data, "lines": [[list(k), v] for k, v in lines.items()]}))
             os.replace(tmp, cache)
         except (OSError, TypeError, ValueError):  # a read-only store, or TOML dates (not JSON): no cache
             tmp.unlink(missing_ok=True)
-    return data
+    return data, lines
+
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"""^\s*((?:"[^"]*"|'[^']*'|[A-Za-z0-9_-]+)(?:\s*\.\s*(?:"[^"]*"|'[^']*'|[A-Za-z0-9_-]+))*)\s*=""")
+
+
+def _locate(text: str) -> dict[tuple, int]:
+    """Line numbers of the tables and keys of a TOML text, by table path: tomllib keeps none."""
+    lines: dict[tuple, int] = {}
+    table: tuple = ()
+    for i, line in enumerate(text.splitlines(), 1):
+        if m := _HEADER.match(line):
+            table = _dotted(m.group(1))
+            path = table
+        elif m := _KEY.match(line):
+            path = table + _dotted(m.group(1))
+        else:
+            continue
+        for n in range(1, len(path) + 1):  # a table's line is where it or its first part appears
+            lines.setdefault(path[:n], i)
+    return lines
+
+
+def _dotted(s: str) -> tuple:
+    import tomllib
+
+    try:  # let TOML itself split a dotted key with quoted parts
+        d, path = tomllib.loads(f"{s} = 0"), []
+    except tomllib.TOMLDecodeError:
+        return (s,)
+    while isinstance(d, dict) and len(d) == 1:
+        k = next(iter(d))
+        path.append(k)
+        d = d[k]
+    return tuple(path)
+
+
+def check_config(config: PipelineConfig, specs: dict[str, StageSpec]) -> None:
+    """Check the whole of ``pipeline.toml`` against the stages before anything runs: sections,
+    every profile's values (types and ranges), preset selectors, options and bundles, and
+    ``[executor]``. Raises :class:`ConfigError` naming the file, the line, the key and the fix."""
+    data = config.data
+    _check_executor(config, data.get("executor", {}))
+    profiles = data.get("profiles", {})
+    if not isinstance(profiles, dict):
+        raise ConfigError(f"{config.where('profiles')}: expected tables [profiles.<name>.<stage>], got {profiles!r}")
+    default = data.get("default_profile", "quick")
+    if not isinstance(default, str) or (profiles and default not in profiles):
+        raise ConfigError(f"{config.where('default_profile')}: default_profile = {default!r} names no "
+                          f"[profiles.<name>]; profiles: {', '.join(sorted(profiles)) or '(none)'}")
+    resolver = Resolver(specs, config, checked=True)
+    for name, stages in profiles.items():
+        if not isinstance(stages, dict):
+            raise ConfigError(f"{config.where('profiles', name)}: expected a table of stages, got {stages!r}")
+        resolver._instantiate(resolver.profile_values(name), lambda stage, n=name: config.where("profiles", n, stage))
+    presets = data.get("presets", {})
+    if not isinstance(presets, dict):
+        raise ConfigError(f"{config.where('presets')}: expected tables [presets.\"stage.key\".<value>], got {presets!r}")
+    for selector, options in presets.items():
+        _check_preset(config, resolver, selector, options)
+
+
+def _check_executor(config: PipelineConfig, ex: Any) -> None:
+    if not isinstance(ex, dict):
+        raise ConfigError(f"{config.where('executor')}: expected a table with kind = \"local\", got {ex!r}")
+    for k, v in ex.items():
+        where = config.where("executor", key=k)
+        if k not in ("kind", "workers", "address"):
+            raise ConfigError(f"{where}: unknown key{_nearest(k, ('kind', 'workers', 'address'))}; keys: kind, workers, address")
+        if k == "kind" and v not in EXECUTOR_KINDS:
+            raise ConfigError(f"{where} = {v!r}: allowed values are {', '.join(EXECUTOR_KINDS)}{_nearest(str(v), EXECUTOR_KINDS)}")
+        if k == "workers" and (type(v) is not int or v < 1):
+            raise ConfigError(f"{where} = {v!r}: expected an int >= 1 (processes of the fan-out)")
+        if k == "address" and not isinstance(v, str):
+            raise ConfigError(f"{where} = {v!r}: expected a string such as \"auto\" or \"HEAD:6379\"")
+
+
+def _check_preset(config: PipelineConfig, resolver: "Resolver", selector: str, options: Any) -> None:
+    where = config.where("presets", selector)
+    if selector.count(".") < 1 or not all(selector.split(".", 1)):
+        raise ConfigError(f"{where}: a preset selector is stage.key, quoted: [presets.\"train.method\".<value>]")
+    stage, key = selector.split(".", 1)
+    f = resolver._field(stage, key, where)
+    if not isinstance(options, dict):
+        raise ConfigError(f"{where}: expected one table per value of {selector}, got {options!r}")
+    for option, bundle in options.items():
+        w = config.where("presets", selector, option)
+        coerce(option, f.type, f"{w}: the value {selector}")
+        if not isinstance(bundle, dict):
+            raise ConfigError(f"{w}: a preset bundle is a table of stage = {{ key = value }}, got {bundle!r}")
+        for target, table in bundle.items():
+            wt = config.where("presets", selector, option, target)
+            if not isinstance(table, dict):
+                raise ConfigError(f"{wt}: expected {target} = {{ key = value }}, got {table!r}")
+            for k, v in table.items():
+                tf = resolver._field(target, k, wt)
+                coerce(v, tf.type, config.where("presets", selector, option, target, key=k))
 
 
 def _nearest(word: str, choices) -> str:
@@ -140,7 +268,7 @@ def coerce(value: Any, t: Any, where: str) -> Any:
                 raise ValueError
             return int(value)
         if t is float:
-            if isinstance(value, bool):
+            if isinstance(value, bool) or not math.isfinite(float(value)):
                 raise ValueError
             return float(value)
         if isinstance(t, type) and issubclass(t, str):
@@ -182,8 +310,10 @@ def parse_overrides(items: list[str]) -> list[tuple[str, str, list[str]]]:
 class Resolver:
     """Turns a profile plus overrides into checked ``Params`` for every stage."""
 
-    def __init__(self, specs: dict[str, StageSpec], config: PipelineConfig):
+    def __init__(self, specs: dict[str, StageSpec], config: PipelineConfig, checked: bool = False):
         self.specs, self.config = specs, config
+        if not checked:
+            check_config(config, specs)
 
     def _field(self, stage: str, key: str, where: str) -> FieldInfo:
         if stage not in self.specs:
@@ -200,12 +330,13 @@ class Resolver:
             raise ConfigError(f"--profile {profile!r}: no [profiles.{profile}] in {self.config.path.name}; profiles: {', '.join(sorted(profiles))}{_nearest(profile, profiles)}")
         values: dict[str, dict[str, Any]] = {}
         for stage, table in profiles.get(profile, {}).items():
-            where_t = f"{self.config.path.name} [profiles.{profile}.{stage}]"
+            where_t = self.config.where("profiles", profile, stage)
             if not isinstance(table, dict):
                 raise ConfigError(f"{where_t}: expected a table of keys, got {table!r}")
             for key, val in table.items():
-                f = self._field(stage, key, where_t)
-                values.setdefault(stage, {})[key] = coerce(val, f.type, f"{where_t} {key}")
+                where_k = self.config.where("profiles", profile, stage, key=key)
+                f = self._field(stage, key, where_k)
+                values.setdefault(stage, {})[key] = coerce(val, f.type, where_k)
         return values
 
     def _presets(self, values: dict[str, dict[str, Any]], profile_keys: set, cli_keys: set) -> None:
@@ -222,10 +353,10 @@ class Resolver:
             protected = cli_keys if (stage, key) in cli_keys else cli_keys | profile_keys
             for target, table in bundle.items():
                 for k, v in table.items():
-                    where = f"{self.config.path.name} [presets.\"{selector}\".{current}.{target}]"
+                    where = self.config.where("presets", selector, str(current), target, key=k)
                     tf = self._field(target, k, where)
                     if (target, k) not in protected:
-                        values.setdefault(target, {})[k] = coerce(v, tf.type, f"{where} {k}")
+                        values.setdefault(target, {})[k] = coerce(v, tf.type, where)
 
     def variants(self, profile: str, overrides: list[str]) -> list[Variant]:
         base = self.profile_values(profile)
@@ -245,7 +376,9 @@ class Resolver:
             out.append(Variant(label, self._instantiate(values), values))
         return out
 
-    def _instantiate(self, values: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    def _instantiate(self, values: dict[str, dict[str, Any]], where=None) -> dict[str, Any]:
+        """Every stage's Params from ``values``; a refused value names ``where(stage)`` (the
+        profile's table) and the keys set."""
         params = {}
         for name, spec in self.specs.items():
             kv = values.get(name, {})
@@ -253,7 +386,7 @@ class Resolver:
                 params[name] = spec.params_cls(**kv)
             except (ValueError, TypeError) as e:
                 keys = ", ".join(f"{name}.{k}={v!r}" for k, v in kv.items()) or "defaults"
-                raise ConfigError(f"{name} ({keys}): {e}") from None
+                raise ConfigError(f"{where(name) + ': ' if where else ''}{name} ({keys}): {e}") from None
         return params
 
 
