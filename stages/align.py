@@ -21,10 +21,15 @@ class Params:
     """RANSAC iterations."""
     seed: int = 0
     """RANSAC seed."""
+    max_ate_m: float = 0.2
+    """Quality floor: the stage fails when the aligned cameras are further than this (RMSE, m) from
+    the estimator's (0 = no floor). A good alignment is within about a centimetre; a wrong one is off
+    by metres, and every stage below would train on it."""
 
     def __post_init__(self):
-        if self.threshold_m < 0 or self.iterations < 1:
-            raise ValueError(f"threshold_m >= 0 and iterations >= 1 required, got {self.threshold_m}, {self.iterations}")
+        if self.threshold_m < 0 or self.iterations < 1 or self.max_ate_m < 0:
+            raise ValueError(f"threshold_m >= 0, iterations >= 1 and max_ate_m >= 0 required, got "
+                             f"{self.threshold_m}, {self.iterations}, {self.max_ate_m}")
 
 
 def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:
@@ -76,6 +81,13 @@ def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:
         T_gt = interp_poses(log.gt_t_s, log.gt_T_IB, t_img) @ log.T_BC
         ctx.metrics["ate_gt_rmse_m"] = round(float(ate_rmse_m(T_robot, T_gt)), 5)
         ctx.metrics["rot_gt_rmse_deg"] = round(float(rotation_rmse_deg(T_robot, T_gt)), 4)
+    ate = ctx.metrics["ate_rmse_m"]
+    if params.max_ate_m and not ate <= params.max_ate_m:
+        from tubenerf_flow.flow import QualityError
+
+        raise QualityError(f"align: cameras {ate:.3f} m RMSE from the estimator's, above the floor align.max_ate_m = "
+                           f"{params.max_ate_m:g} m ({int(len(reg))} frames, scale {sim3.s:.3g}); check colmap's "
+                           "metrics (registered, reproj_px) and the demo's extrinsic, or raise the floor")
 
 
 def view(rec, art: Artifact) -> list:

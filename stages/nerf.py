@@ -5,7 +5,13 @@ frames with their poses in the robot frame, every k-th frame held out.
 Metrics: held-out PSNR at 128×96 and at the training resolution, SSIM, ``render_fps`` (held-out
 views at 128×96 per second, after the one-time render cache: ``render_cache_s``), and, for the built-in
 world, ``psnr_tube_db``: NeRF renders against world renders at states sampled inside the tube
-around the trajectory — exactly the views the augmentation will ask for.
+around the trajectory — exactly the views the augmentation will ask for. What ran: ``steps_per_level``,
+``levels_reached`` and ``voxel_m_reached``; ``load_dependent`` is true when a wall-clock cap
+(``time_budget_s``) was asked for.
+
+The work is a step budget (``steps`` per level), so the field does not depend on the machine's load:
+the same inputs give the same bytes on CPU. The stage fails (exit 1) when the held-out PSNR falls
+below ``min_psnr_db``, rather than hand a blurred field to everything below it.
 """
 
 from __future__ import annotations
@@ -29,7 +35,11 @@ class Params:
     batch_rays: int = 4096
     """Rays per optimizer step."""
     time_budget_s: float = 0.0
-    """Cap on the training wall time (0 = none; a capped fit is not bit-reproducible)."""
+    """Opt-in cap on the training wall time (0 = none, the default: ``steps`` alone say how long it
+    trains). A capped fit depends on the machine's load (a busy machine skips levels), so its metrics
+    say ``load_dependent: true``."""
+    min_psnr_db: float = 20.0
+    """Quality floor: the stage fails when the held-out PSNR at 128×96 is below it (0 = no floor)."""
     holdout_every: int = 8
     """Hold out every k-th registered frame for evaluation."""
     box_margin_m: float = 0.3
@@ -44,6 +54,9 @@ class Params:
     def __post_init__(self):
         if len(self.voxel_m) != len(self.steps) or not self.steps:
             raise ValueError(f"voxel_m and steps need one entry per level, got {list(self.voxel_m)} and {list(self.steps)}")
+        if self.time_budget_s < 0 or self.min_psnr_db < 0:
+            raise ValueError(f"time_budget_s >= 0 and min_psnr_db >= 0 required, got {self.time_budget_s}, "
+                             f"{self.min_psnr_db}")
         if self.holdout_every < 2 or self.train_width < 16 or self.threads < 1:
             raise ValueError(f"holdout_every >= 2, train_width >= 16, threads >= 1 required, got "
                              f"{self.holdout_every}, {self.train_width}, {self.threads}")
@@ -80,6 +93,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     field = fit(images[~hold], T[~hold], cam, box, cfg, device=ctx.device,
                 time_budget_s=params.time_budget_s or None, progress=progress)
     train_s = time.perf_counter() - t0
+    ran = field.fit_report["steps"]
     save(field, ctx.out, cam, cfg)
     small = cam.scaled(128, 96)
     h_w = (cam.height * params.train_width // cam.width, params.train_width)
@@ -102,10 +116,22 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
                        ssim_holdout=round(ssim(pred_small, gt_small), 4), train_s=round(train_s, 1),
                        render_fps=round(fps, 2), render_cache_s=round(cache_s, 2), holdout_frames=int(hold.sum()),
                        train_frames=int((~hold).sum()),
-                       model_mb=round(sum(f.stat().st_size for f in ctx.out.iterdir()) / 1e6, 2), steps=total)
+                       model_mb=round(sum(f.stat().st_size for f in ctx.out.iterdir()) / 1e6, 2), steps=sum(ran),
+                       steps_configured=total, steps_per_level=ran, levels_reached=len(ran),
+                       voxel_m_reached=field.fit_report["voxel_m"][-1], load_dependent=bool(params.time_budget_s))
+    _check_floor(ctx.metrics["psnr_holdout_db"], params, ran)
     _side_by_side(ctx.out / "holdout.png", gt_small[:6], pred_small[:6])
     if params.tube_views:
         ctx.metrics.update(_tube_psnr(ctx, params, field, small, demo, tube))
+
+
+def _check_floor(psnr_db: float, params: Params, ran: list[int]) -> None:
+    from tubenerf_flow.flow import QualityError
+
+    if params.min_psnr_db and not psnr_db >= params.min_psnr_db:
+        raise QualityError(f"nerf: held-out PSNR {psnr_db:.2f} dB is below the floor nerf.min_psnr_db = "
+                           f"{params.min_psnr_db:g} dB (steps per level {ran} of {list(params.steps)}); "
+                           "check colmap's and align's metrics, train longer (nerf.steps), or lower the floor")
 
 
 def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:

@@ -80,6 +80,9 @@ class Params:
     """torch CPU threads."""
     seed: int = 0
     """Seed of the initialization, the shuffling and the collection (x0, noise, wind, tube samples)."""
+    max_val_loss_ratio: float = 0.9
+    """Quality floor: the stage fails when the student's validation loss on round 1's set is above
+    this fraction of an untrained student's (it learned next to nothing; 0 = no floor)."""
 
     def __post_init__(self):
         if self.max_epochs < 1 or self.patience < 1 or self.batch_size < 1 or self.threads < 1:
@@ -88,6 +91,8 @@ class Params:
         if not 0 < self.lr < 1 or self.aux_weight < 0 or self.horizon_stride < 1:
             raise ValueError(f"lr in (0, 1), aux_weight >= 0, horizon_stride >= 1 required, got "
                              f"{self.lr}, {self.aux_weight}, {self.horizon_stride}")
+        if self.max_val_loss_ratio < 0:
+            raise ValueError(f"max_val_loss_ratio must be >= 0, got {self.max_val_loss_ratio}")
         if self.rounds < 1 or self.demos_per_round < 1:
             raise ValueError(f"rounds and demos_per_round must be >= 1, got {self.rounds}, {self.demos_per_round}")
         if self.collect_steps < 0 or self.score_steps < 0 or self.score_episodes < 0 or self.collect_noise_scale < 0:
@@ -161,6 +166,24 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
                        collect_s=round(sum(r["collect_s"] for r in rounds_log), 2), val_loss=last["val_loss"],
                        n_train=result.n_train, n_val=result.n_val, images_per_s=round(result.images_per_s, 1),
                        onnx_max_abs_diff=float(onnx_diff), rounds_log=rounds_log)
+    _check_floor(ctx, params, result.model, randomize.path, cfg)
+
+
+def _check_floor(ctx: Context, params: Params, model, folder, cfg) -> None:
+    """The student's validation loss on round 1's set against an untrained student's (same data)."""
+    from tubenerf_flow.flow import QualityError
+    from tubenerf_flow.policy.dataset import ShardDataset
+    from tubenerf_flow.policy.net import untrained_like
+    from tubenerf_flow.policy.train import evaluate_loss
+
+    val = ShardDataset(folder, "val", cfg.val_every, seed=cfg.seed, shuffle=False)
+    trained, floor = (evaluate_loss(m, val, cfg.aux_weight, device=ctx.device)
+                      for m in (model, untrained_like(model, params.seed).to(ctx.device)))
+    ctx.metrics.update(val_loss_round1=round(trained, 5), untrained_val_loss=round(floor, 5))
+    if params.max_val_loss_ratio and floor == floor and not trained <= params.max_val_loss_ratio * floor:  # NaN: no split
+        raise QualityError(f"train: validation loss {trained:.4g} is {trained / floor:.2f} of an untrained student's "
+                           f"{floor:.4g}, above the floor train.max_val_loss_ratio = {params.max_val_loss_ratio:g}; "
+                           "check the training set (randomize, render) and the epochs, or raise the floor")
 
 
 def _fit_round(ctx: Context, folder, student, cfg, init_state, round_no: int, rounds: int, curves: dict):

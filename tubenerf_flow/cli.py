@@ -369,12 +369,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # planning, hashing or building: the store only ever holds whole artifacts
+    except KeyboardInterrupt as e:  # planning, hashing or building: the store only ever holds whole artifacts
         if args.debug:
             raise
         print("interrupted: finished stages are stored, nothing half-written is visible; rerun to resume",
               file=sys.stderr)
-        return 130
+        return 128 + getattr(e, "signum", 2)  # 130 for SIGINT, 143 for SIGTERM (runner.Interrupted)
     except BrokenPipeError:  # `tubenerf-flow show … | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141

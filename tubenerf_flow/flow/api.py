@@ -30,6 +30,13 @@ class StageError(Exception):
     """
 
 
+class QualityError(Exception):
+    """A stage ran but its output is below a quality floor (a parameter): nothing is stored.
+
+    The CLI prints the message (the figure, the floor, the parameter), without a traceback, and exits 1.
+    """
+
+
 @dataclass(frozen=True)
 class Artifact:
     """A finished upstream output: a read-only folder plus its manifest."""

@@ -4,13 +4,20 @@ Key = hash of (stage name, code digest, params, upstream *output* digests, libra
 versions, device where it matters, external input files). Keying on upstream output
 digests gives early cutoff. A no-op rerun reads only manifests and file stats.
 Cache policy lives here alone; executors only submit work and report.
+
+SIGINT or SIGTERM to the runner (its pid alone, as supervisors send them, or its process group)
+raises :class:`Interrupted` while stages run: the stage processes are stopped (SIGTERM, then
+SIGKILL after ``STOP_GRACE_S``), their staging folders dropped, and nothing is committed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +31,16 @@ from tubenerf_flow.flow.hashing import hash_struct
 from tubenerf_flow.flow.store import FileDigests, LocalStore, _read_json, atomic_write_json, atomic_write_text
 
 KEY_FORMAT = "tubenerf-key/1"
+STOP_GRACE_S = 3.0
+"""Seconds a stage process gets to stop after SIGTERM before it is killed."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached the runner while stages ran; the exit code is 128 + ``signum``."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
 
 
 @dataclass
@@ -102,6 +119,8 @@ class Pipeline:
         self._env_sig = env_sig
         self.code = CodeIndex(root, cache.get("files", {}))
         self._files = FileDigests(store.root)
+        self._procs: set = set()  # the running stage processes (subprocess.Popen), stopped on an interrupt
+        self._procs_lock = threading.Lock()
 
     def save_caches(self) -> None:
         if self.code.dirty or self._versions_dirty:
@@ -236,7 +255,7 @@ class Pipeline:
         pending = [n for n in order if n.plan_id not in done]
         running: dict = {}
         stop = threading.Event()
-        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        with _signals_interrupt(), ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
             try:
                 while pending or running:
                     if failed is None:
@@ -263,6 +282,7 @@ class Pipeline:
                             done.add(node.plan_id)
             except KeyboardInterrupt:
                 stop.set()
+                self._stop_workers()
                 raise
         self.save_caches()
         return events
@@ -301,6 +321,8 @@ class Pipeline:
             log_path = self.store.log_path(node.stage, key)
             result = self._run_worker(node, staging, log_path, on_progress, stop, rerun_addr)
             seconds = time.perf_counter() - t0
+            if stop.is_set():  # interrupted: commit nothing, even a stage that just finished
+                result = {"status": "error", "message": "interrupted"}
             if result.get("status") != "ok":
                 from tubenerf_flow.flow.store import _rmtree
 
@@ -336,9 +358,25 @@ class Pipeline:
             if self.store.ref(scope, node.stage)[:1] != [node.key]:
                 self.store.push_ref(scope, node.stage, node.key)
 
+    def _stop_workers(self) -> None:
+        """SIGTERM every running stage process, SIGKILL those still there after STOP_GRACE_S."""
+        with self._procs_lock:
+            procs = list(self._procs)
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):
+                proc.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for proc in procs:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: it ignored SIGTERM
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+
     def _run_worker(self, node: Node, staging: Path, log_path: Path, on_progress, stop, rerun_addr) -> dict:
         import subprocess
-        import tempfile
+
+        from tubenerf_flow.flow.store import _rmtree
 
         spec = {
             "root": str(self.root),
@@ -357,28 +395,67 @@ class Pipeline:
             "rerun": rerun_addr,
             "runner_pid": os.getpid(),
         }
-        with tempfile.TemporaryDirectory(prefix="tnf-") as tmp:
-            spec_path, result_path = Path(tmp) / "spec.json", Path(tmp) / "result.json"
-            spec["result"] = str(result_path)
+        # The spec, the result and the stage's TMPDIR live beside its staging folder, in the store:
+        # whatever kills whom, nothing is left in the system temp directory (gc removes the folder
+        # of a runner that died; its name carries the runner's pid as the staging folder's does).
+        run_dir = staging.with_name(staging.name + ".run")
+        spec_path, result_path, tmp = run_dir / "spec.json", run_dir / "result.json", run_dir / "tmp"
+        spec.update(result=str(result_path), tmp=str(tmp))
+        try:
+            tmp.mkdir(parents=True)
             spec_path.write_text(json.dumps(spec))
             r, w = os.pipe()
-            env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")]))
+            env = dict(os.environ, TMPDIR=str(tmp),
+                       PYTHONPATH=os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")]))
             proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
                                     pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
             os.close(w)
-            with os.fdopen(r) as events:
-                for line in events:
-                    try:
-                        on_progress(json.loads(line))
-                    except json.JSONDecodeError:
-                        pass
-                    if stop.is_set():
-                        proc.terminate()
-            rc = proc.wait()
+            with self._procs_lock:
+                self._procs.add(proc)
+            if stop.is_set():
+                proc.terminate()
+            try:
+                with os.fdopen(r) as events:
+                    for line in events:
+                        try:
+                            on_progress(json.loads(line))
+                        except json.JSONDecodeError:
+                            pass
+                rc = proc.wait()
+            finally:
+                with self._procs_lock:
+                    self._procs.discard(proc)
             result = _read_json(result_path) or {}
+        finally:
+            _rmtree(run_dir)
         if not result:
             result = {"status": "error", "message": f"stage {node.stage} crashed (exit code {rc}); see {log_path}"}
         return result
+
+
+@contextlib.contextmanager
+def _signals_interrupt():
+    """While the block runs, the first SIGINT or SIGTERM raises :class:`Interrupted` in the main
+    thread (later ones are ignored while the stages stop); signals set to SIG_IGN stay ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+
+    def handler(signum, frame):
+        if not fired:
+            fired.append(signum)
+            raise Interrupted(signum)
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s, h in old.items():
+        if h is not signal.SIG_IGN:
+            signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _short(v: Any) -> str:

@@ -1,8 +1,10 @@
 """Runs one stage in its own process: ``python -m tubenerf_flow.flow.worker SPEC FD``.
 
 Its stdout, stderr and logging go to the stage log; progress events go to the pipe FD as
-JSON lines; the outcome goes to the spec's result file. A stage process that dies leaves
-only its staging folder behind.
+JSON lines; the outcome goes to the spec's result file. The runner points TMPDIR at a folder
+beside the staging folder (``spec["tmp"]``), which this process empties on any exit it sees and the
+runner removes after it: a stage process that dies leaves only folders inside the store's staging
+area behind, never anything in the system temp directory.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ def main(spec_path: str, fd: int) -> int:
             except (BrokenPipeError, ValueError):
                 pass
 
-    from tubenerf_flow.flow.api import Artifact, Context, StageError
+    from tubenerf_flow.flow.api import Artifact, Context, QualityError, StageError
     from tubenerf_flow.flow.executors import make_executor
     from tubenerf_flow.flow.graph import load_stage
 
@@ -60,6 +62,9 @@ def main(spec_path: str, fd: int) -> int:
     except StageError as e:
         result = {"status": "bad_input", "message": str(e)}
         traceback.print_exc()
+    except QualityError as e:
+        result = {"status": "error", "message": str(e)}
+        logging.getLogger(f"stage.{spec['stage']}").error("%s", e)
     except KeyboardInterrupt:
         result = {"status": "error", "message": "interrupted"}
     except Exception as e:  # noqa: BLE001 - a stage bug: the message and the log path go to the user
@@ -68,6 +73,10 @@ def main(spec_path: str, fd: int) -> int:
     finally:
         if executor is not None:
             executor.close()
+        if spec.get("tmp"):
+            import shutil
+
+            shutil.rmtree(spec["tmp"], ignore_errors=True)
     Path(spec["result"]).write_text(json.dumps(result))
     log.flush()
     return 0 if result["status"] == "ok" else 1

@@ -325,11 +325,13 @@ def fit(images: np.ndarray, c2w: np.ndarray, camera: Camera, box: SceneBox, conf
     """Fit a field to frames images: (N, H, W, 3) uint8 taken at c2w: (N, 4, 4) T_IC (OpenCV camera,
     robot world frame) by ``camera`` (with its distortion), inside ``box``.
 
-    ``time_budget_s`` caps the wall time of the optimization (the coarse levels may use up to
-    15 % of it each, the last level the rest, and learning rates anneal over the time a level
-    gets; a level left without time is skipped; a budgeted fit is no longer bit-reproducible; the
-    final occupancy pass comes on top). ``progress(step, total, loss)`` is called every
-    ``config.progress_every`` steps.
+    The work is ``config.steps`` per level: on CPU the fit is bit-identical for a seed, however
+    loaded the machine. ``time_budget_s`` (opt-in, for benchmarks that compare fields at equal
+    time) caps the wall time of the optimization instead (the coarse levels may use up to 15 % of
+    it each, the last level the rest, and learning rates anneal over the time a level gets; a
+    level left without time is skipped; the final occupancy pass comes on top): the result then
+    depends on the machine's load. ``field.fit_report`` says what ran: ``steps`` and ``voxel_m``
+    per level reached. ``progress(step, total, loss)`` is called every ``config.progress_every`` steps.
     """
     t_start = time.monotonic()
     gen = torch.Generator().manual_seed(config.seed)
