@@ -21,10 +21,11 @@ class Params:
     """RANSAC iterations."""
     seed: int = 0
     """RANSAC seed."""
-    max_ate_m: float = 0.2
+    max_ate_m: float = 0.5
     """Quality floor: the stage fails when the aligned cameras are further than this (RMSE, m) from
-    the estimator's (0 = no floor). A good alignment is within about a centimetre; a wrong one is off
-    by metres, and every stage below would train on it."""
+    the estimator's (0 = no floor). On the built-in world they are about 1.3 cm from it with the
+    mocap-grade estimator (``demo.noise_scale = 0.05``), and the estimator's own error sets that
+    figure (σ = 0.2 m at ``noise_scale = 1``); a wrong alignment is off by metres, the room's size."""
 
     def __post_init__(self):
         if self.threshold_m < 0 or self.iterations < 1 or self.max_ate_m < 0:

@@ -28,6 +28,17 @@ def _descendants_when(pid: int, ready, timeout_s: float = 60.0) -> list[psutil.P
     raise AssertionError(f"process {pid} never reached the state the test waits for")
 
 
+def _cmdline(proc: psutil.Process) -> str:
+    try:
+        return " ".join(proc.cmdline())
+    except psutil.Error:  # it exited meanwhile
+        return ""
+
+
+def _has_worker(tree: list[psutil.Process]) -> bool:
+    return any("tubenerf_flow.flow.worker" in _cmdline(c) for c in tree)
+
+
 def _alive(procs: list[psutil.Process], within_s: float) -> list[str]:
     """Those of ``procs`` still running after ``within_s`` (zombies count as gone)."""
     _, alive = psutil.wait_procs(procs, timeout=within_s)
@@ -44,7 +55,7 @@ def _alive(procs: list[psutil.Process], within_s: float) -> list[str]:
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_to_the_runner_alone_stops_the_run_within_5_s(toy, sig, code):
     p = toy.popen("run", "i", "--json", "-s", "a.sleep_s=60")
-    tree = _descendants_when(p.pid, lambda t: any("tubenerf_flow.flow.worker" in " ".join(c.cmdline()) for c in t))
+    tree = _descendants_when(p.pid, _has_worker)
     t0 = time.monotonic()
     os.kill(p.pid, sig)  # the pid alone, not its group: the stage process gets no signal from outside
     _, err = p.communicate(timeout=30)
@@ -67,8 +78,8 @@ def test_a_killed_run_leaves_nothing_in_the_temp_dir(toy, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(REPO), TMPDIR=str(tmp))
     p = subprocess.Popen(toy.cmd("run", "a", "--json", "-s", "a.sleep_s=60"), env=env, start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    tree = _descendants_when(p.pid, lambda t: any("tubenerf_flow.flow.worker" in " ".join(c.cmdline()) for c in t))
-    worker = next(c for c in tree if "tubenerf_flow.flow.worker" in " ".join(c.cmdline()))
+    tree = _descendants_when(p.pid, _has_worker)
+    worker = next(c for c in tree if "tubenerf_flow.flow.worker" in _cmdline(c))
     assert worker.environ()["TMPDIR"].startswith(str(toy.store / "staging"))
     os.killpg(p.pid, signal.SIGKILL)
     p.wait()

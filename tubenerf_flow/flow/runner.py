@@ -360,6 +360,8 @@ class Pipeline:
 
     def _stop_workers(self) -> None:
         """SIGTERM every running stage process, SIGKILL those still there after STOP_GRACE_S."""
+        import subprocess
+
         with self._procs_lock:
             procs = list(self._procs)
         for proc in procs:
@@ -369,7 +371,7 @@ class Pipeline:
         for proc in procs:
             try:
                 proc.wait(max(0.0, deadline - time.monotonic()))
-            except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: it ignored SIGTERM
+            except subprocess.TimeoutExpired:  # busy in native code (COLMAP's mapper) or ignoring SIGTERM
                 with contextlib.suppress(ProcessLookupError):
                     proc.kill()
 
