@@ -1,20 +1,21 @@
 """Fault benchmark: kills, corruptions and concurrent runs on the tiny profile, in a fresh store.
 
-    python benchmarks/faults.py [--kills 11] [--corruptions 5] [--concurrent 2] [--seed 0] [--from-store DIR] [--json]
+    python benchmarks/faults.py [--kills 11] [--corruptions 5] [--concurrent 2] [--max-delay-s S]
+                                [--target evaluate] [--seed 0] [--from-store DIR] [--keep] [--json]
 
-1. Builds ``evaluate`` on the tiny profile in a temp store and takes each stage's duration (with
-   ``--from-store``, a copy of that tiny store is the start: only what it lacks is built, and each
-   stage's duration is read from its manifest).
-2. Kills: ``--kills`` runs of ``run evaluate --force STAGE``, the stages taken in turn so that every
+1. Builds ``--target`` (default ``evaluate``) on the tiny profile in a temp store and takes each
+   stage's duration from its manifest (with ``--from-store``, a copy of that tiny store is the
+   start: only what it lacks is built).
+2. Kills: ``--kills`` runs of ``run TARGET --force STAGE``, the stages taken in turn so that every
    stage is hit; once STAGE's process has started, a delay drawn uniformly from 5-95 % of its measured
    duration, then SIGKILL, alternately to the runner's pid alone and to its whole process group.
    A kill is survived when, 15 s later, no process of the run is left, nothing new is in the temp
-   directory, ``verify`` passes, and the next ``run evaluate`` succeeds.
+   directory, ``verify`` passes, and the next ``run TARGET`` succeeds.
 3. Corruptions: ``--corruptions`` faults taken in turn from a flipped byte (mtime changed), a flipped
    byte with the mtime put back (bit rot, ``cp -p``, ``rsync -t``), a truncated render shard, a
    deleted file, and a manifest that is not JSON. Repaired when ``verify`` names it, the next
-   ``run evaluate`` succeeds and ``verify`` passes after it.
-4. Concurrency: ``--concurrent`` runs of one new randomize variant at once; each must succeed and the
+   ``run TARGET`` succeeds and ``verify`` passes after it.
+4. Concurrency: ``--concurrent`` runs of one new variant (``--concurrent-variant``) at once; each must succeed and the
    stage must be built exactly once.
 
 Every run gets a private TMPDIR: "leaked" is what is new in it (bytes) after each fault. Whatever
@@ -39,7 +40,6 @@ from pathlib import Path
 import psutil
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET = "evaluate"
 CORRUPTIONS = ("flip", "flip-keep-mtime", "truncate-shard", "delete-file", "invalid-manifest")
 WORKER = "tubenerf_flow.flow.worker"
 
@@ -47,8 +47,8 @@ WORKER = "tubenerf_flow.flow.worker"
 class Store:
     """A temp store and a private temp dir; the CLI run against them."""
 
-    def __init__(self, root: Path):
-        self.root, self.store, self.tmp = root, root / "store", root / "tmp"
+    def __init__(self, root: Path, target: str):
+        self.root, self.store, self.tmp, self.target = root, root / "store", root / "tmp", target
         self.tmp.mkdir(parents=True)
         self.env = dict(os.environ, PYTHONPATH=str(ROOT), TUBENERF_STORE=str(self.store), TMPDIR=str(self.tmp))
 
@@ -95,7 +95,7 @@ def _left(procs: list[psutil.Process], within_s: float) -> list[psutil.Process]:
 
 def build(s: Store) -> dict[str, float]:
     """Build the target; each stage's duration (from its manifest: the seconds it took to build)."""
-    r = s.cli("run", TARGET, "--json")
+    r = s.cli("run", s.target, "--json")
     if r.returncode != 0:
         raise SystemExit(f"the tiny build failed:\n{r.stderr[-3000:]}")
     seconds = {}
@@ -107,7 +107,7 @@ def build(s: Store) -> dict[str, float]:
 
 def kill_once(s: Store, stage: str, fraction: float, seconds: float, group: bool) -> dict:
     tmp0 = s.tmp_bytes()
-    p = s.popen("run", TARGET, "--force", stage)
+    p = s.popen("run", s.target, "--force", stage)
     deadline, tree = time.monotonic() + 600, []
     while time.monotonic() < deadline and p.poll() is None:
         tree = psutil.Process(p.pid).children(recursive=True)
@@ -124,7 +124,7 @@ def kill_once(s: Store, stage: str, fraction: float, seconds: float, group: bool
     for q in left:  # leave the machine as it was for the next fault
         q.kill()
     verify = s.cli("verify")
-    rerun = s.cli("run", TARGET, "--json")
+    rerun = s.cli("run", s.target, "--json")
     leaked = s.tmp_bytes() - tmp0
     ok = not left and leaked <= 0 and verify.returncode == 0 and rerun.returncode == 0
     return {"stage": stage, "delay_s": round(fraction * seconds, 2), "to": "group" if group else "runner",
@@ -173,7 +173,7 @@ def corrupt_once(s: Store, kind: str, rng: random.Random) -> dict:
             if kind == "flip-keep-mtime":
                 os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
     found = s.cli("verify")
-    rerun = s.cli("run", TARGET, "--json")
+    rerun = s.cli("run", s.target, "--json")
     after = s.cli("verify")
     repaired = found.returncode != 0 and rerun.returncode == 0 and after.returncode == 0
     return {"kind": kind, "target": what, "named_by_verify": found.returncode != 0, "rerun_rc": rerun.returncode,
@@ -181,10 +181,12 @@ def corrupt_once(s: Store, kind: str, rng: random.Random) -> dict:
             "verify_after_rc": after.returncode, "repaired": repaired}
 
 
-def concurrent(s: Store, n: int, seed: int) -> dict:
-    procs = [s.popen("run", "randomize", "-s", f"randomize.seed={1000 + seed}", "--json") for _ in range(n)]
+def concurrent(s: Store, n: int, variant: str) -> dict:
+    """``n`` runs of the same new variant (``stage.key=value``) at once: one builds, the others wait."""
+    stage = variant.split(".")[0]
+    procs = [s.popen("run", stage, "-s", variant, "--json") for _ in range(n)]
     outs = [p.communicate()[0] for p in procs]
-    ran = sum(1 for out in outs for e in s.events(out) if e["stage"] == "randomize" and e["status"] == "ran")
+    ran = sum(1 for out in outs for e in s.events(out) if e["stage"] == stage and e["status"] == "ran")
     rcs = [p.returncode for p in procs]
     return {"runs": n, "rcs": rcs, "built": ran, "ok": all(rc == 0 for rc in rcs) and ran == 1}
 
@@ -217,6 +219,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kills", type=int, default=11, help="SIGKILLs, spread over every stage in turn")
     ap.add_argument("--corruptions", type=int, default=len(CORRUPTIONS), help="corruptions, the kinds in turn")
     ap.add_argument("--concurrent", type=int, default=2, help="runs started at once (0: skip)")
+    ap.add_argument("--max-delay-s", type=float, default=0.0,
+                    help="cap on a kill's delay (0: none), for a loaded machine whose stages take far longer")
+    ap.add_argument("--target", default="evaluate", help="the stage whose graph is built and faulted")
+    ap.add_argument("--concurrent-variant", default="randomize.seed=1000",
+                    help="the new variant the concurrent runs build (stage.key=value)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the delays and the corrupted files")
     ap.add_argument("--from-store", default="", help="start from a copy of this tiny store (it is not changed)")
     ap.add_argument("--keep", action="store_true", help="keep the temp store (its path is printed)")
@@ -224,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     rng = random.Random(args.seed)
     root = Path(tempfile.mkdtemp(prefix="tnf-faults-"))
-    s = Store(root)
+    s = Store(root, args.target)
     if args.from_store:
         shutil.copytree(args.from_store, s.store, symlinks=True, ignore=shutil.ignore_patterns("staging", "locks"))
     try:
@@ -235,13 +242,14 @@ def main(argv: list[str] | None = None) -> int:
         res["kills"] = []
         for k in range(args.kills):
             stage = stages[k % len(stages)]
-            res["kills"].append(kill_once(s, stage, rng.uniform(0.05, 0.95), seconds[stage], group=bool(k % 2)))
+            span = min(seconds[stage], args.max_delay_s) if args.max_delay_s else seconds[stage]
+            res["kills"].append(kill_once(s, stage, rng.uniform(0.05, 0.95), span, group=bool(k % 2)))
             print(json.dumps(res["kills"][-1]), file=sys.stderr)
         res["corruptions"] = []
         for k in range(args.corruptions):
             res["corruptions"].append(corrupt_once(s, CORRUPTIONS[k % len(CORRUPTIONS)], rng))
             print(json.dumps(res["corruptions"][-1]), file=sys.stderr)
-        res["concurrent"] = concurrent(s, args.concurrent, args.seed) if args.concurrent > 1 else None
+        res["concurrent"] = concurrent(s, args.concurrent, args.concurrent_variant) if args.concurrent > 1 else None
         res["leaked_bytes"] = s.tmp_bytes()
         staging = s.store / "staging"
         res["staging_entries"] = len(list(staging.iterdir())) if staging.is_dir() else 0

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -41,7 +42,11 @@ class Tiny:
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Tiny:
-    t = Tiny(tmp_path_factory.mktemp("store"), tmp_path_factory.mktemp("systmp"))
+    """A tiny store built up to randomize. ``TUBENERF_TEST_TINY_FROM=DIR`` starts from a copy of a
+    tiny store built before (the copy is what the tests change; only what it lacks is built)."""
+    t = Tiny(tmp_path_factory.mktemp("tiny") / "store", tmp_path_factory.mktemp("systmp"))
+    if os.environ.get("TUBENERF_TEST_TINY_FROM"):
+        shutil.copytree(os.environ["TUBENERF_TEST_TINY_FROM"], t.store, ignore=shutil.ignore_patterns("staging", "locks"))
     r = t.cli("run", "randomize", "--json")
     assert r.returncode == 0, r.stderr[-3000:]
     return t
@@ -126,17 +131,24 @@ def test_a_killed_stage_leaves_nothing_outside_the_store(tiny, stage):
     assert r.returncode == 0 and json.loads(r.stdout.splitlines()[-1])["status"] == "cached", r.stderr
 
 
-@pytest.mark.parametrize("override, names", [
-    ("align.max_ate_m=0.00001", ["align.max_ate_m = 1e-05", "from the estimator"]),
-    ("nerf.min_psnr_db=40", ["nerf.min_psnr_db = 40", "held-out PSNR"]),
-    ("train.max_val_loss_ratio=0.001", ["train.max_val_loss_ratio = 0.001", "validation loss"]),
+def test_nerf_reports_the_work_that_ran(tiny):
+    m = json.loads(tiny.cli("show", "nerf", "--json").stdout)["metrics"]
+    assert m["steps_per_level"] == [200] and m["steps"] == 200 and m["levels_reached"] == 1
+    assert m["voxel_m_reached"] == 0.256 and m["load_dependent"] is False
+    assert m["psnr_holdout_db"] >= 12.0  # the tiny profile's floor (nerf.min_psnr_db)
+
+
+@pytest.mark.parametrize("overrides, names", [
+    (["align.max_ate_m=0.00001"], ["align.max_ate_m = 1e-05", "from the estimator"]),
+    (["train.max_val_loss_ratio=0.001", "train.max_epochs=1"], ["train.max_val_loss_ratio = 0.001", "validation loss"]),
 ])
-def test_a_stage_below_its_quality_floor_fails_with_one_line(tiny, override, names):
-    stage = override.split(".")[0]
-    r = tiny.cli("run", stage, "-s", override)
+def test_a_stage_below_its_quality_floor_fails_with_one_line(tiny, overrides, names):
+    stage = overrides[0].split(".")[0]
+    sel = [a for o in overrides for a in ("-s", o)]
+    r = tiny.cli("run", stage, *sel)
     assert r.returncode == 1, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
     first = r.stderr.strip().splitlines()[0]
     assert first.startswith(f"error: stage {stage} failed: {stage}:") and all(n in first for n in names), r.stderr
-    status = json.loads(tiny.cli("status", stage, "--json", "-s", override).stdout.splitlines()[-1])
+    status = json.loads(tiny.cli("status", stage, "--json", *sel).stdout.splitlines()[-1])
     assert status["state"] != "fresh"  # nothing was stored for the failing key

@@ -45,3 +45,17 @@ def test_a_wall_clock_cap_is_opt_in_and_its_report_says_what_ran(flight):
     ran = capped.fit_report["steps"]
     assert len(ran) == len(capped.fit_report["voxel_m"]) <= len(TINY.steps)
     assert sum(ran) < sum(TINY.steps)  # cut short, and the report does not claim the configured steps
+
+
+def test_the_nerf_stage_refuses_a_field_below_its_floor():
+    import pytest
+
+    from stages.nerf import Params, _check_floor
+    from tubenerf_flow.flow import QualityError
+
+    _check_floor(26.4, Params(), [300, 1200, 4000])  # the quick field passes the default 20 dB
+    with pytest.raises(QualityError) as e:
+        _check_floor(13.4, Params(), [300, 0])  # the loaded machine's coarse-level field of the issue
+    msg = str(e.value)
+    assert "\n" not in msg and "13.40 dB" in msg and "nerf.min_psnr_db = 20 dB" in msg and "[300, 0]" in msg
+    _check_floor(13.4, Params(min_psnr_db=0), [300])  # 0: no floor
