@@ -47,7 +47,7 @@ def tiny(tmp_path_factory) -> Tiny:
     t = Tiny(tmp_path_factory.mktemp("tiny") / "store", tmp_path_factory.mktemp("systmp"))
     if os.environ.get("TUBENERF_TEST_TINY_FROM"):
         shutil.copytree(os.environ["TUBENERF_TEST_TINY_FROM"], t.store, ignore=shutil.ignore_patterns("staging", "locks"))
-    r = t.cli("run", "randomize", "--json")
+    r = t.cli("run", "randomize", "--json", timeout=3600)
     assert r.returncode == 0, r.stderr[-3000:]
     return t
 
@@ -93,7 +93,7 @@ def _left(procs: list[psutil.Process], within_s: float) -> list[str]:
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_to_the_runner_pid_alone_stops_the_whole_run(tiny, stage, sig, code):
     before = sorted(os.listdir(tiny.tmp))
-    p = tiny.popen("run", stage, "--force", stage)
+    p = tiny.popen("run", stage, "--force", stage, "--json")  # events on stdout: stderr holds only the message
     tree = _mid_stage(p, stage)
     t0 = time.monotonic()
     os.kill(p.pid, sig)
@@ -121,7 +121,7 @@ def test_a_killed_stage_leaves_nothing_outside_the_store(tiny, stage):
     """SIGKILL to the whole run (nobody can clean up): the scene textures, the spec folder and any
     other temporary files were inside the store's staging area."""
     before = sorted(os.listdir(tiny.tmp))
-    p = tiny.popen("run", stage, "--force", stage)
+    p = tiny.popen("run", stage, "--force", stage, "--json")  # events on stdout: stderr holds only the message
     tree = _mid_stage(p, stage)
     os.killpg(p.pid, signal.SIGKILL)
     p.wait()
@@ -148,7 +148,8 @@ def test_a_stage_below_its_quality_floor_fails_with_one_line(tiny, overrides, na
     r = tiny.cli("run", stage, *sel)
     assert r.returncode == 1, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
-    first = r.stderr.strip().splitlines()[0]
-    assert first.startswith(f"error: stage {stage} failed: {stage}:") and all(n in first for n in names), r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]  # beside the stage lines
+    assert len(errors) == 1 and errors[0].startswith(f"error: stage {stage} failed: {stage}:"), r.stderr
+    assert all(n in errors[0] for n in names), r.stderr
     status = json.loads(tiny.cli("status", stage, "--json", *sel).stdout.splitlines()[-1])
     assert status["state"] != "fresh"  # nothing was stored for the failing key
