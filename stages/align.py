@@ -23,9 +23,9 @@ class Params:
     """RANSAC seed."""
     max_ate_m: float = 0.5
     """Quality floor: the stage fails when the aligned cameras are further than this (RMSE, m) from
-    the estimator's (0 = no floor). On the built-in world they are about 1.3 cm from it with the
-    mocap-grade estimator (``demo.noise_scale = 0.05``), and the estimator's own error sets that
-    figure (σ = 0.2 m at ``noise_scale = 1``); a wrong alignment is off by metres, the room's size."""
+    the estimator's (0 = no floor). On the tiny profile they are 1.3 cm from it with the
+    mocap-grade estimator (``demo.noise_scale = 0.05``), a figure that grows with the estimator's own
+    error (σ = 0.2 m at ``noise_scale = 1``); a wrong alignment is off by metres, the room's size."""
 
     def __post_init__(self):
         if self.threshold_m < 0 or self.iterations < 1 or self.max_ate_m < 0:
