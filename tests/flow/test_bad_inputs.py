@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from conftest import REPO, Result, copy_toy, listing
+from toykit import REPO, Result, copy_toy, listing
 
 VERBS = [("run", "i"), ("status",), ("verify",), ("gc",)]
 READ_VERBS = [("status",), ("show", "e"), ("verify",), ("run", "i")]  # a no-op run reads only
