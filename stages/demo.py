@@ -13,7 +13,7 @@ from typing import Literal
 
 from tubenerf_flow.flow import Artifact, Context, InputFile
 
-VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap")
+VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap", "zstandard")
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,15 @@ class Params:
     """Seed of the procedural room."""
     textured: bool = True
     """False: the room in flat colours (COLMAP must then refuse it)."""
+    min_images: int = 10
+    """Importing a flight: fewest camera images accepted, counted after dropping those outside the poses."""
+    min_steps: int = 10
+    """Importing a flight: fewest expert steps accepted."""
+    step_dt_rel_tol: float = 0.1
+    """Importing a flight: largest relative difference between its median expert period and the tube's T_s."""
+    images_outside_poses: Literal["drop", "refuse"] = "drop"
+    """Importing a flight: images captured before the first or after the last pose (estimator, and
+    ground truth where logged) are dropped (counted in the log and metrics), or refuse the file."""
 
     def __post_init__(self):
         if not 10 <= self.steps <= 300:
@@ -54,36 +63,63 @@ class Params:
             raise ValueError(f"noise_scale >= 0 and wind_weight_frac in [0, 1) required, got {self.noise_scale}, {self.wind_weight_frac}")
         if self.image_width % 4 or not 64 <= self.image_width <= 1920:
             raise ValueError(f"image_width must be a multiple of 4 in [64, 1920], got {self.image_width}")
+        if self.min_images < 1 or self.min_steps < 2 or not 0 < self.step_dt_rel_tol < 1:
+            raise ValueError(f"min_images >= 1, min_steps >= 2 and step_dt_rel_tol in (0, 1) required, got "
+                             f"{self.min_images}, {self.min_steps}, {self.step_dt_rel_tol}")
 
 
 def run(ctx: Context, params: Params, tube: Artifact) -> None:
-    import shutil
-
     import numpy as np
 
     from tubenerf_flow.control.tube import TubeDesign
-    from tubenerf_flow.flow import StageError
-    from tubenerf_flow.logs.mcap_io import DemoLogError, DemoReadConfig, read_demo_mcap, write_demo_mcap
 
     design = TubeDesign.from_json(tube.json("tube.json"))
-    out = ctx.out / "demo.mcap"
-    if params.source:
-        try:
-            log = read_demo_mcap(params.source, DemoReadConfig(step_dt_s=design.ts_s))
-        except DemoLogError as e:
-            raise StageError(str(e)) from None
-        shutil.copyfile(params.source, out)
-    else:
-        log = _fly(ctx, params, design)
-        write_demo_mcap(out, log)
+    log = _import(ctx, params, design) if params.source else _fly_and_write(ctx, params, design)
     ref = log.x_des[:, 0, :3]
     pos = log.x_true[:, :3] if log.x_true is not None else log.x_hat[:, :3]
     inside = design.x.contains(log.x_true) if log.x_true is not None else np.ones(log.n_steps, bool)
     ctx.metrics.update(
         rmse_m=[round(float(v), 4) for v in np.sqrt(np.mean((pos - ref) ** 2, axis=0))],
         violations=int(np.sum(~inside)), steps=int(log.n_steps), images=int(log.n_images),
-        mpc_ms_mean=round(float(np.mean(log.solve_ms)), 4), source="mcap" if params.source else "world",
+        source="mcap" if params.source else "world",
     )
+    if log.solve_ms is not None:
+        ctx.metrics["mpc_ms_mean"] = round(float(np.mean(log.solve_ms)), 4)
+
+
+def _import(ctx: Context, params: Params, design):
+    """Check the user's flight, keep its bytes as demo.mcap, and log what no CRC protects or was dropped."""
+    import shutil
+
+    from tubenerf_flow.flow import StageError
+    from tubenerf_flow.logs.mcap_io import DemoLogError, DemoReadConfig, read_demo_import
+
+    config = DemoReadConfig(min_images=params.min_images, min_steps=params.min_steps, step_dt_s=design.ts_s,
+                            step_dt_rel_tol=params.step_dt_rel_tol, images_outside_poses=params.images_outside_poses,
+                            fix_prefix="-s demo.")
+    try:
+        log, report = read_demo_import(params.source, config)
+    except DemoLogError as e:
+        raise StageError(str(e)) from None
+    for note in report.notes(params.source):
+        ctx.log.warning("%s", note)
+    shutil.copyfile(params.source, ctx.out / "demo.mcap")
+    ctx.metrics.update(images_dropped=report.images_dropped, crc_unprotected=report.crc.unprotected())
+    return log
+
+
+def _fly_and_write(ctx: Context, params: Params, design):
+    """Fly the built-in world and write demo.mcap; the solve times (wall clock) stay out of the file so
+    that the same key gives the same bytes: the returned log keeps them for the metrics."""
+    from dataclasses import replace
+
+    from tubenerf_flow.logs.demo_log import drop_images, images_outside_poses
+    from tubenerf_flow.logs.mcap_io import write_demo_mcap
+
+    log = _fly(ctx, params, design)
+    log = drop_images(log, images_outside_poses(log))  # images after the last step would have no pose
+    write_demo_mcap(ctx.out / "demo.mcap", replace(log, solve_ms=None))
+    return log
 
 
 def _fly(ctx: Context, params: Params, design):
@@ -121,14 +157,11 @@ def view(rec, art: Artifact) -> list:
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
     from tubenerf_flow.logs.rerun_view import log_jpeg
 
     log = read_demo_mcap(art.path / "demo.mcap")
-    z = None
-    tube_json = log.meta.get("tube_z")
-    if tube_json:
-        z = np.array(tube_json)
+    z = np.array(log.meta["tube_z"]) if builtin_world(log) is not None and "tube_z" in log.meta else None
     rec.log("demo/world/reference", rr.LineStrips3D([log.x_des[:, 0, :3]], colors=[[120, 120, 120]]), static=True)
     truth = log.x_true if log.x_true is not None else log.x_hat
     rec.log("demo/world/flown", rr.LineStrips3D([truth[:, :3]], colors=[[0, 160, 255]]), static=True)
@@ -143,7 +176,8 @@ def view(rec, art: Artifact) -> list:
                                                   half_sizes=(z[1, :3] - z[0, :3]) / 2, colors=[[255, 160, 0]]))
         for k, name in enumerate(("roll_cmd", "pitch_cmd", "thrust")):
             rec.log(f"demo/controller/u/{name}", rr.Scalars(float(log.u[t, k])))
-        rec.log("demo/controller/solve_ms", rr.Scalars(float(log.solve_ms[t])))
+        if log.solve_ms is not None:
+            rec.log("demo/controller/solve_ms", rr.Scalars(float(log.solve_ms[t])))
     return [rrb.Horizontal(rrb.Spatial3DView(origin="demo/world", name="trajectory, x̄* and tube"),
                            rrb.Vertical(rrb.Spatial2DView(origin="demo/camera", name="onboard camera"),
                                         rrb.TimeSeriesView(origin="demo/controller", name="controller")),

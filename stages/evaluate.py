@@ -104,13 +104,13 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
 
     from tubenerf_flow.evaluation import summarize
     from tubenerf_flow.flow import StageError
-    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
     from tubenerf_flow.sim import task_reference
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.world.disturbances import sample_wind_force_n
 
-    log = read_demo_mcap(demo.path / "demo.mcap")
-    if "world" not in log.meta:
+    world = builtin_world(read_demo_mcap(demo.path / "demo.mcap"))
+    if world is None:
         raise StageError("evaluate flies the built-in world, but this demo is a user's flight without one; "
                          "evaluate your policy on the robot (the ONNX export is in the train artifact)")
     design = TubeDesign.from_json(tube.json("tube.json"))
@@ -125,7 +125,7 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
             eps.append({"env": env, "seed": int(params.seed + 1000 * (env == "noise+wind") + k), "steps": params.steps,
                         "x_des": x_des.tolist(), "noise_scale": params.noise_scale,
                         "wind_force_n": None if wind is None else wind.tolist()})
-    job = {"world": log.meta["world"], "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
+    job = {"world": world, "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
            "device": ctx.device, "untrained": params.untrained_baseline}
     rows = ctx.executor.map(_episode, eps, setup=_setup, setup_args=(job,))
     results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?"),

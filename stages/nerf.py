@@ -115,15 +115,16 @@ def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:
     from tubenerf_flow.augment import sample_tube_states
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.frames import T_IB
-    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
     from tubenerf_flow.nerf.render import psnr, render
     from tubenerf_flow.sim import WorldSpec, open_world
 
     log = read_demo_mcap(demo.path / "demo.mcap")
-    if "world" not in log.meta:
+    world = builtin_world(log)
+    if world is None:
         return {}
     design = TubeDesign.from_json(tube.json("tube.json"))
-    spec = WorldSpec.from_json(log.meta["world"])
+    spec = WorldSpec.from_json(world)
     rng = np.random.default_rng(params.seed)
     steps = rng.integers(0, log.n_steps, params.tube_views)
     xs = np.stack([sample_tube_states(rng, log.x_bar[t], design, 1)[0] for t in steps])

@@ -246,10 +246,11 @@ def cmd_show(args) -> int:
     order = pipe.plan([args.stage], profile, args.overrides)
     nodes = [n for n in order if n.stage == args.stage]
     for n in nodes:
-        m = n.manifest or pipe._last_manifest(n)
+        m = n.manifest or (None if _selection_changed(n) else pipe._last_manifest(n))
         if m is None:
-            raise UsageError(f"{args.stage} has not been built for this selection; run: tubenerf-flow run {args.stage}"
-                             + (f" --profile {profile}" if args.profile else ""))
+            why = "; ".join(_selection_changed(n))
+            raise UsageError(f"{args.stage} has not been built for this selection{f' ({why})' if why else ''}; "
+                             f"run: tubenerf-flow run {args.stage}" + (f" --profile {profile}" if args.profile else ""))
         m = dict(m, state=n.state, reasons=n.reasons)
         if args.json:
             print(json.dumps(m))
@@ -257,6 +258,21 @@ def cmd_show(args) -> int:
             print(f"{m['stage']}  {n.state}  key {m['key'][:16]}  {m['seconds']} s\n  output {m['output_path']}\n"
                   f"  log    {m['log_path']}\n  params {json.dumps(m['params'])}\n  metrics {json.dumps(m['metrics'])}")
     return 0
+
+
+def _selection_changed(node) -> list[str]:
+    """Why a stale manifest of ``node`` is not what this selection builds: its own or an upstream
+    stage's parameters or input files differ (a code or version change still shows the old one)."""
+    seen, todo, out = set(), [node], []
+    while todo:
+        n = todo.pop()
+        if id(n) in seen:
+            continue
+        seen.add(id(n))
+        todo.extend(n.inputs.values())
+        if n.manifest is None:
+            out += [f"{n.stage}: {r}" for r in n.reasons if r.startswith(("params.", "input file"))]
+    return out
 
 
 def cmd_dag(args) -> int:

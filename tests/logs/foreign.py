@@ -60,21 +60,26 @@ def foreign_messages(log: DemoLog) -> list[tuple[float, str, dict]]:
     for i, t in enumerate(log.step_t_s):
         msg = {"timestamp": _stamp(t), "o_bar": log.o_bar[i].tolist(), "u": log.u[i].tolist(),
                "u_bar": log.u_bar[i].tolist(), "x_bar": log.x_bar[i].tolist(), "x_des": log.x_des[i].tolist(),
-               "x_hat": log.x_hat[i].tolist(), "solve_ms": float(log.solve_ms[i])}
+               "x_hat": log.x_hat[i].tolist()}
+        if log.solve_ms is not None:
+            msg["solve_ms"] = float(log.solve_ms[i])
         out.append((t, "/expert/step", msg))
     out.append((t0, "/imu", {"accel": [0, 0, 9.81]}))  # a topic outside the contract
     return out
 
 
 def write_foreign(path: Path, log: DemoLog, *, drop: tuple[str, ...] = (), schemas: dict[str, tuple[str, str]] | None = None,
-                  mutate: Mutate | None = None, chunking: bool = True, data_crcs: bool = False,
-                  compression: CompressionType = CompressionType.ZSTD, metadata: dict[str, str] | None = None) -> Path:
-    """schemas: topic -> (schema name, schema encoding) to override; mutate(topic, index, msg) returns the
-    message to write (a dict, raw bytes, or None to drop it)."""
-    schemas = schemas or {}
+                  mutate: Mutate | None = None, chunking: bool = True, data_crcs: bool = False, crcs: bool = True,
+                  compression: CompressionType = CompressionType.ZSTD, metadata: dict[str, str] | None = None,
+                  schema_data: dict[str, bytes] | None = None, library: str = "a-users-logger/0.1") -> Path:
+    """schemas: topic -> (schema name, schema encoding) to override; schema_data: topic -> the bytes
+    embedded as its schema; mutate(topic, index, msg) returns the message to write (a dict, raw bytes,
+    or None to drop it). crcs, data_crcs: the mcap Writer's enable_crcs (chunks, summary; on by
+    default) and enable_data_crcs (the data section; off by default)."""
+    schemas, schema_data = schemas or {}, schema_data or {}
     with open(path, "wb") as f:
-        w = Writer(f, compression=compression, use_chunking=chunking, enable_data_crcs=data_crcs)
-        w.start(profile="", library="a-users-logger/0.1")
+        w = Writer(f, compression=compression, use_chunking=chunking, enable_crcs=crcs, enable_data_crcs=data_crcs)
+        w.start(profile="", library=library)
         ids: dict[str, int] = {}
         counts: dict[str, int] = {}
         for t, topic, msg in foreign_messages(log):
@@ -85,7 +90,7 @@ def write_foreign(path: Path, log: DemoLog, *, drop: tuple[str, ...] = (), schem
                            "/tf": "foxglove.FrameTransform", "/estimator/pose": "foxglove.PoseInFrame",
                            "/ground_truth/pose": "foxglove.PoseInFrame", "/expert/step": "tubenerf.ExpertStep"}.get(topic)
                 name, enc = schemas.get(topic, (default or "", "jsonschema" if default else ""))
-                data = json.dumps(SCHEMAS[name]).encode() if name in SCHEMAS else b""
+                data = schema_data.get(topic, json.dumps(SCHEMAS[name]).encode() if name in SCHEMAS else b"")
                 sid = w.register_schema(name, enc, data) if name else 0
                 ids[topic] = w.register_channel(topic, "json", sid)
             i = counts.get(topic, 0)
@@ -100,3 +105,14 @@ def write_foreign(path: Path, log: DemoLog, *, drop: tuple[str, ...] = (), schem
             w.add_metadata("tubenerf", metadata)
         w.finish()
     return path
+
+
+def jpeg(width: int, height: int, seed: int = 0) -> bytes:
+    """A textured JPEG of the given size, encoded here with OpenCV."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    bgr = cv2.resize(rng.integers(0, 256, (6, 8, 3), dtype=np.uint8), (width, height), interpolation=cv2.INTER_LINEAR)
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert ok
+    return buf.tobytes()

@@ -17,8 +17,14 @@ Times are seconds on the flight's own clock. MCAP stores them as integer nanosec
 time survives write → read bit for bit when it already lies on the 1 ns grid
 (``t_s == round(t_s * 1e9) / 1e9``); any other time comes back rounded to the nearest ns.
 
-This module imports numpy only; :func:`decode_jpeg` and :func:`encode_jpeg` import cv2 when
-called.
+Any reader (MCAP JSON here, another encoding elsewhere) builds a DemoLog, then runs the same
+checks on it: :meth:`DemoLog.validate` (shapes, finiteness, strictly increasing times),
+:func:`check_image_sizes` (every image against the calibration) and
+:func:`images_outside_poses` with :func:`drop_images` (no image gets a pose from outside the
+pose tracks' span). ``tubenerf_flow.logs.mcap_io.accept_demo_log`` runs them all.
+
+This module imports numpy only; :func:`decode_jpeg` and :func:`encode_jpeg` import cv2, and
+:func:`jpeg_size` Pillow, when called.
 """
 
 from __future__ import annotations
@@ -81,8 +87,9 @@ class DemoLog:
     """(T, N+1, 8) reference X^des_t = {x^des_{0|t}, …, x^des_{N|t}} given to the expert."""
     x_hat: np.ndarray
     """(T, 8) estimated state x̂_t (eq. estimator)."""
-    solve_ms: np.ndarray
-    """(T,) wall-clock time of the RTMPC solve at each step, ms."""
+    solve_ms: np.ndarray | None = None
+    """(T,) wall-clock time of the RTMPC solve at each step, ms; None where not logged (the built-in
+    demo keeps it in the stage's metrics, out of the file, so that the file is reproducible)."""
     gt_t_s: np.ndarray | None = None
     """(G,) time of each ground-truth pose, s; simulation only, else None."""
     gt_T_IB: np.ndarray | None = None
@@ -90,7 +97,11 @@ class DemoLog:
     x_true: np.ndarray | None = None
     """(T, 8) true state x_t at each step; simulation only, else None."""
     meta: dict[str, Any] = field(default_factory=dict)
-    """JSON-serializable facts about the flight (trajectory name, seed, world info, …)."""
+    """JSON-serializable facts about the flight (trajectory name, seed, world info, …), free-form:
+    only :func:`tubenerf_flow.logs.mcap_io.builtin_world` gives a key a meaning."""
+    writer: str = ""
+    """Who wrote the file this log was read from (the MCAP header's ``library``); "" for a log
+    built in memory."""
 
     # --- sizes ---------------------------------------------------------------------------
     @property
@@ -155,7 +166,8 @@ class DemoLog:
         x_des = _check_array("x_des", self.x_des, (t, None, NX))
         if x_des.shape[1] < 1:
             raise DemoLogValidationError("x_des", f"has shape {x_des.shape}: the reference needs N + 1 ≥ 1 rows")
-        _check_array("solve_ms", self.solve_ms, (t,))
+        if self.solve_ms is not None:
+            _check_array("solve_ms", self.solve_ms, (t,))
         if self.x_true is not None:
             _check_array("x_true", self.x_true, (t, NX))
         if not isinstance(self.meta, dict):
@@ -164,6 +176,61 @@ class DemoLog:
             json.dumps(self.meta, allow_nan=False)
         except (TypeError, ValueError) as e:
             raise DemoLogValidationError("meta", f"is not plain JSON ({e}): keep str/int/float/list/dict values") from e
+
+
+# --- checks any reader runs after building a DemoLog ------------------------------------------
+def check_image_sizes(log: DemoLog) -> None:
+    """Raise :class:`DemoLogValidationError` naming the first image (index and time) whose encoded
+    size differs from the calibration's, or whose bytes have no readable JPEG header.
+
+    Reads each JPEG's header only (Pillow opens lazily), not its pixels.
+    """
+    want = (log.camera.width, log.camera.height)
+    for i, b in enumerate(log.images_jpeg):
+        size = jpeg_size(b)
+        where = f"image {i} (t = {float(log.image_t_s[i]):.6f} s)"
+        if size is None:
+            raise DemoLogValidationError("images_jpeg", f"{where} has no readable JPEG header")
+        if size != want:
+            raise DemoLogValidationError("images_jpeg", f"{where} is {size[0]}x{size[1]} but the calibration says "
+                                                        f"{want[0]}x{want[1]}")
+
+
+def jpeg_size(jpeg: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's header, without decoding its pixels; None if unreadable."""
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(jpeg), formats=["JPEG"]) as im:
+            return im.size
+    except (UnidentifiedImageError, OSError, ValueError):
+        return None
+
+
+def pose_span_s(log: DemoLog) -> tuple[float, float]:
+    """(first, last) time at which every logged pose track has a sample: the estimator's and, where
+    logged, the ground truth's. An image outside it would get an extrapolated (clamped) pose."""
+    lo, hi = float(log.est_t_s[0]), float(log.est_t_s[-1])
+    if log.gt_t_s is not None:
+        lo, hi = max(lo, float(log.gt_t_s[0])), min(hi, float(log.gt_t_s[-1]))
+    return lo, hi
+
+
+def images_outside_poses(log: DemoLog) -> np.ndarray:
+    """(M,) bool: the images captured before or after :func:`pose_span_s`."""
+    lo, hi = pose_span_s(log)
+    t = np.asarray(log.image_t_s, dtype=float)
+    return (t < lo) | (t > hi)
+
+
+def drop_images(log: DemoLog, drop: np.ndarray) -> DemoLog:
+    """The same log without the images where ``drop`` (M,) bool is True."""
+    from dataclasses import replace
+
+    keep = ~np.asarray(drop, dtype=bool)
+    return replace(log, image_t_s=log.image_t_s[keep], images_jpeg=[b for b, k in zip(log.images_jpeg, keep) if k])
 
 
 def nearest_indices(t_s: np.ndarray, query_s: np.ndarray) -> np.ndarray:

@@ -189,9 +189,10 @@ EXPERT_STEP_SCHEMA: dict = {
             "maxItems": NX,
             "description": "True state x_t (simulation only; absent or null on a real robot): " + _STATE_DOC,
         },
-        "solve_ms": {"type": "number", "minimum": 0, "description": "Wall-clock time of the RTMPC solve, ms"},
+        "solve_ms": {"type": ["number", "null"], "minimum": 0,
+                     "description": "Wall-clock time of the RTMPC solve, ms (optional: absent or null where not logged)"},
     },
-    "required": ["timestamp", "o_bar", "u", "u_bar", "x_bar", "x_des", "x_hat", "solve_ms"],
+    "required": ["timestamp", "o_bar", "u", "u_bar", "x_bar", "x_des", "x_hat"],
 }
 
 SCHEMAS: dict[str, dict] = {
@@ -298,9 +299,10 @@ def pose_in_frame_msg(t_ns: int, frame_id: str, T_frame_body: np.ndarray) -> dic
 
 
 def expert_step_msg(t_ns: int, step: int, o_bar: np.ndarray, u: np.ndarray, u_bar: np.ndarray, x_bar: np.ndarray,
-                    x_des: np.ndarray, x_hat: np.ndarray, x_true: np.ndarray | None, solve_ms: float) -> dict:
-    """One ``tubenerf.ExpertStep``: rows (8,) or (3,), x_des (N+1, 8); x_true None off simulation."""
-    return {
+                    x_des: np.ndarray, x_hat: np.ndarray, x_true: np.ndarray | None, solve_ms: float | None) -> dict:
+    """One ``tubenerf.ExpertStep``: rows (8,) or (3,), x_des (N+1, 8); x_true None off simulation;
+    solve_ms None leaves the field out."""
+    msg = {
         "timestamp": time_json(t_ns),
         "step": int(step),
         "o_bar": np.asarray(o_bar, dtype=float).tolist(),
@@ -310,8 +312,10 @@ def expert_step_msg(t_ns: int, step: int, o_bar: np.ndarray, u: np.ndarray, u_ba
         "x_des": np.asarray(x_des, dtype=float).tolist(),
         "x_hat": np.asarray(x_hat, dtype=float).tolist(),
         "x_true": None if x_true is None else np.asarray(x_true, dtype=float).tolist(),
-        "solve_ms": float(solve_ms),
     }
+    if solve_ms is not None:
+        msg["solve_ms"] = float(solve_ms)
+    return msg
 
 
 def _vector3_json(p: np.ndarray) -> dict:
@@ -333,16 +337,17 @@ def parse_time_ns(msg: dict, key: str = "timestamp") -> int:
     return sec * NS_PER_S + nsec
 
 
-def parse_compressed_image(msg: dict) -> tuple[int, bytes, str]:
-    """-> (time ns, encoded bytes, format)."""
+def parse_compressed_image(msg: dict) -> tuple[int, str, bytes, str]:
+    """-> (time ns, frame_id, encoded bytes, format)."""
     t_ns = parse_time_ns(msg)
+    frame_id = _get(msg, "frame_id", str)
     fmt = _get(msg, "format", str)
     data = _get(msg, "data", str)
     try:
         raw = base64.b64decode(data, validate=True)
     except (binascii.Error, ValueError) as e:
         raise MessageFieldError("data", f"is not base64 ({e})") from e
-    return t_ns, raw, fmt
+    return t_ns, frame_id, raw, fmt
 
 
 def parse_camera_calibration(msg: dict) -> tuple[int, str, Camera]:
@@ -390,7 +395,7 @@ def parse_pose_in_frame(msg: dict) -> tuple[int, str, np.ndarray]:
 
 def parse_expert_step(msg: dict) -> dict[str, Any]:
     """-> {"t_ns", "o_bar" (8,), "u" (3,), "u_bar" (3,), "x_bar" (8,), "x_des" (N+1, 8), "x_hat" (8,),
-    "x_true" (8,) or None, "solve_ms"}."""
+    "x_true" (8,) or None, "solve_ms" (float, or None where absent or null)}."""
     out: dict[str, Any] = {"t_ns": parse_time_ns(msg)}
     for name, n in (("o_bar", NX), ("u", NU), ("u_bar", NU), ("x_bar", NX), ("x_hat", NX)):
         out[name] = np.array(_numbers(msg, name, n))
@@ -399,7 +404,7 @@ def parse_expert_step(msg: dict) -> dict[str, Any]:
         raise MessageFieldError("x_des", "is empty: it needs the N+1 reference rows")
     out["x_des"] = np.array([_numbers({"row": r}, "row", NX, f"x_des[{i}]") for i, r in enumerate(rows)])
     out["x_true"] = None if msg.get("x_true") is None else np.array(_numbers(msg, "x_true", NX))
-    out["solve_ms"] = _number(msg.get("solve_ms"), "solve_ms")
+    out["solve_ms"] = None if msg.get("solve_ms") is None else _number(msg["solve_ms"], "solve_ms")
     return out
 
 

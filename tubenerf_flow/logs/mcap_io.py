@@ -7,7 +7,12 @@ schemas wherever one exists, so the same file opens in Foxglove.
 Reading is strict: every byte the file protects with a CRC is checked, and every way a
 file can be wrong (truncated, bit-flipped, wrong schema, missing topic or field, times out
 of order, too short) ends in one :class:`DemoLogError` that names the file, the topic and
-the fix. Why not ``mcap.reader.make_reader(f, validate_crcs=True)``: on a seekable file that
+the fix. What no CRC protects is reported (:class:`CrcCoverage`, :func:`crc_coverage`).
+
+Reading is three steps: the container (:func:`_read_container`, CRC-checked, encoding-blind),
+one reader per message encoding that builds a :class:`DemoLog` from it (``_READERS``: the one
+dispatch point; JSON here), and :func:`accept_demo_log`, the checks every reader's log goes
+through (shapes and times, every image's size, images outside the poses' span, minimums). Why not ``mcap.reader.make_reader(f, validate_crcs=True)``: on a seekable file that
 gives a ``SeekingReader``, which (mcap 1.6) checks chunk CRCs only, never the data-section or
 summary CRC, and whose fallback for files without a chunk index reads with CRCs off. Here one
 linear pass of ``mcap.stream_reader.StreamReader(validate_crcs=True)`` checks the chunk CRCs
@@ -27,21 +32,24 @@ from typing import IO, Any, Callable, Iterable, Iterator
 
 import numpy as np
 import zstandard
-from mcap.exceptions import McapError, UnsupportedCompressionError
-from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema, Statistics
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.exceptions import EndOfFile, McapError, UnsupportedCompressionError
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema, Statistics
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import INPUT_NAMES, STATE_NAMES
 from tubenerf_flow.logs import foxglove as fx
-from tubenerf_flow.logs.demo_log import JPEG_SOI, DemoLog, DemoLogValidationError, decode_jpeg
+from tubenerf_flow.logs.demo_log import (JPEG_SOI, DemoLog, DemoLogValidationError, check_image_sizes, drop_images,
+                                         images_outside_poses, pose_span_s)
 
-CONTRACT_VERSION = "1.0"
-"""Major.minor of the file contract; a reader accepts any minor of its own major."""
+CONTRACT_VERSION = "1.1"
+"""Major.minor of the file contract; a reader accepts any minor of its own major (1.0 files included)."""
 CONTRACT_DOC = "README 'Bring your own flight'"
 METADATA_NAME = "tubenerf"
+BUILTIN_WRITER = "tubenerf_flow.logs.mcap_io"
+"""How :func:`write_demo_mcap` starts the MCAP header's ``library``; :func:`builtin_world` trusts only it."""
 
 WORLD_FRAME, BODY_FRAME, CAMERA_FRAME = "world", "base_link", "camera"
 
@@ -84,11 +92,15 @@ class DemoLogError(Exception):
 
 @dataclass(frozen=True)
 class DemoReadConfig:
-    """How much a demonstration must hold to be accepted."""
+    """How much a demonstration must hold to be accepted.
 
-    min_images: int = 10
-    """Fewest camera images accepted (COLMAP and the NeRF need views)."""
-    min_steps: int = 10
+    The defaults accept any file that follows the contract, so that every stage can re-read a
+    stored ``demo.mcap``; the ``demo`` stage passes its own limits (``-s demo.min_images=…``).
+    """
+
+    min_images: int = 1
+    """Fewest camera images accepted (COLMAP and the NeRF need views), after dropping those outside the poses."""
+    min_steps: int = 2
     """Fewest expert steps accepted."""
     step_dt_s: float | None = None
     """Expected expert period, s (the tube's T_s, 0.1 in the paper); None skips the check."""
@@ -96,6 +108,11 @@ class DemoReadConfig:
     """Largest accepted relative difference between the median step period and ``step_dt_s``."""
     require_ground_truth: bool = False
     """Refuse a file without /ground_truth/pose (a simulated flight must have it)."""
+    images_outside_poses: str = "drop"
+    """Images captured before the first or after the last pose (estimator, and ground truth where
+    logged): "drop" them (counted in :class:`ImportReport`), or "refuse" the file."""
+    fix_prefix: str = "DemoReadConfig."
+    """How the fix names a limit: the demo stage sets "-s demo." so that messages name its parameters."""
 
     def __post_init__(self) -> None:
         if self.min_images < 1:
@@ -106,6 +123,64 @@ class DemoReadConfig:
             raise ValueError(f"DemoReadConfig.step_dt_s={self.step_dt_s!r}: must be > 0 s or None")
         if not 0 < self.step_dt_rel_tol < 1:
             raise ValueError(f"DemoReadConfig.step_dt_rel_tol={self.step_dt_rel_tol!r}: must lie in (0, 1)")
+        if self.images_outside_poses not in ("drop", "refuse"):
+            raise ValueError(f"DemoReadConfig.images_outside_poses={self.images_outside_poses!r}: expected 'drop' or 'refuse'")
+
+
+@dataclass(frozen=True)
+class CrcCoverage:
+    """Which CRCs one MCAP file carries (all were checked where present)."""
+
+    chunks: int = 0
+    """Chunk records in the data section."""
+    chunks_without_crc: int = 0
+    """Of those, chunks written with CRC 0 (not protected)."""
+    messages_outside_chunks: int = 0
+    """Messages written outside any chunk: only the data-section CRC protects them."""
+    data_section_crc: bool = False
+    """The DataEnd record carries a data-section CRC (covers the header, schemas, channels,
+    metadata and every record of the data section)."""
+    summary_crc: bool | None = None
+    """The footer carries a summary CRC; None: the file has no summary section."""
+
+    def unprotected(self) -> list[str]:
+        """What the importer reads that no CRC protects, in words ([] if everything is)."""
+        if self.data_section_crc:
+            return []
+        out = ["the header, schemas, channels and metadata records (no data-section CRC)"]
+        if self.messages_outside_chunks:
+            out.append(f"{self.messages_outside_chunks} messages written outside chunks")
+        if self.chunks_without_crc:
+            out.append(f"{self.chunks_without_crc} of {self.chunks} chunks (written with CRC 0)")
+        return out
+
+    def note(self, path: str | os.PathLike) -> str | None:
+        """One line for a log where something is unprotected, else None."""
+        parts = self.unprotected()
+        if not parts:
+            return None
+        return (f"{path}: accepted without CRC protection of {'; '.join(parts)}: a changed byte there goes unnoticed; "
+                "record with CRCs on (mcap Python: Writer(..., enable_crcs=True, enable_data_crcs=True))")
+
+
+@dataclass(frozen=True)
+class ImportReport:
+    """What :func:`read_demo_import` did beside refusing: for the importing stage's log and metrics."""
+
+    crc: CrcCoverage
+    images_dropped: int = 0
+    """Images outside the poses' span that were dropped (:attr:`DemoReadConfig.images_outside_poses`)."""
+    pose_span_s: tuple[float, float] = (0.0, 0.0)
+    """(first, last) time with a pose on every pose track, s."""
+
+    def notes(self, path: str | os.PathLike) -> list[str]:
+        """One line per thing the user should know (unprotected bytes, dropped images)."""
+        out = [n for n in (self.crc.note(path),) if n]
+        if self.images_dropped:
+            lo, hi = self.pose_span_s
+            out.append(f"{path}: dropped {self.images_dropped} images captured outside the poses' span "
+                       f"[{lo:.6f}, {hi:.6f}] s (no pose to give them); log poses that cover every image to keep them")
+        return out
 
 
 # === writing =================================================================================
@@ -128,7 +203,7 @@ def write_demo_mcap(path: str | os.PathLike, log: DemoLog, *, compression: str =
     try:
         with open(tmp, "wb") as f:
             writer = Writer(f, chunk_size=chunk_size_bytes, compression=_COMPRESSION[compression], enable_data_crcs=True)
-            writer.start(library=f"tubenerf_flow.logs.mcap_io contract {CONTRACT_VERSION}; {LIBRARY_IDENTIFIER}")
+            writer.start(library=f"{BUILTIN_WRITER} contract {CONTRACT_VERSION}; {LIBRARY_IDENTIFIER}")
             channel_ids = _register_channels(writer, log.has_ground_truth)
             sequence = dict.fromkeys(channel_ids, 0)
             for t_ns, topic, msg in heapq.merge(*streams, key=lambda m: m[0]):
@@ -201,8 +276,9 @@ def _message_streams(log: DemoLog, calibration_period_s: float | None) -> list[_
 
 def _expert_step(log: DemoLog, t_ns: int, i: int) -> tuple[int, str, dict]:
     x_true = None if log.x_true is None else log.x_true[i]
+    solve_ms = None if log.solve_ms is None else log.solve_ms[i]
     msg = fx.expert_step_msg(t_ns, i, log.o_bar[i], log.u[i], log.u_bar[i], log.x_bar[i], log.x_des[i],
-                             log.x_hat[i], x_true, log.solve_ms[i])
+                             log.x_hat[i], x_true, solve_ms)
     return t_ns, TOPIC_EXPERT, msg
 
 
@@ -222,6 +298,7 @@ def _metadata_record(log: DemoLog) -> dict[str, str]:
 class _Container:
     """Records of one MCAP file after a CRC-checked linear pass."""
 
+    library: str = ""
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     messages: dict[int, list[Message]] = field(default_factory=dict)
@@ -229,6 +306,7 @@ class _Container:
     statistics: Statistics | None = None
     footer: Footer | None = None
     end_offset: int = 0
+    crc: CrcCoverage = field(default_factory=CrcCoverage)
 
 
 _CORRUPT_ERRORS: tuple[type[BaseException], ...] = (
@@ -242,6 +320,20 @@ _CORRUPT_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
+def crc_coverage(path: str | os.PathLike) -> CrcCoverage:
+    """Which CRCs ``path`` carries, after checking all of them (DemoLogError if one fails or the
+    file is unreadable). For tools that describe a file (``inspect``) without importing it."""
+    return _read_container(Path(path)).crc
+
+
+def _describe(e: BaseException) -> str:
+    """``Type: message``; mcap's EndOfFile has no message, so say what it means."""
+    text = str(e).strip()
+    if not text:
+        text = "the file ends inside a record" if isinstance(e, EndOfFile) else "no detail"
+    return f"{type(e).__name__}: {text}"
+
+
 def _read_container(path: Path) -> _Container:
     try:
         f = open(path, "rb")
@@ -251,7 +343,7 @@ def _read_container(path: Path) -> _Container:
         raise DemoLogError(path, None, f"cannot be opened ({e.strerror or e})", "check the path and its permissions") from e
     with f:
         try:
-            c = _scan_records(f, path)
+            c = _scan_records(f)
             _check_summary_crc(f, c)
         except CRCValidationError as e:
             raise DemoLogError(path, None, f"corrupt MCAP ({e})", _FIX_CORRUPT) from e
@@ -259,7 +351,7 @@ def _read_container(path: Path) -> _Container:
             raise DemoLogError(path, None, f"cannot decompress ({e})",
                                "install the mcap package's own dependencies: pip install lz4 zstandard") from e
         except _CORRUPT_ERRORS as e:
-            raise DemoLogError(path, None, f"truncated or corrupt MCAP ({type(e).__name__}: {e})", _FIX_CORRUPT) from e
+            raise DemoLogError(path, None, f"truncated or corrupt MCAP ({_describe(e)})", _FIX_CORRUPT) from e
     if c.statistics is not None:
         n_read = sum(len(v) for v in c.messages.values())
         if c.statistics.message_count != n_read:
@@ -268,32 +360,50 @@ def _read_container(path: Path) -> _Container:
     return c
 
 
-def _scan_records(f: IO[bytes], path: Path) -> _Container:
-    """One pass over every record; chunk and data-section CRCs are checked by StreamReader."""
+def _scan_records(f: IO[bytes]) -> _Container:
+    """One pass over every record; chunk and data-section CRCs are checked, and counted, here."""
     size = os.fstat(f.fileno()).st_size
     c = _Container()
-    in_data = True
-    for record in StreamReader(f, validate_crcs=True, record_size_limit=size).records:
+    cov = {"chunks": 0, "chunks_without_crc": 0, "messages_outside_chunks": 0}
+    data_crc, in_data = False, True
+    for record in StreamReader(f, validate_crcs=True, emit_chunks=True, record_size_limit=size).records:
+        if isinstance(record, Chunk):
+            cov["chunks"] += 1
+            cov["chunks_without_crc"] += record.uncompressed_crc == 0
+            for inner in breakup_chunk(record, validate_crc=True):
+                _take(c, inner, in_data)
+            continue
         if isinstance(record, DataEnd):
-            in_data = False
-        elif isinstance(record, Schema) and in_data:
-            c.schemas[record.id] = record
-        elif isinstance(record, Channel) and in_data:
-            c.channels[record.id] = record
+            in_data, data_crc = False, record.data_section_crc != 0
         elif isinstance(record, Message):
-            if record.channel_id not in c.channels:
-                raise McapError(f"message on channel id {record.channel_id}, which no channel record declares")
-            c.messages.setdefault(record.channel_id, []).append(record)
-        elif isinstance(record, Metadata):
-            c.metadata[record.name] = record.metadata
-        elif isinstance(record, Statistics):
-            c.statistics = record
-        elif isinstance(record, Footer):
-            c.footer = record
+            cov["messages_outside_chunks"] += 1
+        _take(c, record, in_data)
     if in_data:  # the spec requires DataEnd; without it the data-section CRC was never checked
         raise McapError("no DataEnd record before the footer")
     c.end_offset = f.tell()
+    has_summary = c.footer is not None and c.footer.summary_start != 0
+    c.crc = CrcCoverage(**cov, data_section_crc=data_crc,
+                        summary_crc=(c.footer.summary_crc != 0) if has_summary else None)
     return c
+
+
+def _take(c: _Container, record: Any, in_data: bool) -> None:
+    if isinstance(record, Header):
+        c.library = record.library
+    elif isinstance(record, Schema) and in_data:
+        c.schemas[record.id] = record
+    elif isinstance(record, Channel) and in_data:
+        c.channels[record.id] = record
+    elif isinstance(record, Message):
+        if record.channel_id not in c.channels:
+            raise McapError(f"message on channel id {record.channel_id}, which no channel record declares")
+        c.messages.setdefault(record.channel_id, []).append(record)
+    elif isinstance(record, Metadata):
+        c.metadata[record.name] = record.metadata
+    elif isinstance(record, Statistics):
+        c.statistics = record
+    elif isinstance(record, Footer):
+        c.footer = record
 
 
 def _check_summary_crc(f: IO[bytes], c: _Container) -> None:
@@ -323,15 +433,39 @@ def read_demo_mcap(path: str | os.PathLike, config: DemoReadConfig = DemoReadCon
 
     Raises DemoLogError, and nothing else, for any file that is unreadable, corrupt or off contract.
     """
+    return read_demo_import(path, config)[0]
+
+
+def read_demo_import(path: str | os.PathLike, config: DemoReadConfig = DemoReadConfig()) -> tuple[DemoLog, ImportReport]:
+    """:func:`read_demo_mcap`, with the :class:`ImportReport` (CRC coverage, dropped images) for the log."""
     path = Path(path)
     c = _read_container(path)
+    log = _build_log(path, c, config)
+    return accept_demo_log(path, log, config, c.crc)
+
+
+def builtin_world(log: DemoLog) -> dict | None:
+    """The built-in world's spec (``WorldSpec`` JSON) of a flight flown in it, else None.
+
+    Only a file written by :func:`write_demo_mcap` (MCAP header ``library`` starting with
+    :data:`BUILTIN_WRITER`) says so, in ``meta["world"]``; in anyone else's file ``meta`` is
+    free-form and its "world" key means nothing here.
+    """
+    world = log.meta.get("world")
+    if not log.writer.startswith(BUILTIN_WRITER + " ") or not isinstance(world, dict):
+        return None
+    return world
+
+
+def _json_log(path: Path, c: _Container, config: DemoReadConfig) -> DemoLog:
+    """The contract's JSON encoding (Foxglove JSON schemas) as a DemoLog, before :func:`accept_demo_log`."""
 
     def load(topic: str, parse: Callable[[dict], Any]) -> list[Any]:
         required = topic in REQUIRED_TOPICS or (topic == TOPIC_GT_POSE and config.require_ground_truth)
         return _parse_all(path, topic, _topic_messages(c, path, topic, required), parse)
 
     images = load(TOPIC_IMAGE, fx.parse_compressed_image)
-    image_ns = _increasing(path, TOPIC_IMAGE, [t for t, _, _ in images])
+    image_ns = _increasing(path, TOPIC_IMAGE, [t for t, _, _, _ in images])
     jpegs = _check_images(path, images)
     camera = _single_calibration(path, load(TOPIC_CALIBRATION, fx.parse_camera_calibration))
     T_BC = _extrinsic(path, load(TOPIC_TF, fx.parse_frame_transform))
@@ -340,30 +474,58 @@ def read_demo_mcap(path: str | os.PathLike, config: DemoReadConfig = DemoReadCon
     gt_ns, gt_T = _poses(path, TOPIC_GT_POSE, gt) if gt else (None, None)
     steps = load(TOPIC_EXPERT, fx.parse_expert_step)
     step_ns = _increasing(path, TOPIC_EXPERT, [s["t_ns"] for s in steps])
-    arrays = _step_arrays(path, steps)
-
-    _check_counts(path, config, len(jpegs), len(steps), step_ns)
-    _check_image_size(path, jpegs[0], camera)
-    log = DemoLog(
+    return DemoLog(
         camera=camera, T_BC=T_BC, image_t_s=time_s(image_ns), images_jpeg=jpegs,
-        est_t_s=time_s(est_ns), est_T_IB=est_T, step_t_s=time_s(step_ns), **arrays,
-        gt_t_s=None if gt_ns is None else time_s(gt_ns), gt_T_IB=gt_T, meta=_read_metadata(path, c),
+        est_t_s=time_s(est_ns), est_T_IB=est_T, step_t_s=time_s(step_ns), **_step_arrays(path, steps),
+        gt_t_s=None if gt_ns is None else time_s(gt_ns), gt_T_IB=gt_T, meta=_read_metadata(path, c), writer=c.library,
     )
+
+
+_READERS: dict[str, Callable[[Path, _Container, DemoReadConfig], DemoLog]] = {MessageEncoding.JSON: _json_log}
+"""Message encoding -> the reader that builds a DemoLog from the container: the one dispatch point."""
+
+
+def _build_log(path: Path, c: _Container, config: DemoReadConfig) -> DemoLog:
+    """Dispatch on the message encoding of the contract's channels (JSON where there is none or several:
+    the JSON reader then names what is wrong, topic by topic)."""
+    encodings = {ch.message_encoding for ch in c.channels.values() if ch.topic in TOPIC_SCHEMAS}
+    encoding = encodings.pop() if len(encodings) == 1 else MessageEncoding.JSON
+    return _READERS.get(encoding, _json_log)(path, c, config)
+
+
+def accept_demo_log(path: str | os.PathLike, log: DemoLog, config: DemoReadConfig = DemoReadConfig(),
+                    crc: CrcCoverage | None = None) -> tuple[DemoLog, ImportReport]:
+    """The checks every reader runs on the DemoLog it built, whatever the file's encoding:
+    shapes and strictly increasing times (:meth:`DemoLog.validate`), every image's size against
+    the calibration, images outside the poses' span (dropped or refused, never given a clamped
+    pose), the minimums and the expert period of ``config``. DemoLogError names what is wrong."""
+    path = Path(path)
     try:
         log.validate()
+        check_image_sizes(log)
     except DemoLogValidationError as e:
-        raise DemoLogError(path, _FIELD_TOPIC.get(e.field), f"inconsistent content ({e})", _FIX_CONTRACT) from e
-    return log
+        fix = ("log the calibration of the images as logged, and every image at that size"
+               if e.field == "images_jpeg" else _FIX_CONTRACT)
+        raise DemoLogError(path, _FIELD_TOPIC.get(e.field), f"inconsistent content ({e.problem})", fix) from e
+    outside = images_outside_poses(log)
+    span = pose_span_s(log)
+    if outside.any() and config.images_outside_poses == "refuse":
+        raise DemoLogError(path, TOPIC_IMAGE, f"{int(outside.sum())} of {log.n_images} images lie outside the poses' "
+                                              f"span [{span[0]:.6f}, {span[1]:.6f}] s, where they would get no pose",
+                           f"log poses that cover every image, or set {config.fix_prefix}images_outside_poses=drop")
+    log = drop_images(log, outside) if outside.any() else log
+    _check_counts(path, config, log)
+    return log, ImportReport(crc or CrcCoverage(), int(outside.sum()), span)
 
 
 _FIELD_TOPIC = {"T_BC": TOPIC_TF, "image_t_s": TOPIC_IMAGE, "images_jpeg": TOPIC_IMAGE, "est_t_s": TOPIC_EST_POSE,
-                "est_T_IB": TOPIC_EST_POSE, "gt_t_s": TOPIC_GT_POSE, "gt_T_IB": TOPIC_GT_POSE}
+                "est_T_IB": TOPIC_EST_POSE, "gt_t_s": TOPIC_GT_POSE, "gt_T_IB": TOPIC_GT_POSE, "camera": TOPIC_CALIBRATION}
 
 
 def _topic_messages(c: _Container, path: Path, topic: str, required: bool) -> list[tuple[int, dict]]:
     """(log time ns, decoded JSON) of every message on ``topic``, in log-time order."""
     expected = TOPIC_SCHEMAS[topic]
-    fix = f"publish {expected} as JSON (schema encoding jsonschema) on {topic}; {_FIX_CONTRACT}"
+    fix = f"publish {expected} as JSON (schema encoding jsonschema, the schema embedded) on {topic}; {_FIX_CONTRACT}"
     channels = [ch for ch in c.channels.values() if ch.topic == topic]
     for ch in channels:
         schema = c.schemas.get(ch.schema_id)
@@ -373,6 +535,9 @@ def _topic_messages(c: _Container, path: Path, topic: str, required: bool) -> li
         if schema.encoding != SchemaEncoding.JSONSchema or ch.message_encoding != MessageEncoding.JSON:
             raise DemoLogError(path, topic, f"is encoded as '{ch.message_encoding}' with a '{schema.encoding}' schema, "
                                             f"expected 'json' with a 'jsonschema' schema", fix)
+        if not isinstance(_json_or_none(schema.data), dict):
+            raise DemoLogError(path, topic, f"schema '{schema.name}' embeds no JSON Schema (its data is "
+                                            f"{'empty' if not schema.data else 'not a JSON object'})", fix)
     records = sorted((m for ch in channels for m in c.messages.pop(ch.id, [])), key=lambda m: m.log_time)  # pop: free as we go
     if not records:
         if required:
@@ -411,25 +576,19 @@ def _increasing(path: Path, topic: str, t_ns: list[int]) -> list[int]:
     return t_ns
 
 
-def _check_images(path: Path, images: list[tuple[int, bytes, str]]) -> list[bytes]:
-    for i, (_, data, fmt) in enumerate(images):
+def _check_images(path: Path, images: list[tuple[int, str, bytes, str]]) -> list[bytes]:
+    for i, (t_ns, frame_id, data, fmt) in enumerate(images):
+        where = f"message {i} (t = {t_ns / 1e9:.6f} s)"
+        if frame_id != CAMERA_FRAME:
+            raise DemoLogError(path, TOPIC_IMAGE, f"{where} has frame_id '{frame_id}', expected '{CAMERA_FRAME}'",
+                               f"name the camera frame '{CAMERA_FRAME}' on {TOPIC_IMAGE}, {TOPIC_CALIBRATION} and {TOPIC_TF}")
         if fmt.lower() not in ("jpeg", "jpg"):
-            raise DemoLogError(path, TOPIC_IMAGE, f"message {i} has format '{fmt}', expected 'jpeg'",
+            raise DemoLogError(path, TOPIC_IMAGE, f"{where} has format '{fmt}', expected 'jpeg'",
                                "re-encode the images as JPEG")
         if not data.startswith(JPEG_SOI):
-            raise DemoLogError(path, TOPIC_IMAGE, f"message {i} says jpeg but its data has no JPEG start marker",
+            raise DemoLogError(path, TOPIC_IMAGE, f"{where} says jpeg but its data has no JPEG start marker",
                                "log the encoded JPEG bytes, base64 in 'data'")
-    return [data for _, data, _ in images]
-
-
-def _check_image_size(path: Path, jpeg: bytes, camera: Camera) -> None:
-    try:
-        h, w = decode_jpeg(jpeg).shape[:2]
-    except ValueError as e:
-        raise DemoLogError(path, TOPIC_IMAGE, "message 0 does not decode as JPEG", "log valid JPEG bytes") from e
-    if (w, h) != (camera.width, camera.height):
-        raise DemoLogError(path, TOPIC_IMAGE, f"images are {w}x{h} but {TOPIC_CALIBRATION} says {camera.width}x{camera.height}",
-                           "log the calibration of the images as logged (rescale K if the images were resized)")
+    return [data for _, _, data, _ in images]
 
 
 def _single_calibration(path: Path, calibs: list[tuple[int, str, Camera]]) -> Camera:
@@ -471,40 +630,46 @@ def _step_arrays(path: Path, steps: list[dict[str, Any]]) -> dict[str, np.ndarra
     if len(rows) != 1:
         raise DemoLogError(path, TOPIC_EXPERT, f"x_des has {sorted(rows)} rows across steps: the horizon N must not change",
                            "log N+1 reference rows at every step")
-    with_truth = [s["x_true"] is not None for s in steps]
-    if any(with_truth) and not all(with_truth):
-        raise DemoLogError(path, TOPIC_EXPERT, f"x_true is set on {sum(with_truth)} of {len(steps)} steps",
-                           "log x_true on every step (simulation) or on none (real robot)")
     out: dict[str, np.ndarray | None] = {k: np.stack([s[k] for s in steps]) for k in ("o_bar", "u", "u_bar", "x_bar", "x_des", "x_hat")}
-    out["solve_ms"] = np.array([s["solve_ms"] for s in steps])
-    out["x_true"] = np.stack([s["x_true"] for s in steps]) if all(with_truth) else None
+    for name, what in (("x_true", "on every step (simulation) or on none (real robot)"),
+                       ("solve_ms", "on every step or on none")):
+        present = [s[name] is not None for s in steps]
+        if any(present) and not all(present):
+            raise DemoLogError(path, TOPIC_EXPERT, f"{name} is set on {sum(present)} of {len(steps)} steps", f"log {name} {what}")
+        out[name] = np.array([s[name] for s in steps], dtype=float) if all(present) else None
     return out
 
 
-def _check_counts(path: Path, config: DemoReadConfig, n_images: int, n_steps: int, step_ns: list[int]) -> None:
-    if n_images < config.min_images:
-        raise DemoLogError(path, TOPIC_IMAGE, f"has {n_images} images, fewer than the minimum {config.min_images}",
-                           "record a longer flight, or lower DemoReadConfig.min_images")
-    if n_steps < config.min_steps:
-        raise DemoLogError(path, TOPIC_EXPERT, f"has {n_steps} steps, fewer than the minimum {config.min_steps}",
-                           "record a longer flight, or lower DemoReadConfig.min_steps")
+def _check_counts(path: Path, config: DemoReadConfig, log: DemoLog) -> None:
+    more = f"record a longer flight, or lower {config.fix_prefix}"
+    if log.n_images < config.min_images:
+        raise DemoLogError(path, TOPIC_IMAGE, f"has {log.n_images} images with a pose, fewer than the minimum "
+                                              f"{config.min_images}", f"{more}min_images")
+    if log.n_steps < config.min_steps:
+        raise DemoLogError(path, TOPIC_EXPERT, f"has {log.n_steps} steps, fewer than the minimum {config.min_steps}",
+                           f"{more}min_steps")
     if config.step_dt_s is not None:
-        dt_s = float(np.median(np.diff(step_ns))) / 1e9
+        dt_s = float(np.median(np.diff(log.step_t_s)))
         if abs(dt_s - config.step_dt_s) > config.step_dt_rel_tol * config.step_dt_s:
             raise DemoLogError(path, TOPIC_EXPERT, f"steps come every {dt_s:.4g} s (median) but the expert runs every "
-                                                   f"{config.step_dt_s:.4g} s", "log one message per MPC step")
+                                                   f"{config.step_dt_s:.4g} s (±{config.step_dt_rel_tol:.0%})",
+                               f"log one message per MPC step, or widen {config.fix_prefix}step_dt_rel_tol")
 
 
 def _read_metadata(path: Path, c: _Container) -> dict[str, Any]:
-    """``meta`` from the optional 'tubenerf' metadata record, after checking its version and layouts."""
+    """``meta`` from the optional 'tubenerf' metadata record, after checking its version and layouts.
+
+    Every key is optional; a record without ``contract_version`` is read as this reader's major.
+    """
     md = c.metadata.get(METADATA_NAME)
     if md is None:
         return {}
     fix = f"write the '{METADATA_NAME}' metadata record as in {CONTRACT_DOC}, or leave it out"
-    version = md.get("contract_version", "")
-    if version.split(".")[0] != CONTRACT_VERSION.split(".")[0]:
-        raise DemoLogError(path, None, f"metadata '{METADATA_NAME}' has contract_version '{version}', this reader reads "
-                                       f"{CONTRACT_VERSION.split('.')[0]}.x", fix)
+    major = CONTRACT_VERSION.split(".")[0]
+    version = md.get("contract_version", CONTRACT_VERSION)
+    if version.split(".")[0] != major or not version.partition(".")[2].isdigit():
+        raise DemoLogError(path, None, f"metadata '{METADATA_NAME}' has contract_version {version!r}, this reader reads "
+                                       f"{major}.x (e.g. '{CONTRACT_VERSION}')", fix)
     for key, names in (("state_layout", STATE_NAMES), ("input_layout", INPUT_NAMES), ("o_bar_layout", STATE_NAMES)):
         if key in md and _json_or_none(md[key]) != list(names):
             raise DemoLogError(path, None, f"metadata '{METADATA_NAME}' has {key} {md[key]}, expected {list(names)}",
@@ -515,8 +680,8 @@ def _read_metadata(path: Path, c: _Container) -> dict[str, Any]:
     return meta
 
 
-def _json_or_none(s: str) -> Any:
+def _json_or_none(s: str | bytes) -> Any:
     try:
         return json.loads(s)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, UnicodeDecodeError):
         return None
