@@ -369,3 +369,14 @@ def test_contract_doc_lists_every_topic_and_schema() -> None:
     for topic, schema in TOPIC_SCHEMAS.items():
         assert f"| `{topic}` | `{schema}` |" in doc, topic
     assert f"version {CONTRACT_VERSION}" in doc
+
+
+def test_the_writer_gives_the_same_bytes_for_the_same_log(tmp_path: Path, demo_log: DemoLog) -> None:
+    """No wall time, random id or path goes into the file: the demo's key fixes its bytes (issue 23)."""
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    a = write_demo_mcap(tmp_path / "a" / "demo.mcap", demo_log).read_bytes()
+    b = write_demo_mcap(tmp_path / "b" / "demo.mcap", make_log()).read_bytes()  # an equal log, built again
+    assert a == b
+    from dataclasses import replace
+
+    assert write_demo_mcap(tmp_path / "c.mcap", replace(demo_log, solve_ms=demo_log.solve_ms + 1e-3)).read_bytes() != a
