@@ -246,9 +246,9 @@ def cmd_show(args) -> int:
     order = pipe.plan([args.stage], profile, args.overrides)
     nodes = [n for n in order if n.stage == args.stage]
     for n in nodes:
-        m = n.manifest or (None if _selection_changed(n) else pipe._last_manifest(n))
-        if m is None:
-            why = "; ".join(_selection_changed(n))
+        m = n.manifest or pipe._last_manifest(n)
+        why = "; ".join(_built_for_another_selection(pipe, n, m)) if m is not None and n.manifest is None else ""
+        if m is None or why:
             raise UsageError(f"{args.stage} has not been built for this selection{f' ({why})' if why else ''}; "
                              f"run: tubenerf-flow run {args.stage}" + (f" --profile {profile}" if args.profile else ""))
         m = dict(m, state=n.state, reasons=n.reasons)
@@ -260,18 +260,23 @@ def cmd_show(args) -> int:
     return 0
 
 
-def _selection_changed(node) -> list[str]:
-    """Why a stale manifest of ``node`` is not what this selection builds: its own or an upstream
-    stage's parameters or input files differ (a code or version change still shows the old one)."""
-    seen, todo, out = set(), [node], []
-    while todo:
-        n = todo.pop()
-        if id(n) in seen:
-            continue
-        seen.add(id(n))
-        todo.extend(n.inputs.values())
-        if n.manifest is None:
-            out += [f"{n.stage}: {r}" for r in n.reasons if r.startswith(("params.", "input file"))]
+def _built_for_another_selection(pipe, node, m: dict, memo: dict | None = None) -> list[str]:
+    """What differs between this selection and the one that built manifest ``m`` of ``node``: the
+    parameters or input files of the stage or of any stage upstream (traced through the input
+    digests ``m`` records). A code or version change is not a change of selection."""
+    memo = {} if memo is None else memo
+    if (node.plan_id, m["key"]) in memo:
+        return memo[node.plan_id, m["key"]]
+    out = [f"{node.stage}: params.{node.stage}.{k}" for k in sorted(set(m["parts"]["params"]) | set(node.parts["params"]))
+           if m["parts"]["params"].get(k) != node.parts["params"].get(k)]
+    if m["parts"].get("files") != node.parts.get("files"):
+        out.append(f"{node.stage}: input file")
+    for name, up in node.inputs.items():
+        built = [c for c in [up.manifest] + [pipe.store.manifest(up.stage, k) for sc in up.scopes for k in pipe.store.ref(sc, up.stage)]
+                 if c and c["output_digest"] == m["parts"].get("inputs", {}).get(name)]
+        if built:  # else the upstream manifest is gone (gc): nothing to compare
+            out += min((_built_for_another_selection(pipe, up, c, memo) for c in built), key=len)
+    memo[node.plan_id, m["key"]] = out
     return out
 
 

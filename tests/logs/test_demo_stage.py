@@ -72,9 +72,14 @@ def test_show_never_passes_off_another_selections_manifest(tmp_path: Path) -> No
     r = cli(store, "show", "demo", "--profile", "tiny", "-s", f"demo.source={b}")
     assert r.returncode == 2 and "demo has not been built for this selection" in r.stderr
     assert "params.demo.source" in r.stderr and "Traceback" not in r.stderr
-    # an upstream stage's parameters differ: the same, named by the stage that changed
-    r = cli(store, "show", "demo", "--profile", "tiny", "-s", f"demo.source={a}", "-s", "tube.w_bar_weight_frac=0.25")
-    assert r.returncode == 2 and "tube: params.tube.w_bar_weight_frac" in r.stderr
+    # an upstream stage's parameters differ: the same, named by the stage that changed, whether that
+    # stage was never built for them or was (then only the input digest tells the demo apart)
+    other_tube = ("-s", f"demo.source={a}", "-s", "tube.w_bar_weight_frac=0.25")
+    for _ in range(2):
+        r = cli(store, "show", "demo", "--profile", "tiny", *other_tube)
+        assert r.returncode == 2 and "tube: params.tube.w_bar_weight_frac" in r.stderr, r.stderr
+        assert cli(store, "run", "tube", "--profile", "tiny", *other_tube).returncode == 0
+    assert show(store, "-s", f"demo.source={a}")["state"] == "fresh"  # the selection that was built: shown
 
 
 @pytest.mark.slow
