@@ -28,7 +28,7 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Callable, Iterable, Iterator
+from typing import IO, Any, Callable, Iterable, Iterator, Literal
 
 import numpy as np
 import zstandard
@@ -108,7 +108,7 @@ class DemoReadConfig:
     """Largest accepted relative difference between the median step period and ``step_dt_s``."""
     require_ground_truth: bool = False
     """Refuse a file without /ground_truth/pose (a simulated flight must have it)."""
-    images_outside_poses: str = "drop"
+    images_outside_poses: Literal["drop", "refuse"] = "drop"
     """Images captured before the first or after the last pose (estimator, and ground truth where
     logged): "drop" them (counted in :class:`ImportReport`), or "refuse" the file."""
     fix_prefix: str = "DemoReadConfig."
