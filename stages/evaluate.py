@@ -48,10 +48,10 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
     from tubenerf_flow.imitation.evaluation import EpisodeWorker, episode, plan_episodes, summarize
     from tubenerf_flow.imitation.plots import evaluation_report
     from tubenerf_flow.imitation.world_sim import task_reference
-    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
 
-    log = read_demo_mcap(demo.path / "demo.mcap")
-    if "world" not in log.meta:
+    world = builtin_world(read_demo_mcap(demo.path / "demo.mcap"))
+    if world is None:
         raise StageError("evaluate flies the built-in world, but this demo is a user's flight without one; "
                          "evaluate your policy on the robot (the ONNX export is in the train artifact)")
     design = TubeDesign.from_json(tube.json("tube.json"))
@@ -59,7 +59,7 @@ def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Art
     x_des = task_reference(design, trajectory, steps=params.steps)
     eps = plan_episodes(params.envs, params.episodes, params.steps, x_des, params.noise_scale,
                         tuple(params.wind_weight_frac), params.seed)
-    job = {"world": log.meta["world"], "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
+    job = {"world": world, "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
            "device": ctx.device, "untrained": params.untrained_baseline}
     rows = ctx.executor.map(episode, eps, setup=EpisodeWorker, setup_args=(job,))
     results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?"),

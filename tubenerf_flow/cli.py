@@ -337,9 +337,10 @@ def cmd_show(args) -> int:
     nodes = [n for n in order if n.stage == args.stage]
     for n in nodes:
         m = n.manifest or pipe._last_manifest(n)
-        if m is None:
-            raise UsageError(f"{args.stage} has not been built for this selection; run: tubenerf-flow run {args.stage}"
-                             + (f" --profile {profile}" if args.profile else ""))
+        why = "; ".join(_built_for_another_selection(pipe, n, m)) if m is not None and n.manifest is None else ""
+        if m is None or why:
+            raise UsageError(f"{args.stage} has not been built for this selection{f' ({why})' if why else ''}; "
+                             f"run: tubenerf-flow run {args.stage}" + (f" --profile {profile}" if args.profile else ""))
         m = dict(m, state=n.state, reasons=n.reasons)
         if args.json:
             print(json.dumps(m))
@@ -347,6 +348,26 @@ def cmd_show(args) -> int:
             print(f"{m['stage']}  {n.state}  key {m['key'][:16]}  {m['seconds']} s\n  output {m['output_path']}\n"
                   f"  log    {m['log_path']}\n  params {json.dumps(m['params'])}\n  metrics {json.dumps(m['metrics'])}")
     return 0
+
+
+def _built_for_another_selection(pipe, node, m: dict, memo: dict | None = None) -> list[str]:
+    """What differs between this selection and the one that built manifest ``m`` of ``node``: the
+    parameters or input files of the stage or of any stage upstream (traced through the input
+    digests ``m`` records). A code or version change is not a change of selection."""
+    memo = {} if memo is None else memo
+    if (node.plan_id, m["key"]) in memo:
+        return memo[node.plan_id, m["key"]]
+    out = [f"{node.stage}: params.{node.stage}.{k}" for k in sorted(set(m["parts"]["params"]) | set(node.parts["params"]))
+           if m["parts"]["params"].get(k) != node.parts["params"].get(k)]
+    if m["parts"].get("files") != node.parts.get("files"):
+        out.append(f"{node.stage}: input file")
+    for name, up in node.inputs.items():
+        built = [c for c in [up.manifest] + [pipe.store.manifest(up.stage, k) for sc in up.scopes for k in pipe.store.ref(sc, up.stage)]
+                 if c and c["output_digest"] == m["parts"].get("inputs", {}).get(name)]
+        if built:  # else the upstream manifest is gone (gc): nothing to compare
+            out += min((_built_for_another_selection(pipe, up, c, memo) for c in built), key=len)
+    memo[node.plan_id, m["key"]] = out
+    return out
 
 
 def cmd_dag(args) -> int:

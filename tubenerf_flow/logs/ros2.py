@@ -560,11 +560,11 @@ def _check_together(scan: Ros2Scan, config: Any) -> None:
                      "record the CameraInfo of the images as logged (rescale K if the images were resized)")
     if scan.images_jpeg is not None and len(scan.images_jpeg) < config.min_images:
         scan.add(m.image_topic, f"has {len(scan.images_jpeg)} images, fewer than the minimum {config.min_images}",
-                 "record a longer flight, or lower DemoReadConfig.min_images")
+                 f"record a longer flight, or lower {config.fix_prefix}min_images")
     if scan.step_ns is not None:
         if len(scan.step_ns) < config.min_steps:
             scan.add(m.expert_topic, f"has {len(scan.step_ns)} steps, fewer than the minimum {config.min_steps}",
-                     "record a longer flight, or lower DemoReadConfig.min_steps")
+                     f"record a longer flight, or lower {config.fix_prefix}min_steps")
         elif config.step_dt_s is not None:
             dt_s = float(np.median(np.diff(scan.step_ns))) / 1e9
             if abs(dt_s - config.step_dt_s) > config.step_dt_rel_tol * config.step_dt_s:
