@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, check_envs
 
 VERSIONS = ("torch", "numpy", "pybullet", "osqp")
 USES_DEVICE = True
@@ -19,9 +20,9 @@ class Params:
     """Episodes per environment (each from its own x0, noise and wind draws)."""
     steps: int = 300
     """Control steps per episode (300 = the whole 30 s trajectory)."""
-    envs: tuple[str, ...] = ("noise", "noise+wind")
+    envs: tuple[str, ...] = ENVS
     """Environments: "noise" (sensing noise) and "noise+wind" (plus a constant force from W_T)."""
-    wind_weight_frac: tuple[float, ...] = (0.10, 0.19)
+    wind_weight_frac: tuple[float, ...] = WIND_WEIGHT_FRAC
     """W_T: wind force range as fractions of the weight (paper: 10–19 %)."""
     noise_scale: float = 1.0
     """Sensing noise as a multiple of the paper's σ."""
@@ -31,9 +32,7 @@ class Params:
     """Also fly an untrained student of the same architecture (a sanity floor for the tests)."""
 
     def __post_init__(self):
-        bad = [e for e in self.envs if e not in ("noise", "noise+wind")]
-        if bad or not self.envs:
-            raise ValueError(f"envs must be a non-empty subset of ('noise', 'noise+wind'), got {list(self.envs)}")
+        check_envs(self.envs, "envs")
         if self.episodes < 1 or not 1 <= self.steps <= 300:
             raise ValueError(f"episodes >= 1 and steps in [1, 300] required, got {self.episodes}, {self.steps}")
         if self.noise_scale < 0 or self.seed < 0:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from tubenerf_flow.flow import Artifact, Context
-from tubenerf_flow.imitation.methods import MethodName
+from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, MethodName, check_envs
 
 VERSIONS = ("torch", "numpy", "onnx", "onnxruntime", "pybullet", "osqp")
 USES_DEVICE = True
@@ -35,7 +35,7 @@ class Params:
     """Control steps of each collected demonstration (0 = the demonstration's length)."""
     collect_noise_scale: float = 1.0
     """Sensing noise during collection, as a multiple of the paper's σ (the source domain)."""
-    wind_weight_frac: tuple[float, float] = (0.10, 0.19)
+    wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC
     """W_T for the dr-* methods: range of the wind force, fractions of the weight (paper: 10–19 %)."""
     score_episodes: int = 3
     """Episodes per environment of the quick closed-loop score in the NeRF-camera simulator after
@@ -45,7 +45,7 @@ class Params:
     the quick profile): ``benchmarks/paper_table.py`` reads its time to full episode length from it."""
     score_steps: int = 0
     """Control steps of a score episode (0 = the demonstration's length)."""
-    score_envs: tuple[str, ...] = ("noise", "noise+wind")
+    score_envs: tuple[str, ...] = ENVS
     """Environments of the quick score: "noise" and "noise+wind" (wind from W_T)."""
     arch: Literal["squeezenet", "small"] = "squeezenet"
     """Image encoder: the paper's SqueezeNet 1.1 (BatchNorm fire modules) or a 5-layer CNN."""
@@ -92,9 +92,7 @@ class Params:
             raise ValueError(f"val_every >= 2 and seed >= 0 required, got {self.val_every}, {self.seed}")
         if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
             raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
-        bad = [e for e in self.score_envs if e not in ("noise", "noise+wind")]
-        if bad:
-            raise ValueError(f"score_envs must be a subset of ('noise', 'noise+wind'), got {list(self.score_envs)}")
+        check_envs(self.score_envs, "score_envs", allow_empty=True)
 
 
 def inputs(params: Params) -> list[str]:

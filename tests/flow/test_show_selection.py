@@ -20,7 +20,7 @@ def test_show_refuses_a_manifest_built_for_other_parameters(toy):
 def test_show_still_shows_a_stale_manifest_of_the_same_selection(toy):
     assert toy.cli("run", "e", "--json").rc == 0
     stage = toy.root / "stages" / "e.py"
-    stage.write_text(stage.read_text() + "\n# an edit\n")
+    stage.write_text(stage.read_text() + "\nEDITED = True\n")  # code, not a comment: comments are not in the digest
     r = toy.cli("show", "e", "--json")
     assert r.rc == 0, r.stderr
     m = json.loads(r.stdout)

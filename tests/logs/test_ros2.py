@@ -54,7 +54,7 @@ def test_a_ros2_bag_reads_as_the_same_flight_as_its_foxglove_file(tmp_path, imag
     got = read_demo_mcap(bag, ros2_mapping=mapping)
     # the 3-link chain composes to T_BC up to rounding; every other field is bit for bit the Foxglove file's
     assert np.abs(got.T_BC - foxglove.T_BC).max() < 1e-12
-    assert _fields_equal(got, foxglove, skip=("T_BC", "images_jpeg")) == []
+    assert _fields_equal(got, foxglove, skip=("T_BC", "images_jpeg", "writer")) == []  # writer: the MCAP header of each file
     if image == "compressed":
         assert got.images_jpeg == log.images_jpeg  # jpeg passes through untouched
     else:  # png and rgb8 are lossless copies of the decoded jpeg, re-encoded at quality 95

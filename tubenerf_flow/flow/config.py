@@ -38,6 +38,24 @@ class PipelineConfig:
     data: dict
     lines: dict = dataclasses.field(default_factory=dict)
     """(table path…, key) -> line number in the file, for messages (see ``_locate``)."""
+    cache_path: Path | None = None
+    """Where :meth:`save_cache` writes the parsed file (None: the cache is current, or there is none)."""
+    cache_entry: dict | None = None
+
+    def save_cache(self) -> None:
+        """Write the parsed file to the store's cache, so that the next no-op imports no TOML parser.
+        Call it only on a checked, writable store (``Pipeline.save_caches``)."""
+        import json
+        import os
+
+        if self.cache_path is None or self.cache_entry is None or not self.cache_path.parent.is_dir():
+            return
+        tmp = self.cache_path.with_name(f".{self.cache_path.name}.{os.getpid()}.0.tmp")  # the store's temporary-name pattern
+        try:
+            tmp.write_text(json.dumps(self.cache_entry))
+            os.replace(tmp, self.cache_path)
+        except (OSError, TypeError, ValueError):  # TOML dates are not JSON: no cache
+            tmp.unlink(missing_ok=True)
 
     def where(self, *path: str, key: str | None = None) -> str:
         """``pipeline.toml:12 [profiles.tiny.nerf] steps``: the file, the line of the longest
@@ -70,8 +88,8 @@ def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
     TOML parser."""
     if not path.is_file():
         return PipelineConfig(path, {})
-    data, lines = _read_toml(path, cache)
-    config = PipelineConfig(path, data, lines)
+    data, lines, entry = _read_toml(path, cache)
+    config = PipelineConfig(path, data, lines, cache if entry is not None else None, entry)
     for k in data:
         if k not in TOP_KEYS:
             raise ConfigError(f"{config.where(k)}: unknown top-level key `{k}`{_nearest(k, TOP_KEYS)}; "
@@ -79,25 +97,27 @@ def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
     return config
 
 
-def _read_toml(path: Path, cache: Path | None) -> tuple[dict, dict]:
-    """The parsed file and its line locator, from ``cache`` when the file's size and mtime match."""
+def _read_toml(path: Path, cache: Path | None) -> tuple[dict, dict, dict | None]:
+    """The parsed file, its line locator and, on a cache miss, the cache entry to save: from
+    ``cache`` when it holds the same bytes (their sha256; reading a few kB costs far less than
+    importing a TOML parser). Nothing is written here: the store is not yet checked
+    (:meth:`PipelineConfig.save_cache` writes it once it is)."""
+    import hashlib
     import json
-    import os
-
-    st = path.stat()
-    sig = [str(path), st.st_size, st.st_mtime_ns]
-    try:
-        hit = json.loads(cache.read_text()) if cache is not None else None
-    except (OSError, ValueError):
-        hit = None
-    if isinstance(hit, dict) and hit.get("sig") == sig:
-        return hit["data"], {tuple(k): v for k, v in hit["lines"]}
-    import tomllib
 
     try:
         raw = path.read_bytes()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read it ({e.strerror}); fix its permissions") from None
+    sig = hashlib.sha256(raw).hexdigest()
+    try:
+        hit = json.loads(cache.read_text()) if cache is not None else None
+    except (OSError, ValueError):
+        hit = None
+    if isinstance(hit, dict) and hit.get("sig") == sig and isinstance(hit.get("lines"), list):
+        return hit["data"], {tuple(k): v for k, v in hit["lines"]}, None
+    import tomllib
+
     try:
         text = raw.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as e:
@@ -109,14 +129,7 @@ def _read_toml(path: Path, cache: Path | None) -> tuple[dict, dict]:
         m = re.search(r"at line (\d+)", str(e))
         raise ConfigError(f"{path.name}{':' + m.group(1) if m else ''}: not valid TOML ({e}); fix that line") from None
     lines = _locate(text)
-    if cache is not None and cache.parent.is_dir():  # a store in use; never create one for this
-        tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp")
-        try:
-            tmp.write_text(json.dumps({"sig": sig, "data": data, "lines": [[list(k), v] for k, v in lines.items()]}))
-            os.replace(tmp, cache)
-        except (OSError, TypeError, ValueError):  # a read-only store, or TOML dates (not JSON): no cache
-            tmp.unlink(missing_ok=True)
-    return data, lines
+    return data, lines, {"sig": sig, "data": data, "lines": [[list(k), v] for k, v in lines.items()]}
 
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$")

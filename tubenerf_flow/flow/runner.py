@@ -135,6 +135,7 @@ class Pipeline:
             atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,
                                                 "versions": self._versions_cache})
         self._files.save()
+        self.config.save_cache()
 
     _versions_dirty = False
 

@@ -44,6 +44,8 @@ MARKER = "tubenerf-store.json"
 STORE_FORMAT = "tubenerf-store/1"
 MANIFEST_FORMAT = "tubenerf-manifest/1"
 FOLDERS = ("objects", "manifests", "refs", "locks", "staging", "logs", "corrupt", "cache", "reports", "views")
+CACHE_FILES = ("code.json", "files.json", "config.json")
+"""What `cache/` may hold: the code digests, the file digests, the parsed pipeline.toml."""
 _ROOT_FILES = (MARKER, "README.md")  # the project's default store keeps a README
 _HEX64 = re.compile(r"[0-9a-f]{64}")
 _TMP = re.compile(r"\..+\.\d+\.\d+\.tmp")  # atomic_write_text's temporary name
@@ -380,7 +382,7 @@ def _audit_locks(folder: Path) -> list[Finding]:
 
 def _audit_cache(folder: Path) -> list[Finding]:
     return [Finding(p, "not a cache file of the store") for p in _entries(folder)
-            if not (p.is_file() and (p.name in ("code.json", "files.json") or _TMP.fullmatch(p.name)))]
+            if not (p.is_file() and (p.name in CACHE_FILES or _TMP.fullmatch(p.name)))]
 
 
 # staging/ and corrupt/ are the store's own scratch areas (named by the runner, removed by gc);

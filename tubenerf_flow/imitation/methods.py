@@ -31,11 +31,12 @@ class ImitationError(ValueError):
     """A method name, a collection setting or a data set does not fit; the message names the fix."""
 
 
-def check_envs(envs, owner: str) -> None:
-    """Raise ``ValueError`` naming ``owner`` unless ``envs`` is a non-empty subset of :data:`ENVS`."""
+def check_envs(envs, owner: str, allow_empty: bool = False) -> None:
+    """Raise ``ValueError`` naming ``owner`` unless ``envs`` is a subset of :data:`ENVS` (non-empty
+    unless ``allow_empty``)."""
     bad = [e for e in envs if e not in ENVS]
-    if bad or not envs:
-        raise ValueError(f"{owner} must be a non-empty subset of {ENVS}, got {list(envs)}")
+    if bad or not (envs or allow_empty):
+        raise ValueError(f"{owner} must be a {'' if allow_empty else 'non-empty '}subset of {ENVS}, got {list(envs)}")
 
 
 @dataclass(frozen=True)

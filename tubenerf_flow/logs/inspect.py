@@ -165,10 +165,10 @@ def _foxglove_facts(report: FlightReport, path: Path, c: Any, config: io.DemoRea
     add = report.problems.append
     size = None
     if images:
-        fmts = {fmt for _, _, fmt in images}
+        fmts = {fmt for *_, fmt in images}
         if fmts - {"jpeg", "jpg"}:
             add(Problem(io.TOPIC_IMAGE, f"formats {sorted(fmts)}, expected 'jpeg'", "re-encode the images as JPEG"))
-        size = ros2._jpeg_size(images[0][1])
+        size = ros2._jpeg_size(images[0][2])
         report.images = {"topic": io.TOPIC_IMAGE, "count": len(images), "kind": "foxglove.CompressedImage",
                          "size": list(size) if size else None, "frame_id": io.CAMERA_FRAME}
     if calib:
@@ -198,7 +198,7 @@ def _foxglove_facts(report: FlightReport, path: Path, c: Any, config: io.DemoRea
             add(Problem(io.TOPIC_EXPERT, f"has {len(steps)} steps, fewer than the minimum {config.min_steps}", "record a longer flight"))
     if images is not None and len(images) < config.min_images:
         add(Problem(io.TOPIC_IMAGE, f"has {len(images)} images, fewer than the minimum {config.min_images}", "record a longer flight"))
-    spans = [[t for t, _, _ in images]] if images else []
+    spans = [[t for t, *_ in images]] if images else []
     if steps:
         spans.append([s["t_ns"] for s in steps])
     report.time_span_s = _span(*spans)
