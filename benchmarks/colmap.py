@@ -1,7 +1,7 @@
 """COLMAP on N rendered frames: seconds per phase, registration, intrinsics and pose accuracy.
 
 Frames come from the world's procedural room (``tubenerf_flow.world.scene`` and
-``tubenerf_flow.world.camera``: 640x480, 90 deg HFOV, k1 = -0.05) along the reference T1 with
+``tubenerf_flow.world.renderer``: 640x480, 90 deg HFOV, k1 = -0.05) along the reference T1 with
 the onboard camera tilted 45 deg down, yaw 0, as in a demonstration flight; when
 the world package is not importable, from ``benchmarks/textured_scene.py`` along an arc.
 Prints extraction, matching and mapping seconds on this machine's cores, registered/total,
@@ -28,7 +28,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "benchmarks")]
 
-from tubenerf_flow.camera import Camera  # noqa: E402
+from tubenerf_flow.vision.camera import Camera  # noqa: E402
 from tubenerf_flow.frames import T_IB, camera_extrinsic  # noqa: E402
 from tubenerf_flow.vision.align import align_poses, ate_rmse_m, rotation_rmse_deg  # noqa: E402
 from tubenerf_flow.vision.colmap import ColmapOptions, reconstruct  # noqa: E402
@@ -45,7 +45,7 @@ def t1_states(n: int) -> np.ndarray:
 
 def world_frames(n: int) -> tuple[list[np.ndarray], np.ndarray, Camera, str]:
     import pybullet as p
-    from tubenerf_flow.world.camera import default_camera, render
+    from tubenerf_flow.world.renderer import default_camera, render
     from tubenerf_flow.world.scene import SceneConfig, build_scene
 
     camera = default_camera()
@@ -84,7 +84,7 @@ def main() -> None:
         if scene == "auto":
             try:
                 import tubenerf_flow.world.scene  # noqa: F401
-                import tubenerf_flow.world.camera  # noqa: F401
+                import tubenerf_flow.world.renderer  # noqa: F401
                 scene = "world"
             except ImportError:
                 scene = "fixture"

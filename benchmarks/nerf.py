@@ -44,7 +44,7 @@ from torch import nn
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tubenerf_flow.camera import Camera  # noqa: E402
+from tubenerf_flow.vision.camera import Camera  # noqa: E402
 from tubenerf_flow.control.trajectories import reference  # noqa: E402
 from tubenerf_flow.frames import T_IB, camera_extrinsic, perturb_pose  # noqa: E402
 from tubenerf_flow.nerf.field import SceneBox, ray_box, scene_box  # noqa: E402
@@ -52,7 +52,7 @@ from tubenerf_flow.nerf.io import save  # noqa: E402
 from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays  # noqa: E402
 from tubenerf_flow.nerf.render import psnr, render, ssim  # noqa: E402
 from tubenerf_flow.nerf.train import NerfConfig, fit, prepare_data  # noqa: E402
-from tubenerf_flow.world.camera import (GL_FROM_CV, RenderSettings, default_camera,  # noqa: E402
+from tubenerf_flow.world.renderer import (GL_FROM_CV, RenderSettings, default_camera,  # noqa: E402
                                         opengl_projection, render as world_render)
 from tubenerf_flow.world.scene import SceneConfig, build_scene  # noqa: E402
 

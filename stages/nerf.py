@@ -75,7 +75,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     import numpy as np
     import torch
 
-    from tubenerf_flow.camera import Camera
+    from tubenerf_flow.vision.camera import Camera
     from tubenerf_flow.logs.demo_log import decode_jpeg
     from tubenerf_flow.nerf.field import scene_box
     from tubenerf_flow.nerf.io import save

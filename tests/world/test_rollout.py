@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tubenerf_flow.frames import GRAVITY_MS2, camera_extrinsic
-from tubenerf_flow.world.camera import default_camera, pybullet_render_fn
+from tubenerf_flow.world.renderer import default_camera, pybullet_render_fn
 from tubenerf_flow.world.disturbances import SensingNoise
 from tubenerf_flow.world.errors import WorldConfigError
 from tubenerf_flow.world.multirotor import World

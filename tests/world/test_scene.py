@@ -7,7 +7,7 @@ import pybullet as p
 import pytest
 
 from tubenerf_flow.frames import T_IB, camera_extrinsic
-from tubenerf_flow.world.camera import default_camera, render, render_with_mask
+from tubenerf_flow.world.renderer import default_camera, render, render_with_mask
 from tubenerf_flow.world.errors import WorldConfigError
 from tubenerf_flow.world.scene import SceneConfig, build_scene
 from tubenerf_flow.world.textures import HI, LO, procedural_texture

@@ -13,7 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
-from tubenerf_flow.camera import Camera
+from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.frames import camera_extrinsic
 
 
@@ -35,7 +35,7 @@ class WorldSpec:
     """Policy-image width (px); the height follows 4:3."""
 
     def mapping_camera(self) -> Camera:
-        from tubenerf_flow.world.camera import default_camera
+        from tubenerf_flow.world.renderer import default_camera
 
         return default_camera(self.map_width, self.map_width * 3 // 4, self.hfov_deg, (self.k1, 0.0, 0.0, 0.0))
 
@@ -63,7 +63,7 @@ class SimWorld:
 
     def renderer(self, camera: Camera):
         """``render_fn(T_IC) -> (H, W, 3) uint8`` through the world's camera."""
-        from tubenerf_flow.world.camera import pybullet_render_fn
+        from tubenerf_flow.world.renderer import pybullet_render_fn
 
         return pybullet_render_fn(self.client, camera)
 

@@ -38,7 +38,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from tubenerf_flow.camera import Camera
+from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.frames import INPUT_NAMES, STATE_NAMES
 from tubenerf_flow.logs import foxglove as fx
 from tubenerf_flow.logs.demo_log import (JPEG_SOI, DemoLog, DemoLogValidationError, check_image_sizes, drop_images,

@@ -34,7 +34,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.records import Channel, Schema
 
-from tubenerf_flow.camera import Camera
+from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.frames import NX, rpy_from_rot
 from tubenerf_flow.logs.demo_log import JPEG_SOI, DemoLog, DemoLogValidationError, encode_jpeg
 from tubenerf_flow.logs.foxglove import PIXEL_CENTRE_OFFSET, QUATERNION_NORM_TOL, rot_from_quat_xyzw

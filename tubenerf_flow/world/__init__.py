@@ -6,6 +6,6 @@ Modules (import them directly; this package imports nothing heavy):
 * :mod:`~tubenerf_flow.world.multirotor`: :class:`World`, the nonlinear multirotor with wind.
 * :mod:`~tubenerf_flow.world.disturbances`: wind W_T, sensing noise V_T, the initial state.
 * :mod:`~tubenerf_flow.world.textures` and :mod:`~tubenerf_flow.world.scene`: the procedural room.
-* :mod:`~tubenerf_flow.world.camera`: TinyRenderer images from an OpenCV pose and intrinsics.
+* :mod:`~tubenerf_flow.world.renderer`: TinyRenderer images from an OpenCV pose and intrinsics.
 * :mod:`~tubenerf_flow.world.rollout`: :func:`fly`, the closed loop shared by the stages.
 """

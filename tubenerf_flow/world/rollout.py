@@ -12,7 +12,7 @@ a student policy, or a mix) at 10 Hz in a :class:`~tubenerf_flow.world.multiroto
         stop if x_{t+1} leaves [state_lo, state_hi]
 
 ``render_fn(T_IC) -> image`` is any renderer: the PyBullet camera
-(:func:`tubenerf_flow.world.camera.pybullet_render_fn`) or a NeRF (the NeRF-camera simulator).
+(:func:`tubenerf_flow.world.renderer.pybullet_render_fn`) or a NeRF (the NeRF-camera simulator).
 A second renderer, ``mapping_fn``, can capture ``mapping_per_step`` frames per control step
 (3 gives 30 Hz mapping images at 640×480 while the controller runs at 10 Hz).
 """
@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tubenerf_flow.camera import Camera
+from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.frames import NU, NX, STATE_NAMES, camera_extrinsic
 from tubenerf_flow.world.disturbances import SensingNoise, sample_initial_state
 from tubenerf_flow.world.errors import WorldConfigError
