@@ -222,6 +222,6 @@ def _messages(log: DemoLog, image: str, estimator: str, links, odom_child: str) 
             "header": _stamp(t, "odom"), "step": i, "o_bar": log.o_bar[i].tolist(), "u": log.u[i].tolist(),
             "u_bar": log.u_bar[i].tolist(), "x_bar": log.x_bar[i].tolist(), "x_des": log.x_des[i].ravel().tolist(),
             "x_hat": log.x_hat[i].tolist(), "x_true": [] if log.x_true is None else log.x_true[i].tolist(),
-            "solve_ms": float(log.solve_ms[i])}))
+            "solve_ms": float("nan") if log.solve_ms is None else float(log.solve_ms[i])}))
     out.append((t0, "/chatter", "std_msgs/String", {"data": "a topic outside the contract"}))
     return out

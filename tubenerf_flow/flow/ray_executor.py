@@ -35,7 +35,7 @@ class RayExecutor:
                     ray.init(address=self.address, runtime_env=env, log_to_driver=False)
                 else:
                     ray.init(num_cpus=self.workers or os.cpu_count(), include_dashboard=False,
-                             runtime_env=env, log_to_driver=False, configure_logging=False)
+                             runtime_env=env, log_to_driver=False, configure_logging=False, _temp_dir=_ray_tmp())
             self._ray = ray
         return self._ray
 
@@ -65,3 +65,12 @@ class RayExecutor:
     def close(self) -> None:
         if self._ray is not None and not self.address:
             self._ray.shutdown()
+
+
+def _ray_tmp() -> str:
+    """Ray's session folder: under the temporary directory, unless that path is too long for the
+    Unix sockets Ray puts there (107 bytes): a stage's TMPDIR lies deep inside the store."""
+    import tempfile
+
+    tmp = tempfile.gettempdir()
+    return os.path.join(tmp if len(tmp) <= 40 else "/tmp", "ray")

@@ -542,7 +542,8 @@ def _read_steps(scan: Ros2Scan, msgs: _Decoded) -> None:
         return
     arr = {k: np.array([list(getattr(msg, k)) for _, _, msg in msgs], dtype=float) for k in ("o_bar", "u", "u_bar", "x_bar", "x_hat")}
     arr["x_des"] = np.array([list(msg.x_des) for _, _, msg in msgs], dtype=float).reshape(len(msgs), -1, NX)
-    arr["solve_ms"] = np.array([msg.solve_ms for _, _, msg in msgs], dtype=float)
+    solve = np.array([msg.solve_ms for _, _, msg in msgs], dtype=float)
+    arr["solve_ms"] = None if np.isnan(solve).all() else solve  # NaN on every step: not measured (optional)
     arr["x_true"] = np.array([list(msg.x_true) for _, _, msg in msgs], dtype=float) if truth == {NX} else None
     scan.step_ns, scan.steps = t_ns, arr
 

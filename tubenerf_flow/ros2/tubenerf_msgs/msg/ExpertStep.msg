@@ -33,5 +33,5 @@ float64[8] x_hat
 # True state x_t: 8 values in simulation, empty on a real robot (then on every step)
 float64[] x_true
 
-# Wall-clock time of the RTMPC solve, ms
+# Wall-clock time of the RTMPC solve, ms (NaN on every step when not measured: it is optional)
 float64 solve_ms
