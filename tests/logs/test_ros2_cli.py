@@ -126,7 +126,11 @@ def test_inspect_lists_every_problem_of_a_foxglove_file(store, tmp_path):
     assert "topic /expert/step: is missing" in r.stdout and "topic /estimator/pose: has schema 'foxglove.PoseStamped'" in r.stdout
     assert "topic /camera/image: images are 64x48 but /camera/calibration says 320x48" in r.stdout
     good = write_demo_mcap(tmp_path / "good.mcap", log)
-    assert cli(store, "inspect", str(good)).returncode == 0
+    r = cli(store, "inspect", str(good))
+    assert r.returncode == 0 and "without CRC protection" not in r.stdout  # the built-in writer's CRCs cover it all
+    plain = write_foreign(tmp_path / "plain.mcap", log)  # the mcap library's defaults: no data-section CRC
+    r = cli(store, "inspect", str(plain))
+    assert r.returncode == 0 and r.stdout.count("accepted without CRC protection") == 1, r.stdout
 
 
 def test_inspect_of_a_missing_or_corrupt_file_exits_2(store, tmp_path):

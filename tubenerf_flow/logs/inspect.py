@@ -68,6 +68,9 @@ def inspect_flight(path: str | Path, config: io.DemoReadConfig = io.DemoReadConf
         report.problems.append(Problem(e.topic, e.problem, e.fix))
         return report
     report.topics = _topics(c)
+    crc_note = c.crc.note(path)  # what no CRC protects, said once (as the demo stage's log says it)
+    if crc_note:
+        report.notes.append(crc_note)
     mapping = mapping or Ros2Mapping()
     if ros2.is_ros2_container(list(c.channels.values()), c.schemas):
         report.format = ROS2
