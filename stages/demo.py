@@ -142,13 +142,13 @@ def _fly_and_write(ctx: Context, params: Params, design):
 
 
 def ros2_mapping(params: Params):
-    """The topic and frame names of a ROS 2 flight, from the ``ros_*`` parameters (also used by ``inspect``)."""
+    """The topic and frame names of a ROS 2 flight, from the ``ros_*`` parameters (also used by ``inspect``):
+    each field of ``Ros2Mapping`` is the parameter of the same name behind ``ros_``."""
+    from dataclasses import fields
+
     from tubenerf_flow.logs.ros2 import Ros2Mapping
 
-    return Ros2Mapping(image_topic=params.ros_image_topic, camera_info_topic=params.ros_camera_info_topic,
-                       estimator_topic=params.ros_estimator_topic, expert_topic=params.ros_expert_topic,
-                       ground_truth_topic=params.ros_ground_truth_topic, body_frame=params.ros_body_frame,
-                       world_frame=params.ros_world_frame)
+    return Ros2Mapping(**{f.name: getattr(params, f"ros_{f.name}") for f in fields(Ros2Mapping)})
 
 
 def _fly(ctx: Context, params: Params, design):

@@ -225,3 +225,13 @@ def test_ground_truth_is_optional_unless_required(tmp_path):
     with pytest.raises(DemoLogError) as e:
         read_demo_mcap(bag, DemoReadConfig(require_ground_truth=True))
     assert e.value.topic == "/ground_truth/odom" and e.value.problem == "is missing"
+
+
+def test_the_demo_stage_parameters_are_the_ros2_mapping_with_the_same_defaults():
+    """The ``demo.ros_*`` parameters and ``Ros2Mapping`` spell the same names; their defaults must agree
+    (a ROS 2 bag read by ``inspect`` and by the stage is read the same way)."""
+    from stages.demo import Params, ros2_mapping
+    from tubenerf_flow.logs.ros2 import Ros2Mapping
+
+    assert ros2_mapping(Params()) == Ros2Mapping()
+    assert ros2_mapping(Params(ros_body_frame="base")).body_frame == "base"
