@@ -51,3 +51,15 @@ def test_a_failing_or_missing_hook_is_a_warning_and_the_stage_is_stored(toy):
         text = Path(events[0].log_path).read_text()
         assert f"WARNING tubenerf_flow.flow.worker: after-stage hook {call} failed" in text, text
         assert toy.cli("status", "a", "--json", "-s", f"a.n={n}").statuses() == {"a": "fresh"}
+
+
+def test_profiling_a_stage_writes_its_statistics_beside_its_log_and_verify_accepts_them(toy, monkeypatch):
+    import pstats
+
+    monkeypatch.setenv("TUBENERF_FLOW_PROFILE", "1")
+    r = toy.cli("run", "c", "--json")
+    assert r.rc == 0, r.stderr
+    logs = sorted((toy.store / "logs").rglob("*.pstats"))
+    assert {p.parent.name for p in logs} == r.ran() and all(p.with_suffix(".log").is_file() for p in logs)
+    assert any("run" in fn for (_, _, fn) in pstats.Stats(str(logs[0])).stats)
+    assert toy.cli("verify").rc == 0

@@ -307,8 +307,9 @@ class LocalStore:
                 live_digests.add(m["output_digest"])
             else:
                 self.drop_manifest(m["stage"], m["key"])
-                with contextlib.suppress(FileNotFoundError):
-                    (self.root / "logs" / m["stage"] / f"{m['key']}.log").unlink()
+                for suffix in (".log", ".pstats"):
+                    with contextlib.suppress(FileNotFoundError):
+                        (self.root / "logs" / m["stage"] / f"{m['key']}{suffix}").unlink()
                 removed += 1
         for folder in ("objects", "staging", "corrupt"):
             for p in sorted((self.root / folder).glob("*")):
@@ -338,8 +339,9 @@ def _audit_objects(folder: Path) -> list[Finding]:
             for p in _entries(folder) if not (_HEX64.fullmatch(p.name) and p.is_dir() and not p.is_symlink())]
 
 
-def _audit_per_stage(folder: Path, suffix: str, check) -> list[Finding]:
-    """manifests/<stage>/<key>.json and logs/<stage>/<key>.log: one folder per stage."""
+def _audit_per_stage(folder: Path, suffix: str | tuple[str, ...], check) -> list[Finding]:
+    """manifests/<stage>/<key>.json and logs/<stage>/<key>.log (and .pstats): one folder per stage."""
+    suffixes = (suffix,) if isinstance(suffix, str) else suffix
     out = []
     for d in _entries(folder):
         if not d.is_dir() or d.is_symlink():
@@ -348,8 +350,8 @@ def _audit_per_stage(folder: Path, suffix: str, check) -> list[Finding]:
         for p in _entries(d):
             if _TMP.fullmatch(p.name) and p.is_file():
                 continue  # a write a crash interrupted
-            if not (p.suffix == suffix and _HEX64.fullmatch(p.stem) and p.is_file()):
-                out.append(Finding(p, f"not a {folder.name[:-1]} (expected <key>{suffix})"))
+            if not (p.suffix in suffixes and _HEX64.fullmatch(p.stem) and p.is_file()):
+                out.append(Finding(p, f"not a {folder.name[:-1]} (expected <key>{suffixes[0]})"))
             elif check is not None and (problem := check(p)):
                 out.append(Finding(p, problem))
     return out
@@ -360,7 +362,7 @@ def _audit_manifests(folder: Path) -> list[Finding]:
 
 
 def _audit_logs(folder: Path) -> list[Finding]:
-    return _audit_per_stage(folder, ".log", None)
+    return _audit_per_stage(folder, (".log", ".pstats"), None)  # .pstats: TUBENERF_FLOW_PROFILE=1
 
 
 def _audit_refs(folder: Path) -> list[Finding]:

@@ -60,7 +60,7 @@ def main(spec_path: str, fd: int) -> int:
         ctx = Context(stage=spec["stage"], out=Path(spec["out"]), device=spec["device"], executor=executor,
                       emit=emit, log=logging.getLogger(f"stage.{spec['stage']}"))
         logging.getLogger(f"stage.{spec['stage']}").info("running with params %s", spec["params"])
-        stage.run(ctx, params, **inputs)
+        _run_profiled(stage.run, ctx, params, inputs, os.environ.get("TUBENERF_FLOW_PROFILE"), spec["log_path"])
         result = {"status": "ok", "metrics": json.loads(json.dumps(ctx.metrics, default=_plain))}
         if spec.get("after_stage"):
             _after_stage(spec["after_stage"], load_module(spec["stage"], Path(spec["file"])),
@@ -86,6 +86,20 @@ def main(spec_path: str, fd: int) -> int:
     Path(spec["result"]).write_text(json.dumps(result))
     log.flush()
     return 0 if result["status"] == "ok" else 1
+
+
+def _run_profiled(run, ctx, params, inputs: dict, profile: str | None, log_path: str) -> None:
+    """Run the stage; with ``TUBENERF_FLOW_PROFILE=1`` under cProfile, its statistics written beside the
+    stage log as ``<log>.pstats`` (read them with ``python -m pstats``). Pool workers are not profiled."""
+    if not profile:
+        return run(ctx, params, **inputs)
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        prof.runcall(run, ctx, params, **inputs)
+    finally:
+        prof.dump_stats(str(Path(log_path).with_suffix(".pstats")))
 
 
 def _stop_with_runner(runner: int, poll_s: float = 0.5, grace_s: float = 10.0) -> None:
