@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from tubenerf_flow.flow import Artifact, Context
-from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, MethodName, check_envs
+from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, MethodName, check_envs, parse_method
 
 VERSIONS = ("torch", "numpy", "onnx", "onnxruntime", "pybullet", "osqp")
 USES_DEVICE = True
@@ -24,7 +24,9 @@ USES_DEVICE = True
 @dataclass(frozen=True)
 class Params:
     method: MethodName = "tn100-bc"
-    """Imitation method (a preset: it also sets render.n_samples and demos_per_round, see pipeline.toml)."""
+    """Imitation method: bc, dagger, dr-bc, dr-dagger, tn50-bc, tn100-bc, tn50-dagger, tn100-dagger (a preset:
+    it also sets render.n_samples and demos_per_round, see pipeline.toml), or tn<N>-bc / tn<N>-dagger at
+    another N_samples. render.n_samples must be the N the name promises (0 without augmentation)."""
     rounds: int = 1
     """Training rounds: round 1 on the randomize set; each further round collects new
     demonstrations in the NeRF-camera simulator and updates the policy (needs the NeRF)."""
@@ -93,6 +95,17 @@ class Params:
         if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
             raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
         check_envs(self.score_envs, "score_envs", allow_empty=True)
+        parse_method(self.method)
+
+
+def check(params: dict) -> None:
+    """The method's name says what is rendered: render.n_samples is the N of ``tn<N>-*``, 0 otherwise."""
+    method, n = parse_method(params["train"].method), params["render"].n_samples
+    if n != method.n_samples:
+        fix = (f"set -s render.n_samples={method.n_samples}, or name the method tn{n}-{method.imitation}" if n and
+               method.augments else f"set -s render.n_samples={method.n_samples}")
+        raise ValueError(f"train.method = {method.name} promises N_samples = {method.n_samples} per step, but "
+                         f"render.n_samples = {n}: {fix}")
 
 
 def inputs(params: Params) -> list[str]:

@@ -76,6 +76,29 @@ def test_methods_parse_into_who_flies_and_what_robustifies():
     assert {parse_method(m).paper_demos_per_round for m in METHODS if m.startswith("tn")} == {1}
     with pytest.raises(ImitationError, match="tn100-dagger"):
         parse_method("tn-dagger")
+    assert [parse_method(m).n_samples for m in ("bc", "dr-dagger", "tn50-bc", "tn100-dagger", "tn10-bc")] == [0, 0, 50, 100, 10]
+    for bad in ("tn0-bc", "tn10-dr", "tn10bc", "tn10-bc ", "tn01-bc"):
+        with pytest.raises(ImitationError):
+            parse_method(bad)
+
+
+@pytest.mark.parametrize("sets, says", [
+    (["-s", "render.n_samples=20"], "train.method = tn50-bc promises N_samples = 50 per step, but render.n_samples = 20"),
+    (["-s", "train.method=tn20-bc"], "set -s render.n_samples=20"),
+    (["-s", "train.method=bc", "-s", "render.n_samples=50"], "set -s render.n_samples=0"),
+])
+def test_no_selection_renders_other_than_the_method_name_promises(tmp_path, sets, says):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "train", "--dry-run", "--store", str(tmp_path), *sets],
+                       capture_output=True, text=True, cwd=repo)
+    assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr, p.stderr
+    ok = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "train", "--dry-run", "--store", str(tmp_path),
+                         "-s", "train.method=tn20-bc", "-s", "render.n_samples=20"], capture_output=True, text=True, cwd=repo)
+    assert ok.returncode == 0, ok.stderr
 
 
 def test_reference_from_windows_rebuilds_the_task_reference(env):

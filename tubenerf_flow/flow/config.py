@@ -386,8 +386,19 @@ class Resolver:
                 values.setdefault(stage, {})[key] = v
             self._presets(values, {(s, k) for s, kv in base.items() for k in kv}, {(s, k) for s, k, _ in combo})
             label = " ".join(f"{s}.{k}={v}" for (s, k, v) in combo if any(a[0][:2] == (s, k) for a in swept))
-            out.append(Variant(label, self._instantiate(values), values))
+            params = self._instantiate(values)
+            self._cross_check(params)
+            out.append(Variant(label, params, values))
         return out
+
+    def _cross_check(self, params: dict[str, Any]) -> None:
+        """Each stage's ``check(params)``: its Params against the other stages' (after presets)."""
+        for name, spec in self.specs.items():
+            if spec.check is not None:
+                try:
+                    spec.check(params)
+                except ValueError as e:
+                    raise ConfigError(f"{self.config.path.name}: {name}: {e}") from None
 
     def _instantiate(self, values: dict[str, dict[str, Any]], where=None) -> dict[str, Any]:
         """Every stage's Params from ``values``; a refused value names ``where(stage)`` (the

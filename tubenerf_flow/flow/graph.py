@@ -4,7 +4,9 @@ A stage module declares ``Params`` (a frozen dataclass, one docstring per field)
 ``run(ctx, params, <upstream>...)`` whose parameter names are the upstream stages it
 reads, optionally ``VERSIONS`` (libraries whose version changes results),
 ``USES_DEVICE = True`` (its results depend on ``--device``) and
-``inputs(params) -> list[str]`` (the subset of its upstream that these params need).
+``inputs(params) -> list[str]`` (the subset of its upstream that these params need) and
+``check(params) -> None`` (raise ``ValueError`` when its Params do not fit the other stages':
+``params`` maps every stage's name to its Params; called once the whole selection is resolved).
 Importing a stage module must stay cheap: heavy imports belong inside ``run``.
 """
 
@@ -48,6 +50,7 @@ class StageSpec:
     uses_device: bool
     select_inputs: Callable[[Any], list[str]] | None
     sweep_report: Callable[[list], str] | None = None
+    check: Callable[[dict[str, Any]], None] | None = None
 
     def used_inputs(self, params: Any) -> tuple[str, ...]:
         if self.select_inputs is None:
@@ -144,6 +147,7 @@ def load_stage(name: str, file: Path) -> StageSpec:
         optional=frozenset(optional), versions=tuple(getattr(mod, "VERSIONS", ())),
         uses_device=bool(getattr(mod, "USES_DEVICE", False)),
         select_inputs=getattr(mod, "inputs", None), sweep_report=getattr(mod, "sweep_report", None),
+        check=getattr(mod, "check", None),
     )
 
 

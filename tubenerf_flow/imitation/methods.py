@@ -6,19 +6,25 @@ environments they are scored in. Cheap to import: stage modules use these names 
                   the expert labels what it visits, aggregate and retrain
     dr-*          the same, under an external constant force from W_T during collection (DR)
     tn{50,100}-*  one demonstration (or DAgger rollout) per round plus tube-guided augmentation
-                  of it; the previous policy is updated with the new data only
+                  of it with N_samples = 50 or 100 per step; the previous policy is updated with the
+                  new data only. Any ``tn<N>-bc`` / ``tn<N>-dagger`` names the same method at another
+                  N_samples (``tn10-bc`` is a cheap one): the name always says what is rendered.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Literal
 
 METHODS = ("bc", "dagger", "dr-bc", "dr-dagger", "tn50-bc", "tn100-bc", "tn50-dagger", "tn100-dagger")
 """Every imitation method of the paper's Table (analysis at convergence)."""
 
-MethodName = Literal[METHODS]  # type: ignore[valid-type]
-"""A Params field type whose values are :data:`METHODS`."""
+MethodName = str
+"""A Params field type: one of :data:`METHODS`, or ``tn<N>-bc`` / ``tn<N>-dagger`` (check it with
+:func:`parse_method`)."""
+
+_TN = re.compile(r"tn([1-9][0-9]{0,3})-(bc|dagger)")
 
 ENVS = ("noise", "noise+wind")
 """Target environments: sensing noise, and sensing noise plus a constant force from W_T."""
@@ -44,11 +50,13 @@ class Method:
     """One imitation method: who flies during collection, what robustifies it, how data accumulate."""
 
     name: str
-    """The method's name, one of :data:`METHODS`."""
+    """The method's name: one of :data:`METHODS`, or ``tn<N>-bc`` / ``tn<N>-dagger``."""
     imitation: Literal["bc", "dagger"]
     """``bc``: the expert flies every new demonstration; ``dagger``: the student flies (β = 0)."""
     robustification: Literal["none", "dr", "tn"]
     """``dr``: wind from W_T during collection; ``tn``: Tube-NeRF augmentation of collected data."""
+    n_samples: int = 0
+    """N_samples per step the name promises (``tn<N>``); 0 for the methods without augmentation."""
 
     @property
     def student_flies(self) -> bool:
@@ -78,9 +86,11 @@ class Method:
 
 
 def parse_method(name: str) -> Method:
-    """The :class:`Method` named ``name`` (``"dr-dagger"``, ``"tn50-bc"``, ...)."""
+    """The :class:`Method` named ``name`` (``"dr-dagger"``, ``"tn50-bc"``, ``"tn10-bc"``, ...)."""
+    if m := _TN.fullmatch(str(name)):
+        return Method(name, m.group(2), "tn", int(m.group(1)))  # type: ignore[arg-type]
     if name not in METHODS:
-        raise ImitationError(f"unknown method {name!r}; use one of {', '.join(METHODS)}")
+        raise ImitationError(f"unknown method {name!r}; use one of {', '.join(METHODS)}, or tn<N>-bc / "
+                             "tn<N>-dagger for Tube-NeRF at N_samples = N (1 <= N <= 9999)")
     prefix, _, imitation = name.rpartition("-")
-    robust = "none" if not prefix else ("dr" if prefix == "dr" else "tn")
-    return Method(name, imitation, robust)  # type: ignore[arg-type]
+    return Method(name, imitation, "dr" if prefix == "dr" else "none")  # type: ignore[arg-type]
