@@ -30,9 +30,26 @@ class Params:
     use_calibration_prior: bool = True
     """Start from the MCAP's camera calibration."""
     refine_intrinsics: bool = True
-    """Let bundle adjustment refine focal length and distortion (False keeps the calibration)."""
+    """Let bundle adjustment refine the focal length (False keeps the calibration)."""
+    refine_distortion: bool = False
+    """Let bundle adjustment also refine the distortion (only with refine_intrinsics); False keeps the
+    calibration's. On the quick demo at first_octave 0, refining it put the aligned cameras 4.9 mm
+    from the truth (focal 0.3 % off) against 2.2 mm (focal 0.13 %) keeping it; at first_octave -1,
+    refining both gave 2.0 mm. Turn it on for a camera whose calibration has no distortion model."""
+    ba_global_ratio: float = 1.4
+    """The mapper's global bundle adjustment runs each time the registered frames (or points) grow
+    by this factor (COLMAP's default 1.1); the final one always runs. With ba_global_iterations = 30
+    it cut the quick demo's mapping from 106 to 74 CPU s at first_octave -1 (26 to 19 at 0), the
+    cameras as far from the truth (2.0 mm both)."""
+    ba_global_iterations: int = 30
+    """Solver iterations of each global bundle adjustment (COLMAP's default 50)."""
     max_features: int = 4096
     """SIFT features per image."""
+    first_octave: int = 0
+    """SIFT's first octave: 0 extracts at the frames' resolution; -1 (COLMAP's default) upsamples
+    them 2x first: on the quick demo (100 frames, 640x480) 55 CPU s of extraction and 59 of matching
+    (2,600 keypoints a frame) against 15 and 13 at 0 (1,650). Small frames want -1 (the tiny
+    profile's 320x240)."""
     init_min_tri_angle_deg: float = 8.0
     """Smallest triangulation angle of the mapper's initial pair (COLMAP's default, 16°, warped
     short flights of the built-in world)."""
@@ -60,6 +77,11 @@ class Params:
             raise ValueError(f"init_min_tri_angle_deg must be in (0, 90), got {self.init_min_tri_angle_deg}")
         if self.min_median_keypoints < 0:
             raise ValueError(f"min_median_keypoints must be >= 0, got {self.min_median_keypoints}")
+        if self.first_octave not in (-1, 0):
+            raise ValueError(f"first_octave must be -1 or 0, got {self.first_octave}")
+        if not 1 < self.ba_global_ratio <= 10 or self.ba_global_iterations < 1:
+            raise ValueError(f"ba_global_ratio in (1, 10] and ba_global_iterations >= 1 required, got "
+                             f"{self.ba_global_ratio}, {self.ba_global_iterations}")
         if not self.refine_intrinsics and not self.use_calibration_prior:
             raise ValueError("refine_intrinsics=false needs use_calibration_prior=true (there is nothing to keep)")
         if self.loop_detection and not self.vocab_tree_path:
@@ -79,13 +101,15 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
     log = read_demo_mcap(demo.path / "demo.mcap")
     pick = np.unique(np.linspace(0, log.n_images - 1, min(params.frames, log.n_images)).round().astype(int))
     opts = ColmapOptions(camera_model=params.camera_model, max_num_features=params.max_features,
+                         first_octave=params.first_octave, ba_global_ratio=params.ba_global_ratio,
+                         ba_global_max_num_iterations=params.ba_global_iterations,
                          sequential_overlap=params.overlap, loop_detection=params.loop_detection,
                          vocab_tree_path=params.vocab_tree_path or None,
                          min_registered_ratio=params.min_registered_ratio, num_threads=params.threads,
                          min_median_keypoints=params.min_median_keypoints,
                          seed=params.seed, keep_database=False, init_min_tri_angle_deg=params.init_min_tri_angle_deg,
                          refine_focal_length=params.refine_intrinsics,
-                         refine_distortion=params.refine_intrinsics)
+                         refine_distortion=params.refine_intrinsics and params.refine_distortion)
     with tempfile.TemporaryDirectory() as tmp:
         files = []
         for i in pick:

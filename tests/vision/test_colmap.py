@@ -136,6 +136,12 @@ def test_bad_inputs_raise_typed_errors(textured_frames, tmp_path):
         ColmapOptions(loop_detection=True)
     with pytest.raises(ValueError, match="'FISHEYE'"):
         ColmapOptions(camera_model="FISHEYE")
+    with pytest.raises(ValueError, match="first_octave"):
+        ColmapOptions(first_octave=-2)
+    with pytest.raises(ValueError, match="ba_global_ratio"):
+        ColmapOptions(ba_global_ratio=1.0)
+    with pytest.raises(ValueError, match="ba_global_max_num_iterations"):
+        ColmapOptions(ba_global_max_num_iterations=0)
     with pytest.raises(ColmapInputError, match="scaled"):
         reconstruct(textured_frames.images[:3], tmp_path, Camera.from_fov(640, 480, 90.0))
     with pytest.raises(ColmapInputError, match="uint8"):

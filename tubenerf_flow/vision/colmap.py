@@ -81,6 +81,10 @@ class ColmapOptions:
     """COLMAP camera model shared by all frames: one of SUPPORTED_MODELS (OPENCV = RADTAN)."""
     max_num_features: int = 4096
     """SIFT keypoints kept per image."""
+    first_octave: int = -1
+    """SIFT's first octave: -1 (COLMAP's default) upsamples each frame 2x before the pyramid; 0
+    starts at the native resolution, about a quarter of the extraction work and, at 640x480 in the
+    built-in world, 1,650 keypoints a frame instead of 2,600 and a quarter of the matching work."""
     sequential_overlap: int = 10
     """Each frame is matched with this many following frames."""
     quadratic_overlap: bool = True
@@ -90,6 +94,13 @@ class ColmapOptions:
     vocab_tree_path: str | None = None
     """A COLMAP vocabulary-tree file (e.g. vocab_tree_flickr100K_words32K.bin) for loop
     detection; it is never downloaded."""
+    ba_global_ratio: float = 1.1
+    """The incremental mapper runs a global bundle adjustment each time the registered frames (or
+    points) grow by this factor (COLMAP's ``ba_global_frames_ratio`` and ``ba_global_points_ratio``,
+    default 1.1); the last one always runs. 1.4 with 30 iterations cut the 100-frame quick
+    demonstration's mapping from 106 to 74 CPU s for the same poses."""
+    ba_global_max_num_iterations: int | None = None
+    """Solver iterations of each global bundle adjustment (None: COLMAP's default)."""
     min_num_matches: int = 15
     """Verified matches for a frame pair to count in mapping."""
     init_min_tri_angle_deg: float = 8.0
@@ -123,6 +134,13 @@ class ColmapOptions:
                              f"got {self.camera_model!r}")
         if self.max_num_features < 64:
             raise ValueError(f"ColmapOptions.max_num_features must be >= 64, got {self.max_num_features!r}")
+        if self.first_octave not in (-1, 0, 1):
+            raise ValueError(f"ColmapOptions.first_octave must be -1, 0 or 1, got {self.first_octave!r}")
+        if not self.ba_global_ratio > 1.0:
+            raise ValueError(f"ColmapOptions.ba_global_ratio must be > 1, got {self.ba_global_ratio!r}")
+        if self.ba_global_max_num_iterations is not None and self.ba_global_max_num_iterations < 1:
+            raise ValueError(f"ColmapOptions.ba_global_max_num_iterations must be >= 1 or None, "
+                             f"got {self.ba_global_max_num_iterations!r}")
         if self.sequential_overlap < 1:
             raise ValueError(f"ColmapOptions.sequential_overlap must be >= 1, got {self.sequential_overlap!r}")
         if self.loop_detection and not self.vocab_tree_path:
@@ -296,6 +314,7 @@ def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
     extraction.num_threads = options.num_threads
     extraction.use_gpu = False
     extraction.sift.max_num_features = options.max_num_features
+    extraction.sift.first_octave = options.first_octave
     pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction,
                               device=pycolmap.Device.cpu)
@@ -333,6 +352,9 @@ def _map(db: Path, image_dir: Path, out_dir: Path, options: ColmapOptions) -> di
     pipe.mapper.num_threads = options.num_threads
     pipe.triangulation.random_seed = options.seed
     pipe.mapper.init_min_tri_angle = options.init_min_tri_angle_deg
+    pipe.ba_global_frames_ratio = pipe.ba_global_points_ratio = options.ba_global_ratio
+    if options.ba_global_max_num_iterations is not None:
+        pipe.ba_global_max_num_iterations = options.ba_global_max_num_iterations
     pipe.ba_refine_focal_length = options.refine_focal_length
     pipe.ba_refine_principal_point = options.refine_principal_point
     pipe.ba_refine_extra_params = options.refine_distortion
