@@ -91,9 +91,28 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
     import numpy as np
 
     from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.flow import StageError
+    from tubenerf_flow.imitation.demonstration import (DemonstrationError, fly_demonstration, import_demonstration,
+                                                       write_demonstration)
+    from tubenerf_flow.imitation.world_sim import WorldSpec
+    from tubenerf_flow.logs.mcap_io import DemoReadConfig
 
     design = TubeDesign.from_json(tube.json("tube.json"))
-    log = _import(ctx, params, design) if params.source else _fly_and_write(ctx, params, design)
+    try:
+        if params.source:
+            config = DemoReadConfig(min_images=params.min_images, min_steps=params.min_steps, step_dt_s=design.ts_s,
+                                    step_dt_rel_tol=params.step_dt_rel_tol,
+                                    images_outside_poses=params.images_outside_poses, fix_prefix="-s demo.")
+            log, report = import_demonstration(params.source, config, ros2_mapping(params), ctx.log)
+            ctx.metrics.update(images_dropped=report.images_dropped, crc_unprotected=report.crc.unprotected())
+        else:
+            spec = WorldSpec(scene_seed=params.scene_seed, textured=params.textured, map_width=params.image_width)
+            log = fly_demonstration(design, spec, params.trajectory, params.steps, params.seed, params.noise_scale,
+                                    params.wind_weight_frac, params.image_hz // 10, params.jpeg_quality,
+                                    ctx.executor, ctx.log)
+    except DemonstrationError as e:
+        raise StageError(str(e)) from None
+    write_demonstration(ctx.out / "demo.mcap", log, imported=bool(params.source))
     ref = log.x_des[:, 0, :3]
     pos = log.x_true[:, :3] if log.x_true is not None else log.x_hat[:, :3]
     inside = design.x.contains(log.x_true) if log.x_true is not None else np.ones(log.n_steps, bool)
@@ -106,41 +125,6 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
         ctx.metrics["mpc_ms_mean"] = round(float(np.mean(log.solve_ms)), 4)
 
 
-def _import(ctx: Context, params: Params, design):
-    """Check the user's flight (Foxglove JSON or a ROS 2 bag), store it in the contract's own form as
-    demo.mcap (later stages read that without the ROS 2 mapping; the same flight gives the same
-    artifact whatever its encoding), and log what no CRC protects or was dropped."""
-    from tubenerf_flow.flow import StageError
-    from tubenerf_flow.logs.mcap_io import DemoLogError, DemoReadConfig, read_demo_import, write_demo_mcap
-
-    config = DemoReadConfig(min_images=params.min_images, min_steps=params.min_steps, step_dt_s=design.ts_s,
-                            step_dt_rel_tol=params.step_dt_rel_tol, images_outside_poses=params.images_outside_poses,
-                            fix_prefix="-s demo.")
-    try:
-        log, report = read_demo_import(params.source, config, ros2_mapping(params))
-    except DemoLogError as e:
-        raise StageError(str(e)) from None
-    for note in report.notes(params.source):
-        ctx.log.warning("%s", note)
-    write_demo_mcap(ctx.out / "demo.mcap", log, imported=True)
-    ctx.metrics.update(images_dropped=report.images_dropped, crc_unprotected=report.crc.unprotected())
-    return log
-
-
-def _fly_and_write(ctx: Context, params: Params, design):
-    """Fly the built-in world and write demo.mcap; the solve times (wall clock) stay out of the file so
-    that the same key gives the same bytes: the returned log keeps them for the metrics."""
-    from dataclasses import replace
-
-    from tubenerf_flow.logs.demo_log import drop_images, images_outside_poses
-    from tubenerf_flow.logs.mcap_io import write_demo_mcap
-
-    log = _fly(ctx, params, design)
-    log = drop_images(log, images_outside_poses(log))  # images after the last step would have no pose
-    write_demo_mcap(ctx.out / "demo.mcap", replace(log, solve_ms=None))
-    return log
-
-
 def ros2_mapping(params: Params):
     """The topic and frame names of a ROS 2 flight, from the ``ros_*`` parameters (also used by ``inspect``):
     each field of ``Ros2Mapping`` is the parameter of the same name behind ``ros_``."""
@@ -149,33 +133,6 @@ def ros2_mapping(params: Params):
     from tubenerf_flow.logs.ros2 import Ros2Mapping
 
     return Ros2Mapping(**{f.name: getattr(params, f"ros_{f.name}") for f in fields(Ros2Mapping)})
-
-
-def _fly(ctx: Context, params: Params, design):
-    import numpy as np
-
-    from tubenerf_flow.flow import StageError
-    from tubenerf_flow.imitation.world_sim import WorldSpec, fly_expert, demo_log, open_world, task_reference
-    from tubenerf_flow.control.errors import ControlError
-    from tubenerf_flow.world.disturbances import sample_wind_force_n
-
-    spec = WorldSpec(scene_seed=params.scene_seed, textured=params.textured, map_width=params.image_width)
-    try:
-        x_des = task_reference(design, params.trajectory, steps=params.steps)
-    except ControlError as e:
-        raise StageError(f"demo.trajectory={params.trajectory}: {e}") from None
-    rng = np.random.default_rng(params.seed)
-    with open_world(spec) as sim:
-        wind = sample_wind_force_n(rng, sim.world.params.weight_n, (params.wind_weight_frac,) * 2) if params.wind_weight_frac else None
-        ctx.log.info("flying %s for %d steps", params.trajectory, params.steps)
-        r = fly_expert(sim, design, x_des, params.steps, rng, params.noise_scale, wind, params.image_hz // 10)
-    if r.violation is not None:
-        raise StageError(f"demo: the expert failed at {r.violation.message}; the trajectory or the tube "
-                         "(tube.*) does not fit the flight space — see the stage log")
-    meta = {"world": spec.to_json(), "trajectory": params.trajectory, "seed": params.seed,
-            "tube_z": [design.z.lo.tolist(), design.z.hi.tolist()],
-            "noise_scale": params.noise_scale, "wind_force_n": None if wind is None else wind.tolist()}
-    return demo_log(r, spec, meta, params.jpeg_quality)
 
 
 def view(rec, art: Artifact) -> list:

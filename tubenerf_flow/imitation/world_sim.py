@@ -58,7 +58,10 @@ class WorldSpec:
 class SimWorld:
     spec: WorldSpec
     client: int
+    """The PyBullet client of the room, which the cameras render."""
     world: object
+    """The multirotor, in a client of its own (``world.client``): a physics step then walks one body
+    instead of the room's 237, and leaves the controller's caches alone (issue 20)."""
     scene: object
 
     def renderer(self, camera: Camera):
@@ -69,21 +72,35 @@ class SimWorld:
 
 
 @contextlib.contextmanager
-def open_world(spec: WorldSpec) -> Iterator[SimWorld]:
-    """A PyBullet DIRECT client with the room and the multirotor; disconnected on exit."""
+def open_scene(spec: WorldSpec) -> Iterator[tuple[int, object]]:
+    """A PyBullet DIRECT client with the room only, ``(client, scene)``; disconnected on exit."""
     import pybullet as p
 
-    from tubenerf_flow.world.multirotor import World
-    from tubenerf_flow.world.params import MultirotorParams
     from tubenerf_flow.world.scene import SceneConfig, build_scene
 
     client = p.connect(p.DIRECT)
     try:
-        scene = build_scene(client, SceneConfig(seed=spec.scene_seed, textured=spec.textured))
-        world = World(MultirotorParams(), client)
-        yield SimWorld(spec, client, world, scene)
+        yield client, build_scene(client, SceneConfig(seed=spec.scene_seed, textured=spec.textured))
     finally:
         p.disconnect(client)
+
+
+@contextlib.contextmanager
+def open_world(spec: WorldSpec) -> Iterator[SimWorld]:
+    """The room (:func:`open_scene`) and the multirotor in a second DIRECT client; both disconnected on exit.
+    The vehicle has no collision or visual shape, so the room never acted on it: the two clients fly
+    exactly as one did."""
+    import pybullet as p
+
+    from tubenerf_flow.world.multirotor import World
+    from tubenerf_flow.world.params import MultirotorParams
+
+    with open_scene(spec) as (client, scene):
+        physics = p.connect(p.DIRECT)
+        try:
+            yield SimWorld(spec, client, World(MultirotorParams(), physics), scene)
+        finally:
+            p.disconnect(physics)
 
 
 def task_reference(design, trajectory: str, horizon: int = 30, steps: int | None = None) -> np.ndarray:
@@ -98,11 +115,13 @@ def task_reference(design, trajectory: str, horizon: int = 30, steps: int | None
 
 
 def fly_expert(sim: SimWorld, design, x_des: np.ndarray, steps: int, rng: np.random.Generator,
-               noise_scale: float = 1.0, wind_force_n: np.ndarray | None = None, mapping_per_step: int = 0):
+               noise_scale: float = 1.0, wind_force_n: np.ndarray | None = None, mapping_per_step: int = 0,
+               render: bool = True):
     """The output-feedback RTMPC expert flying ``steps`` steps in the world; returns the Rollout.
 
     Mapping frames (``mapping_per_step`` per 0.1 s step, 3 = 30 Hz) are rendered at the
-    mapping resolution. An infeasible QP or a state outside X ends the episode (recorded).
+    mapping resolution; ``render=False`` records only their poses and times (the caller renders
+    them after the flight). An infeasible QP or a state outside X ends the episode (recorded).
     """
     from tubenerf_flow.control.errors import InfeasibleMPCError
     from tubenerf_flow.control.expert import Expert
@@ -111,25 +130,50 @@ def fly_expert(sim: SimWorld, design, x_des: np.ndarray, steps: int, rng: np.ran
     cam = sim.spec.mapping_camera()
     return fly(sim.world, expert_controller(Expert(design, x_des)), x_des, steps, rng, noise_scale=noise_scale,
                wind_force_n=wind_force_n, T_BC=sim.spec.T_BC, state_lo=design.x.lo, state_hi=design.x.hi,
-               mapping_fn=sim.renderer(cam) if mapping_per_step else None,
-               mapping_per_step=max(1, mapping_per_step), mapping_camera=cam, stop_on=(InfeasibleMPCError,))
+               mapping_fn=sim.renderer(cam) if mapping_per_step and render else None,
+               mapping_per_step=max(1, mapping_per_step), mapping_camera=cam, stop_on=(InfeasibleMPCError,),
+               mapping_poses_only=bool(mapping_per_step) and not render)
 
 
-def demo_log(rollout, spec: WorldSpec, meta: dict, jpeg_quality: int = 95):
-    """The paper's demonstration τ̄ of an expert Rollout as a :class:`DemoLog` (times on the ns grid)."""
+def _grid(t) -> np.ndarray:
+    """Times (s) on the log's nanosecond grid."""
+    return np.round(np.asarray(t, dtype=float) * 1e9) / 1e9
+
+
+def step_times(n: int) -> np.ndarray:
+    """The log's times of n control steps, 0 … (n − 1) Ts (s)."""
+    return _grid(np.arange(n) * 0.1)
+
+
+def logged_frames(rollout) -> np.ndarray:
+    """(M,) bool: the mapping frames a demonstration logs, those within the span of its poses,
+    0 … (L − 1) Ts (a frame after the last step would have no pose)."""
+    t, img_t = step_times(rollout.episode_length), _grid(rollout.mapping_t_s)
+    if not len(t):
+        return np.zeros(img_t.shape, bool)
+    return (img_t >= t[0]) & (img_t <= t[-1])
+
+
+def demo_log(rollout, spec: WorldSpec, meta: dict, jpeg_quality: int = 95, images_jpeg: list[bytes] | None = None):
+    """The paper's demonstration τ̄ of an expert Rollout as a :class:`DemoLog` (times on the ns grid),
+    with the :func:`logged_frames` as images: ``images_jpeg`` where they were rendered after the flight,
+    else the Rollout's own mapping images encoded at ``jpeg_quality``."""
     from tubenerf_flow.frames import T_IB
     from tubenerf_flow.logs.demo_log import DemoLog, encode_jpeg
 
     n = rollout.episode_length
     steps = rollout.infos[:n]
-    grid = lambda t: np.round(np.asarray(t, dtype=float) * 1e9) / 1e9  # noqa: E731
-    step_t = grid(np.arange(n) * 0.1)
+    step_t = step_times(n)
     x_hat = np.array([s.x_hat for s in steps]).reshape(-1, 8)
-    images = rollout.mapping_images if rollout.mapping_images is not None else np.zeros((0, 1, 1, 3), np.uint8)
-    keep = rollout.mapping_t_s <= step_t[-1] + 0.1 if n else np.zeros(0, bool)
+    keep = logged_frames(rollout)
+    if images_jpeg is None:
+        images = rollout.mapping_images if rollout.mapping_images is not None else np.zeros((0, 1, 1, 3), np.uint8)
+        images_jpeg = [encode_jpeg(im, jpeg_quality) for im in images[keep]]
+    if len(images_jpeg) != int(keep.sum()):
+        raise ValueError(f"demo_log: {len(images_jpeg)} images for the {int(keep.sum())} logged mapping frames")
     return DemoLog(
         camera=spec.mapping_camera(), T_BC=spec.T_BC,
-        image_t_s=grid(rollout.mapping_t_s[keep]), images_jpeg=[encode_jpeg(im, jpeg_quality) for im in images[keep]],
+        image_t_s=_grid(rollout.mapping_t_s)[keep], images_jpeg=list(images_jpeg),
         est_t_s=step_t, est_T_IB=np.array([T_IB(x) for x in x_hat]).reshape(-1, 4, 4),
         gt_t_s=step_t, gt_T_IB=rollout.T_IBs[:n],
         step_t_s=step_t, o_bar=rollout.o_bars[:n], u=rollout.us[:n],

@@ -154,7 +154,8 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
         state_lo: np.ndarray | None = None, state_hi: np.ndarray | None = None,
         mapping_fn: RenderFn | None = None, mapping_per_step: int = 3, mapping_every: int = 1,
         stop_on: tuple[type[BaseException], ...] = (), noise: SensingNoise | None = None,
-        camera: Camera | None = None, mapping_camera: Camera | None = None) -> Rollout:
+        camera: Camera | None = None, mapping_camera: Camera | None = None,
+        mapping_poses_only: bool = False) -> Rollout:
     """Fly ``controller`` for ``steps`` control steps along x_des (≥ steps + 1, 8).
 
     rng draws x0 (when not given) and then the measurement noise, in that order.
@@ -165,7 +166,9 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
     at other steps). state_lo/state_hi: (8,) bounds whose violation ends the episode (default
     unbounded). mapping_fn: renderer of mapping frames, ``mapping_per_step`` per control step
     at the steps t with t % mapping_every == 0 (3 and 1: 30 Hz; 1 and 3: ~3.3 Hz, about 100
-    frames over T1, what COLMAP needs).
+    frames over T1, what COLMAP needs). mapping_poses_only: record the poses and times of those
+    frames but render none (no mapping_fn needed; ``mapping_images`` stays None): the caller renders
+    them after the flight, so that no render runs between two controller calls.
     stop_on: controller exception types that end the episode (recorded) instead of propagating.
     camera, mapping_camera: the true intrinsics behind render_fn and mapping_fn, only recorded
     in the Rollout (the renderers already carry them).
@@ -174,7 +177,8 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
     wind = None if wind_force_n is None else np.asarray(wind_force_n, dtype=float)
     lo = np.full(NX, -np.inf) if state_lo is None else np.asarray(state_lo, dtype=float)
     hi = np.full(NX, np.inf) if state_hi is None else np.asarray(state_hi, dtype=float)
-    _validate(x_des, steps, wind, lo, hi, image_every, mapping_per_step if mapping_fn else 0, mapping_every, world)
+    mapping = mapping_fn is not None or mapping_poses_only
+    _validate(x_des, steps, wind, lo, hi, image_every, mapping_per_step if mapping else 0, mapping_every, world)
     T_BC = camera_extrinsic(45.0) if T_BC is None else np.asarray(T_BC, dtype=float)
     noise = SensingNoise(scale=noise_scale) if noise is None else noise
 
@@ -212,10 +216,11 @@ def fly(world: World, controller: Controller, x_des: np.ndarray, steps: int, rng
             raise WorldConfigError(f"controller returned u of shape {u.shape} at step {t}; it must be ({NU},)")
         us.append(u)
         infos.append(info)
-        if mapping_fn is not None and mapping_per_step and t % mapping_every == 0:
+        if mapping and mapping_per_step and t % mapping_every == 0:
             for k in range(mapping_per_step):
                 T_IC = world.pose() @ T_BC
-                map_images.append(mapping_fn(T_IC))
+                if not mapping_poses_only:
+                    map_images.append(mapping_fn(T_IC))
                 map_poses.append(T_IC)
                 map_times.append(world.t_s)
                 world.advance(u, _wind_at(wind, t), ticks // mapping_per_step)
