@@ -50,7 +50,7 @@ def fly_demonstration(design, spec: WorldSpec, trajectory: str, steps: int, seed
     except ControlError as e:
         raise DemonstrationError(f"demo.trajectory={trajectory}: {e}") from None
     rng = np.random.default_rng(seed)
-    with open_world(spec) as sim:
+    with open_world(spec, room=False) as sim:  # the flight renders nothing: no room to build
         wind = sample_wind_force_n(rng, sim.world.params.weight_n, (wind_weight_frac,) * 2) if wind_weight_frac else None
         if log is not None:
             log.info("flying %s for %d steps", trajectory, steps)

@@ -57,8 +57,8 @@ class WorldSpec:
 @dataclass
 class SimWorld:
     spec: WorldSpec
-    client: int
-    """The PyBullet client of the room, which the cameras render."""
+    client: int | None
+    """The PyBullet client of the room, which the cameras render (None: no room)."""
     world: object
     """The multirotor, in a client of its own (``world.client``): a physics step then walks one body
     instead of the room's 237, and leaves the controller's caches alone (issue 20)."""
@@ -66,8 +66,11 @@ class SimWorld:
 
     def renderer(self, camera: Camera):
         """``render_fn(T_IC) -> (H, W, 3) uint8`` through the world's camera."""
+        from tubenerf_flow.world.errors import WorldConfigError
         from tubenerf_flow.world.renderer import pybullet_render_fn
 
+        if self.client is None:
+            raise WorldConfigError("this world was opened without its room (open_world(..., room=False)): nothing to render")
         return pybullet_render_fn(self.client, camera)
 
 
@@ -86,16 +89,17 @@ def open_scene(spec: WorldSpec) -> Iterator[tuple[int, object]]:
 
 
 @contextlib.contextmanager
-def open_world(spec: WorldSpec) -> Iterator[SimWorld]:
+def open_world(spec: WorldSpec, room: bool = True) -> Iterator[SimWorld]:
     """The room (:func:`open_scene`) and the multirotor in a second DIRECT client; both disconnected on exit.
     The vehicle has no collision or visual shape, so the room never acted on it: the two clients fly
-    exactly as one did."""
+    exactly as one did. ``room=False``: the multirotor only (``client`` and ``scene`` None), for a
+    flight that renders nothing."""
     import pybullet as p
 
     from tubenerf_flow.world.multirotor import World
     from tubenerf_flow.world.params import MultirotorParams
 
-    with open_scene(spec) as (client, scene):
+    with open_scene(spec) if room else contextlib.nullcontext((None, None)) as (client, scene):
         physics = p.connect(p.DIRECT)
         try:
             yield SimWorld(spec, client, World(MultirotorParams(), physics), scene)

@@ -9,7 +9,7 @@ the flight space (plus a margin) and the walls; only flat mats and low crates li
 flight space.
 
 Every surface is a mesh quad with explicit texture coordinates and its own texture
-(:func:`tubenerf_flow.world.textures.procedural_texture`), written as a PNG into a temporary
+(:func:`tubenerf_flow.world.textures.procedural_texture`), written as a BMP into a temporary
 folder, loaded with ``p.loadTexture`` and deleted. Surfaces seen from close range (the floor
 near the flight space, the objects) get finer textures. ``textured=False`` builds the same
 geometry with flat colours. Geometry, textures and colours draw from separate generators seeded
@@ -242,8 +242,8 @@ class _Builder:
         seed = self.config.seed
         if self.config.textured:
             tex = procedural_texture(np.random.default_rng([seed, _TEXTURE, i]), texture_px)
-            path = self.folder / f"tex_{i:04d}.png"
-            cv2.imwrite(str(path), tex[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 0])
+            path = self.folder / f"tex_{i:04d}.bmp"  # uncompressed: written and read 1 s sooner than a PNG
+            cv2.imwrite(str(path), tex[..., ::-1])
             tid = p.loadTexture(str(path), physicsClientId=cid)
             p.changeVisualShape(body, -1, textureUniqueId=tid, physicsClientId=cid)
         else:
