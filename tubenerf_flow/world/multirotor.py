@@ -204,11 +204,13 @@ class World:
         prm, cid, body = self.params, self.client, self.body
         dt_tick_s = 1.0 / prm.attitude_hz
         for _ in range(n_ticks):
-            _, r, _, omega_b = self._kinematics()
+            kinematics = self._kinematics()
+            _, r, _, omega_b = kinematics
             tau_att = self.attitude.torque_nm(r, omega_b, u[0], u[1], dt_tick_s)
             thrust = collective_thrust_n(prm, r, u[2])
-            for _ in range(prm.physics_per_tick):
-                _, r, vel, omega_b = self._kinematics()
+            for k in range(prm.physics_per_tick):
+                # the tick's first physics step starts from the state just read: no second query
+                _, r, vel, omega_b = kinematics if k == 0 else self._kinematics()
                 f_b = np.array([0.0, 0.0, thrust]) + drag_force_b_n(prm, r.T @ vel) + r.T @ f_wind_i
                 tau_b = tau_att - prm.angular_drag_nms * omega_b
                 p.applyExternalForce(body, -1, f_b.tolist(), [0.0, 0.0, 0.0], p.LINK_FRAME, physicsClientId=cid)
