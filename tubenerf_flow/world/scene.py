@@ -222,29 +222,16 @@ def _cylinder_mesh(radius_m: float, height_m: float, segments: int = 20) -> _Mes
 
 # --- builder --------------------------------------------------------------------------------
 class _Builder:
-    """Plans bodies one by one (body i has texture or colour stream i), then creates them in
-    :meth:`create`'s order."""
+    """Creates bodies one by one, each with its own texture (or flat colour)."""
 
     def __init__(self, client: int, config: SceneConfig, folder: Path):
         self.client, self.config, self.folder = client, config, folder
         self.scene = Scene(config, client)
-        self.planned: list[tuple] = []
+        self.count = 0
 
     def add(self, name: str, mesh: _Mesh, position: np.ndarray, yaw_rad: float, texture_px: int) -> None:
-        self.planned.append((name, mesh, position, yaw_rad, texture_px))
-
-    def create(self, first: int) -> None:
-        """Create the planned bodies ``first`` … end, then 0 … first − 1: TinyRenderer draws bodies in
-        the order they were created and shades a pixel only when it passes the depth test, so the
-        objects, which hide parts of the room, go first (about 9 % less render time, the same pixels:
-        no two bodies share a visible surface). ``scene.objects`` keeps the planned order."""
-        n = len(self.planned)
-        made = {i: self._create(i, *self.planned[i]) for i in [*range(first, n), *range(first)]}
-        self.scene.objects.extend(made[i] for i in range(n))
-
-    def _create(self, i: int, name: str, mesh: _Mesh, position: np.ndarray, yaw_rad: float,
-                texture_px: int) -> SceneObject:
-        cid = self.client
+        cid, i = self.client, self.count
+        self.count += 1
         vs = p.createVisualShape(p.GEOM_MESH, vertices=mesh.vertices, indices=mesh.indices, uvs=mesh.uvs,
                                  normals=mesh.normals, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0],
                                  physicsClientId=cid)
@@ -266,7 +253,7 @@ class _Builder:
         c, s = np.cos(yaw_rad), np.sin(yaw_rad)
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         w = v @ rot.T + np.asarray(position, dtype=float)
-        return SceneObject(name, body, tuple(w.min(0)), tuple(w.max(0)))
+        self.scene.objects.append(SceneObject(name, body, tuple(w.min(0)), tuple(w.max(0))))
 
 
 def _room(b: _Builder) -> None:
@@ -434,7 +421,5 @@ def build_scene(client: int, config: SceneConfig = SceneConfig()) -> Scene:
     with tempfile.TemporaryDirectory(prefix="tubenerf_scene_") as tmp:
         b = _Builder(client, config, Path(tmp))
         _room(b)
-        n_room = len(b.planned)
         _objects(b, np.random.default_rng([config.seed, _GEOMETRY]))
-        b.create(first=n_room)
     return b.scene
