@@ -2,11 +2,13 @@
 a coarse-to-fine voxel field in pure PyTorch (CPU or CUDA), trained on the COLMAP-registered
 frames with their poses in the robot frame, every k-th frame held out.
 
-Metrics: held-out PSNR at 128×96 and at the training resolution, SSIM, ``render_fps`` (held-out
-views at 128×96 per second, after the one-time render cache: ``render_cache_s``), and, for the built-in
-world, ``psnr_tube_db``: NeRF renders against world renders at states sampled inside the tube
-around the trajectory — exactly the views the augmentation will ask for. What ran: ``steps_per_level``,
-``levels_reached`` and ``voxel_m_reached``; ``load_dependent`` is true when a wall-clock cap
+Metrics (measured by :mod:`tubenerf_flow.nerf.evaluate`): held-out PSNR at 128×96 and at the
+training resolution, SSIM, ``render_fps`` (held-out views at 128×96 per second, best of 3 passes,
+after the one-time render cache: ``render_cache_s``), and, for the built-in world, ``psnr_tube_db``:
+NeRF renders against world renders at states sampled inside the tube around the trajectory —
+exactly the views the augmentation will ask for. What ran: ``steps_per_level``, ``levels_reached``,
+``voxel_m_reached``, ``samples_per_ray`` (training, per level) and ``render_occupancy`` (the open
+share of the box, what rendering samples); ``load_dependent`` is true when a wall-clock cap
 (``time_budget_s``) was asked for.
 
 The work is a step budget (``steps`` per level), so the field does not depend on the machine's load:
@@ -75,23 +77,22 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     import numpy as np
     import torch
 
-    from tubenerf_flow.vision.camera import Camera
     from tubenerf_flow.logs.demo_log import decode_jpeg
+    from tubenerf_flow.nerf.evaluate import EVAL_WH, evaluate_holdout, holdout_mask, side_by_side
     from tubenerf_flow.nerf.field import scene_box
     from tubenerf_flow.nerf.io import save
-    from tubenerf_flow.nerf.render import psnr, render, ssim
     from tubenerf_flow.nerf.train import NerfConfig, fit
+    from tubenerf_flow.vision.camera import Camera
 
     torch.set_num_threads(params.threads)
     a = align.json("align.json")
     cam = Camera.from_json(a["camera"])
     T = np.array(a["T_IC"])
     images = np.stack([decode_jpeg((align.path / "images" / f"{j:06d}.jpg").read_bytes()) for j in a["demo_image_index"]])
-    hold = np.arange(len(T)) % params.holdout_every == params.holdout_every // 2
+    hold = holdout_mask(len(T), params.holdout_every)
     box = scene_box(T[:, :3, 3], np.array(a["points_xyz"]), params.box_margin_m)
     cfg = NerfConfig(voxel_m=params.voxel_m, steps=params.steps, train_width=params.train_width,
                      batch_rays=params.batch_rays, seed=params.seed)
-    total = sum(params.steps)
 
     def progress(step, total_steps, loss):
         ctx.emit({"event": "task", "stage": ctx.stage, "desc": "steps", "total": total_steps, "done": step})
@@ -102,34 +103,19 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     train_s = time.perf_counter() - t0
     ran = field.fit_report["steps"]
     save(field, ctx.out, cam, cfg)
-    small = cam.scaled(128, 96)
-    h_w = (cam.height * params.train_width // cam.width, params.train_width)
-    train_cam = cam.scaled(h_w[1], h_w[0])
-    import cv2
-
-    def resized(cam_to, ims):
-        return np.stack([cv2.resize(im, (cam_to.width, cam_to.height), interpolation=cv2.INTER_AREA) for im in ims])
-
-    gt_small, gt_train = resized(small, images[hold]), resized(train_cam, images[hold])
-    t1 = time.perf_counter()
-    render(field, T[hold][:1], small)  # builds the render cache (corner values per occupied cell) once
-    cache_s = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    pred_small = render(field, T[hold], small)
-    fps = len(pred_small) / (time.perf_counter() - t1)
-    pred_train = render(field, T[hold], train_cam)
-    ctx.metrics.update(psnr_holdout_db=round(psnr(pred_small, gt_small), 3),
-                       psnr_holdout_train_res_db=round(psnr(pred_train, gt_train), 3),
-                       ssim_holdout=round(ssim(pred_small, gt_small), 4), train_s=round(train_s, 1),
-                       render_fps=round(fps, 2), render_cache_s=round(cache_s, 2), holdout_frames=int(hold.sum()),
-                       train_frames=int((~hold).sum()),
+    ev = evaluate_holdout(field, images[hold], T[hold], cam, params.train_width)
+    ctx.metrics.update(ev.metrics)
+    ctx.metrics.update(train_s=round(train_s, 1), holdout_frames=int(hold.sum()), train_frames=int((~hold).sum()),
                        model_mb=round(sum(f.stat().st_size for f in ctx.out.iterdir()) / 1e6, 2), steps=sum(ran),
-                       steps_configured=total, steps_per_level=ran, levels_reached=len(ran),
-                       voxel_m_reached=field.fit_report["voxel_m"][-1], load_dependent=bool(params.time_budget_s))
+                       steps_configured=sum(params.steps), steps_per_level=ran, levels_reached=len(ran),
+                       voxel_m_reached=field.fit_report["voxel_m"][-1],
+                       samples_per_ray=[round(v, 2) for v in field.fit_report["samples_per_ray"]],
+                       render_occupancy=round(field.fit_report["render_occupancy"], 5),
+                       load_dependent=bool(params.time_budget_s))
     _check_floor(ctx.metrics["psnr_holdout_db"], params, ran)
-    _side_by_side(ctx.out / "holdout.png", gt_small[:6], pred_small[:6])
+    side_by_side(ctx.out / "holdout.png", ev.truth[:6], ev.pred[:6])
     if params.tube_views:
-        ctx.metrics.update(_tube_psnr(ctx, params, field, small, demo, tube))
+        ctx.metrics.update(_tube_psnr(ctx, params, field, cam.scaled(*EVAL_WH), demo, tube))
 
 
 def _check_floor(psnr_db: float, params: Params, ran: list[int]) -> None:
@@ -142,42 +128,18 @@ def _check_floor(psnr_db: float, params: Params, ran: list[int]) -> None:
 
 
 def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:
-    """PSNR of NeRF vs world renders at states x ~ U(x̄*_t ⊕ Z) along the demo (built-in world only)."""
-    import numpy as np
-
-    from tubenerf_flow.imitation.augment import sample_tube_states
+    """psnr_tube_db at states sampled inside the tube along the demo (built-in world only)."""
     from tubenerf_flow.control.tube import TubeDesign
-    from tubenerf_flow.frames import T_IB
     from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
-    from tubenerf_flow.nerf.render import psnr, render
-    from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
+    from tubenerf_flow.nerf.evaluate import tube_psnr
 
     log = read_demo_mcap(demo.path / "demo.mcap")
     world = builtin_world(log)
     if world is None:
         return {}
     design = TubeDesign.from_json(tube.json("tube.json"))
-    spec = WorldSpec.from_json(world)
-    rng = np.random.default_rng(params.seed)
-    steps = rng.integers(0, log.n_steps, params.tube_views)
-    xs = np.stack([sample_tube_states(rng, log.x_bar[t], design, 1)[0] for t in steps])
-    poses = np.stack([T_IB(x) @ log.T_BC for x in xs])
-    with open_world(spec) as sim:
-        render_world = sim.renderer(spec.policy_camera())
-        truth = np.stack([render_world(T) for T in poses])
-    pred = render(field, poses, cam)
-    _side_by_side(ctx.out / "tube_views.png", truth[:6], pred[:6])
-    return {"psnr_tube_db": round(psnr(pred, truth), 3)}
-
-
-def _side_by_side(path, real, pred) -> None:
-    import cv2
-    import numpy as np
-
-    if len(real) == 0:
-        return
-    rows = [np.concatenate([r, p], axis=1) for r, p in zip(real, pred)]
-    cv2.imwrite(str(path), np.concatenate(rows, axis=0)[..., ::-1])
+    db = tube_psnr(field, cam, log, design, world, params.tube_views, params.seed, ctx.out / "tube_views.png")
+    return {"psnr_tube_db": round(db, 3)}
 
 
 def view(rec, art: Artifact) -> list:

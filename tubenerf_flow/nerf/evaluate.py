@@ -1,0 +1,111 @@
+"""Evaluating a fitted field: held-out frames, views inside the tube, the render speed.
+
+- :func:`holdout_mask` every k-th frame held out;
+- :func:`evaluate_holdout` PSNR / SSIM of the held-out frames at 128×96 and at the training
+  resolution, and ``render_fps`` (held-out views at 128×96 per second, after the one-time render
+  cache);
+- :func:`tube_psnr` NeRF renders against world renders at states sampled inside the tube around
+  a demonstration (the views the augmentation will ask for; built-in world only);
+- :func:`side_by_side` a PNG of real | rendered rows.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.nerf.field import Field
+from tubenerf_flow.nerf.render import psnr, render, ssim
+
+EVAL_WH = (128, 96)
+"""The policy's resolution: held-out and tube metrics are taken there."""
+FPS_PASSES = 3
+"""``render_fps`` is the best of this many passes over the held-out poses (another process on the
+machine only ever slows a pass down), as ``benchmarks/nerf.py`` times it."""
+
+
+def holdout_mask(n: int, every: int) -> np.ndarray:
+    """(n,) bool: frame i is held out when i % every == every // 2."""
+    return np.arange(n) % every == every // 2
+
+
+def resized(camera: Camera, images: np.ndarray) -> np.ndarray:
+    """Images (N, H, W, 3) area-averaged to ``camera``'s resolution (a sensor integrates over its pixel)."""
+    import cv2
+
+    if len(images) == 0:
+        return np.zeros((0, camera.height, camera.width, 3), np.uint8)
+    return np.stack([cv2.resize(im, (camera.width, camera.height), interpolation=cv2.INTER_AREA) for im in images])
+
+
+@dataclass
+class Holdout:
+    """What :func:`evaluate_holdout` measured."""
+
+    metrics: dict
+    """psnr_holdout_db, psnr_holdout_train_res_db, ssim_holdout, render_fps, render_cache_s."""
+    truth: np.ndarray
+    """(N, 96, 128, 3) held-out frames at 128×96."""
+    pred: np.ndarray
+    """(N, 96, 128, 3) the field's renders at their poses."""
+
+
+def evaluate_holdout(field: Field, images: np.ndarray, poses: np.ndarray, camera: Camera,
+                     train_width: int) -> Holdout:
+    """Score the field on held-out frames images: (N, H, W, 3) taken at poses: (N, 4, 4) T_IC by
+    ``camera`` (full resolution), at 128×96 and at ``train_width`` px wide."""
+    small = camera.scaled(*EVAL_WH)
+    train_cam = camera.scaled(train_width, camera.height * train_width // camera.width)
+    gt_small, gt_train = resized(small, images), resized(train_cam, images)
+    t = time.perf_counter()
+    render(field, poses[:1], small)  # builds the render cache (corner values per occupied cell) once
+    cache_s = time.perf_counter() - t
+    best = np.inf
+    for _ in range(FPS_PASSES):
+        t = time.perf_counter()
+        pred_small = render(field, poses, small)
+        best = min(best, time.perf_counter() - t)
+    pred_train = render(field, poses, train_cam)
+    metrics = {"psnr_holdout_db": round(psnr(pred_small, gt_small), 3),
+               "psnr_holdout_train_res_db": round(psnr(pred_train, gt_train), 3),
+               "ssim_holdout": round(ssim(pred_small, gt_small), 4),
+               "render_fps": round(len(poses) / best, 2), "render_cache_s": round(cache_s, 2)}
+    return Holdout(metrics, gt_small, pred_small)
+
+
+def tube_psnr(field: Field, camera: Camera, log, design, world: dict, n_views: int, seed: int,
+              png: str | Path | None = None) -> float:
+    """PSNR (dB) of NeRF vs world renders at ``n_views`` states x ~ U(x̄*_t ⊕ Z) along the demo ``log``
+    (a :class:`~tubenerf_flow.logs.mcap_io` demonstration; ``design`` its
+    :class:`~tubenerf_flow.control.tube.TubeDesign`, ``world`` its built-in world's JSON), rendered by
+    ``camera``. ``png``: the first six pairs side by side."""
+    from tubenerf_flow.frames import T_IB
+    from tubenerf_flow.imitation.augment import sample_tube_states
+    from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
+
+    spec = WorldSpec.from_json(world)
+    rng = np.random.default_rng(seed)
+    steps = rng.integers(0, log.n_steps, n_views)
+    xs = np.stack([sample_tube_states(rng, log.x_bar[t], design, 1)[0] for t in steps])
+    poses = np.stack([T_IB(x) @ log.T_BC for x in xs])
+    with open_world(spec) as sim:
+        render_world = sim.renderer(spec.policy_camera())
+        truth = np.stack([render_world(T) for T in poses])
+    pred = render(field, poses, camera)
+    if png is not None:
+        side_by_side(png, truth[:6], pred[:6])
+    return psnr(pred, truth)
+
+
+def side_by_side(path: str | Path, real: np.ndarray, pred: np.ndarray) -> None:
+    """Write rows of real | rendered images (RGB uint8) as a PNG (nothing when there are none)."""
+    import cv2
+
+    if len(real) == 0:
+        return
+    rows = [np.concatenate([r, p], axis=1) for r, p in zip(real, pred)]
+    cv2.imwrite(str(path), np.concatenate(rows, axis=0)[..., ::-1])
