@@ -59,6 +59,9 @@ class Params:
     """Adam learning rate (paper: 1e-3)."""
     batch_size: int = 32
     """Batch size (paper: 32)."""
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    """Learning rate over the epochs: "constant" (paper) or "cosine" (from lr down to 0 over
+    max_epochs, per optimizer step)."""
     aux_weight: float = 1.0
     """λ in loss = MSE(u) + λ MSE(x): weight of the auxiliary state head."""
     val_every: int = 10
@@ -78,6 +81,8 @@ class Params:
         if not 0 < self.lr < 1 or self.aux_weight < 0 or self.horizon_stride < 1:
             raise ValueError(f"lr in (0, 1), aux_weight >= 0, horizon_stride >= 1 required, got "
                              f"{self.lr}, {self.aux_weight}, {self.horizon_stride}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if self.max_val_loss_ratio < 0:
             raise ValueError(f"max_val_loss_ratio must be >= 0, got {self.max_val_loss_ratio}")
         if self.rounds < 1 or self.demos_per_round < 1:
@@ -130,7 +135,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     # spans far less than what later rounds visit (wind).
     train_cfg = TrainConfig(lr=params.lr, batch_size=params.batch_size, max_epochs=params.max_epochs,
                             patience=params.patience, aux_weight=params.aux_weight, val_every=params.val_every,
-                            seed=params.seed, refit_normalization=True)
+                            seed=params.seed, refit_normalization=True, lr_schedule=params.lr_schedule)
     cfg = RoundsConfig(**{f: getattr(params, f) for f in RoundsConfig.__dataclass_fields__})
     sim = None
     if nerf is not None:  # more rounds, or a single Tube-NeRF round to score (inputs())

@@ -124,3 +124,22 @@ def test_training_resizes_dataset_images_like_inter_area():
     img, _, _ = _inputs(Student(SMALL), batch)
     ref = np.stack([cv2.resize(im, (HW[1], HW[0]), interpolation=cv2.INTER_AREA) for im in s["images"]])
     np.testing.assert_allclose(img.permute(0, 2, 3, 1).numpy() * 255, ref, atol=0.51)  # cv2 rounds to uint8
+
+
+def test_in_memory_and_streamed_training_are_deterministic_and_see_the_same_rows(tiny_set):
+    """The default holds the splits in memory (one permutation of the whole split per epoch);
+    in_memory=False streams the shards. Both are deterministic, and the memory set holds the streamed rows."""
+    from tubenerf_flow.policy.train import MemorySet
+
+    mem = train_student(tiny_set, SMALL, TrainConfig(max_epochs=2, val_every=5, lr_schedule="cosine"))
+    again = train_student(tiny_set, SMALL, TrainConfig(max_epochs=2, val_every=5, lr_schedule="cosine"))
+    disk = train_student(tiny_set, SMALL, TrainConfig(max_epochs=2, val_every=5, in_memory=False))
+    assert mem.train_loss == again.train_loss and np.isfinite(disk.train_loss).all()
+    assert mem.n_train == disk.n_train and mem.n_val == disk.n_val
+    val = MemorySet(ShardDataset(tiny_set, "val", 5), HW, shuffle=False)
+    b = next(val.batches(1000))
+    ref = np.concatenate([r["images"] for r in ShardDataset(tiny_set, "val", 5, shuffle=False).batches(1000)])
+    assert b["images"].dtype == torch.float32 and tuple(b["images"].shape[1:]) == (3, *HW)
+    np.testing.assert_array_equal((b["images"] * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy(), ref)
+    with pytest.raises(PolicyConfigError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")

@@ -14,10 +14,11 @@ validation loss has not decreased for 7 epochs.
 from __future__ import annotations
 
 import copy
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -29,6 +30,7 @@ from tubenerf_flow.policy.dataset import ShardDataset, TrainsetFormatError, to_t
 from tubenerf_flow.policy.net import NormStats, PolicyConfigError, Student, StudentConfig, images_to_tensor
 
 ProgressFn = Callable[[int, int, float, float], None]
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,13 @@ class TrainConfig:
     refit_normalization: bool = False
     """When continuing from a state dict, refit the input/output statistics on this training set
     (default keeps the previous policy's, which its weights were trained with)."""
+    lr_schedule: str = "constant"
+    """``"constant"`` (the paper's) or ``"cosine"``: the rate falls from ``lr`` to 0 over the
+    ``max_epochs`` epochs' optimizer steps (half a cosine, per step)."""
+    in_memory: bool = True
+    """Hold both splits in memory as tensors, images resized to the network's size once
+    (cv2.INTER_AREA, as the controller does), shuffled per epoch over the whole split; False
+    streams the shards from disk (:class:`ShardDataset`, two resident at a time)."""
 
     def __post_init__(self) -> None:
         if not self.lr > 0:
@@ -73,6 +82,8 @@ class TrainConfig:
             raise PolicyConfigError(
                 f"TrainConfig min_delta={self.min_delta!r}, aux_weight={self.aux_weight!r}, "
                 f"weight_decay={self.weight_decay!r}: must all be >= 0")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise PolicyConfigError(f"TrainConfig.lr_schedule={self.lr_schedule!r}: use one of {LR_SCHEDULES}")
         if self.val_every < 0 or self.val_every == 1:
             raise PolicyConfigError(
                 f"TrainConfig.val_every={self.val_every!r}: use 0 (no validation) or k >= 2 (every k-th step held out)")
@@ -138,7 +149,62 @@ def fit_norm_stats(dataset: ShardDataset) -> NormStats:
     return NormStats(n=n, **out)
 
 
+class MemorySet:
+    """One split of a training set in memory: images (n, 3, H, W) uint8 at the network's size
+    (resized once, cv2.INTER_AREA, the controller's resize), the other fields as tensors.
+
+    :meth:`batches` yields dicts of tensors whose ``images`` are float (B, 3, H, W) in [0, 1];
+    with ``shuffle`` the order is a permutation of the whole split drawn from ``(seed, epoch)``.
+    """
+
+    def __init__(self, dataset: ShardDataset, image_hw: tuple[int, int], shuffle: bool = True):
+        import cv2
+
+        ordered = ShardDataset(dataset.index.folder, dataset.split, dataset.val_every, shuffle=False)
+        parts = list(ordered.batches(1 << 30))
+        keys = ("images", "x_des", "o_other", "u", "x")
+        cols = {k: np.concatenate([b[k] for b in parts]) if parts else None for k in keys}
+        self.n = 0 if cols["u"] is None else len(cols["u"])
+        self.seed, self.epoch, self.shuffle = dataset.seed, 0, shuffle
+        if self.n == 0:
+            return
+        images = cols.pop("images")
+        h, w = image_hw
+        if images.shape[1:3] != (h, w):
+            images = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in images])
+        self.images = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2)))
+        self.fields = {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in cols.items()}
+
+    def __len__(self) -> int:
+        return self.n
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def batches(self, batch_size: int) -> Iterator[dict[str, torch.Tensor]]:
+        if self.n == 0:
+            return
+        order = (torch.from_numpy(np.random.default_rng([self.seed, self.epoch, 2]).permutation(self.n))
+                 if self.shuffle else None)
+        for b in range(0, self.n, batch_size):
+            idx = order[b:b + batch_size] if order is not None else slice(b, b + batch_size)
+            out = {k: v[idx] for k, v in self.fields.items()}
+            out["images"] = self.images[idx].to(torch.float32).div_(255.0)
+            yield out
+
+
+def _to_device(batch: dict, device: str | torch.device) -> dict[str, torch.Tensor]:
+    """A batch of :class:`ShardDataset` (numpy) or :class:`MemorySet` (tensors) on ``device``."""
+    if all(torch.is_tensor(v) for v in batch.values()):
+        return {k: v.to(device) for k, v in batch.items()}
+    return to_torch(batch, device)
+
+
 def _inputs(model: Student, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The network's inputs: a float image batch is already (B, 3, H, W) in [0, 1] at the
+    network's size (:class:`MemorySet`); a uint8 one is (B, H, W, 3) camera images."""
+    if batch["images"].dtype != torch.uint8:
+        return batch["images"], batch["x_des"], batch["o_other"]
     img = images_to_tensor(batch["images"])
     hw = model.config.image_hw
     if tuple(img.shape[2:]) != hw:
@@ -153,32 +219,34 @@ def _loss(model: Student, batch: dict[str, torch.Tensor], aux_weight: float) -> 
 
 
 @torch.no_grad()
-def evaluate_loss(model: Student, dataset: ShardDataset, aux_weight: float = 1.0, batch_size: int = 256,
+def evaluate_loss(model: Student, dataset: ShardDataset | MemorySet, aux_weight: float = 1.0, batch_size: int = 256,
                   device: str | torch.device = "cpu") -> float:
     """Sample-weighted mean loss of ``model`` (eval mode) over ``dataset``; NaN if it is empty."""
     was_training = model.training
     model.eval()
     total, n = 0.0, 0
     for b in dataset.batches(batch_size):
-        bt = to_torch(b, device)
+        bt = _to_device(b, device)
         total += float(_loss(model, bt, aux_weight)) * len(b["u"])
         n += len(b["u"])
     model.train(was_training)
     return total / n if n else float("nan")
 
 
-def _train_epoch(model: Student, opt: torch.optim.Optimizer, dataset: ShardDataset, cfg: TrainConfig,
-                 device: str | torch.device) -> tuple[float, int]:
+def _train_epoch(model: Student, opt: torch.optim.Optimizer, dataset: ShardDataset | MemorySet, cfg: TrainConfig,
+                 device: str | torch.device, sched=None) -> tuple[float, int]:
     model.train()
     total, n = 0.0, 0
     for b in dataset.batches(cfg.batch_size):
         if len(b["u"]) < 2:  # a lone sample gives BatchNorm no batch statistics
             continue
-        bt = to_torch(b, device)
+        bt = _to_device(b, device)
         loss = _loss(model, bt, cfg.aux_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if sched is not None:
+            sched.step()
         total += float(loss.detach()) * len(b["u"])
         n += len(b["u"])
     return total / max(n, 1), n
@@ -217,7 +285,13 @@ def train_student(folder: str | Path, student: StudentConfig, cfg: TrainConfig =
             model.set_normalization(fit_norm_stats(train_ds))
         model.to(device)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        return _fit(model, opt, train_ds, val_ds if n_val else None, cfg, device, progress)
+        if cfg.in_memory:
+            train_ds, val_ds = MemorySet(train_ds, student.image_hw), MemorySet(val_ds, student.image_hw, shuffle=False)
+        sched = None
+        if cfg.lr_schedule == "cosine":
+            total = cfg.max_epochs * -(-n_train // cfg.batch_size)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1.0 + math.cos(math.pi * min(k, total) / total)))
+        return _fit(model, opt, train_ds, val_ds if n_val else None, cfg, device, progress, sched)
 
 
 def _load_init_state(model: Student, state: dict[str, torch.Tensor]) -> None:
@@ -228,8 +302,8 @@ def _load_init_state(model: Student, state: dict[str, torch.Tensor]) -> None:
                                 f"previous policy's config ({str(e).splitlines()[1].strip()})") from e
 
 
-def _fit(model: Student, opt: torch.optim.Optimizer, train_ds: ShardDataset, val_ds: ShardDataset | None,
-         cfg: TrainConfig, device: torch.device, progress: ProgressFn | None) -> TrainResult:
+def _fit(model: Student, opt: torch.optim.Optimizer, train_ds, val_ds, cfg: TrainConfig, device: torch.device,
+         progress: ProgressFn | None, sched=None) -> TrainResult:
     """The epoch loop with early stopping on the validation (or, without one, training) loss."""
     train_curve, val_curve = [], []
     best, best_epoch, best_state, since_best = float("inf"), 0, None, 0
@@ -238,7 +312,7 @@ def _fit(model: Student, opt: torch.optim.Optimizer, train_ds: ShardDataset, val
     for epoch in range(cfg.max_epochs):
         train_ds.set_epoch(epoch)
         t_ep = time.perf_counter()
-        tr, n = _train_epoch(model, opt, train_ds, cfg, device)
+        tr, n = _train_epoch(model, opt, train_ds, cfg, device, sched)
         opt_s, seen = opt_s + time.perf_counter() - t_ep, seen + n
         va = evaluate_loss(model, val_ds, cfg.aux_weight, device=device) if val_ds is not None else float("nan")
         train_curve.append(tr)
