@@ -112,7 +112,8 @@ def main() -> int:
     try:
         rc_train, ev_train, wall_train, err_train = cli(["run", "train", "--json", *sel], env)
         rc_eval, ev_eval, wall_eval, err_eval = cli(["run", "evaluate", "--json", *sel], env) if rc_train == 0 else (None, [], 0.0, "")
-        events = {e["stage"]: e for e in ev_train + ev_eval if "status" in e}
+        events = {e["stage"]: e for e in ev_train if "status" in e}  # what `run train` ran, then evaluate's own
+        events.update({e["stage"]: e for e in ev_eval if "status" in e and e["stage"] not in events})
         metrics = {s: show(s, sel, env).get("metrics", {}) for s in BUDGET_S}
     finally:
         if tmp:
