@@ -33,7 +33,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-BUDGET_S = {"tube": None, "demo": 45, "colmap": 60, "align": None, "nerf": 180, "realdb": None, "render": 90,
+BUDGET_S = {"tube": None, "demo": 45, "colmap": 60, "align": None, "nerf": 180, "task": None, "realdb": None, "render": 90,
             "randomize": None, "train": 150, "evaluate": 120}
 TRAIN_BUDGET_S = 600
 # (stage, metric, comparison, target, what it says)
