@@ -78,7 +78,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     import torch
 
     from tubenerf_flow.logs.demo_log import decode_jpeg
-    from tubenerf_flow.nerf.evaluate import EVAL_WH, evaluate_holdout, holdout_mask, side_by_side
+    from tubenerf_flow.nerf.evaluate import EVAL_WH, evaluate_holdout, holdout_mask, level_seconds, side_by_side
     from tubenerf_flow.nerf.field import scene_box
     from tubenerf_flow.nerf.io import save
     from tubenerf_flow.nerf.train import NerfConfig, fit
@@ -114,20 +114,12 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
                        voxel_m_reached=field.fit_report["voxel_m"][-1],
                        samples_per_ray=[round(v, 2) for v in field.fit_report["samples_per_ray"]],
                        render_occupancy=round(field.fit_report["render_occupancy"], 5),
-                       level_s=_level_seconds(stamps, ran, t0, t0 + train_s),
+                       level_s=level_seconds(stamps, ran, t0, t0 + train_s),
                        load_dependent=bool(params.time_budget_s))
     _check_floor(ctx.metrics["psnr_holdout_db"], params, ran)
     side_by_side(ctx.out / "holdout.png", ev.truth[:6], ev.pred[:6])
     if params.tube_views:
         ctx.metrics.update(_tube_psnr(ctx, params, field, cam.scaled(*EVAL_WH), demo, tube))
-
-
-def _level_seconds(stamps: list[tuple[int, float]], ran: list[int], t0: float, t_end: float) -> list[float]:
-    """Wall seconds of each level, from the progress stamps (every ``progress_every`` steps)."""
-    import numpy as np
-
-    ends = [next((t for s, t in stamps if s >= b), t_end) for b in np.cumsum(ran)[:-1]] + [t_end]
-    return [round(b - a, 1) for a, b in zip([t0, *ends[:-1]], ends)]
 
 
 def _check_floor(psnr_db: float, params: Params, ran: list[int]) -> None:

@@ -24,3 +24,11 @@ def test_evaluate_holdout_scores_the_held_out_frames_at_128x96(flight, tiny_fiel
     assert cv2.imread(str(tmp_path / "p.png")).shape == (192, 256, 3)
     side_by_side(tmp_path / "none.png", ev.truth[:0], ev.pred[:0])
     assert not (tmp_path / "none.png").exists()
+
+
+def test_level_seconds_split_the_fit_at_each_levels_last_step():
+    from tubenerf_flow.nerf.evaluate import level_seconds
+
+    stamps = [(50, 1.0), (300, 3.0), (350, 3.5), (900, 9.0)]
+    assert level_seconds(stamps, [300, 600, 100], 0.0, 10.0) == [3.0, 6.0, 1.0]
+    assert level_seconds([], [10], 2.0, 5.0) == [3.0]

@@ -28,6 +28,12 @@ FPS_PASSES = 3
 machine only ever slows a pass down), as ``benchmarks/nerf.py`` times it."""
 
 
+def level_seconds(stamps: list[tuple[int, float]], ran: list[int], t0: float, t_end: float) -> list[float]:
+    """Wall seconds of each level, from the progress stamps (every ``progress_every`` steps)."""
+    ends = [next((t for s, t in stamps if s >= b), t_end) for b in np.cumsum(ran)[:-1]] + [t_end]
+    return [round(b - a, 1) for a, b in zip([t0, *ends[:-1]], ends)]
+
+
 def holdout_mask(n: int, every: int) -> np.ndarray:
     """(n,) bool: frame i is held out when i % every == every // 2."""
     return np.arange(n) % every == every // 2
