@@ -84,12 +84,10 @@ def groups(methods: list[str], profile: str, seeds: list[int], rounds: tuple[int
     for m in tn:
         by_n.setdefault(m.split("-")[0], []).append(m)
     tn_extra = [f"train.rounds={rounds[1]}", "train.score_single_round=true"]  # round 1 scored (time to full)
-    if sample_scale == 1.0 and tn:
-        out.append({"methods": tn, "extra": tn_extra})
-    else:
-        for prefix, ms in by_n.items():
-            n = max(1, round(int(prefix[2:]) * sample_scale))
-            out.append({"methods": ms, "extra": tn_extra + [f"render.n_samples={n}"]})
+    for prefix, ms in by_n.items():  # the method's name says what is rendered: a scaled N runs as tn<n>-*
+        n = max(1, round(int(prefix[2:]) * sample_scale))
+        out.append({"methods": ms, "as": {m: f"tn{n}-{m.split('-', 1)[1]}" for m in ms},
+                    "extra": tn_extra + [f"render.n_samples={n}", "train.demos_per_round=1"]})
     tiny = list(TINY_TRAIN) if profile == "tiny" else []
     for g in out:
         g["extra"] = g["extra"] + tiny
@@ -112,7 +110,8 @@ def run_group(g: dict, profile: str, store: str | None, jobs: int | None, timeou
     read from the store instead (the train manifest's method and seed, and the evaluate manifest
     whose train input is that train's output).
     """
-    sweep = _sel(profile, g["extra"] + [f"train.method={','.join(g['methods'])}",
+    name = g.get("as", {})
+    sweep = _sel(profile, g["extra"] + [f"train.method={','.join(name.get(m, m) for m in g['methods'])}",
                                         f"train.seed={','.join(str(s) for s in g['seeds'])}"])
     r = cli(["run", "evaluate", *sweep, "--json"] + (["-j", str(jobs)] if jobs else []), store, timeout_s)
     built = _built_by(r.stdout, store)
@@ -120,12 +119,12 @@ def run_group(g: dict, profile: str, store: str | None, jobs: int | None, timeou
     out = {}
     for m in g["methods"]:
         for s in g["seeds"]:
-            sel = _sel(profile, g["extra"], method=m, seed=s)
+            sel = _sel(profile, g["extra"], method=name.get(m, m), seed=s)
             shown = {st: cli(["show", st, "--json", *sel], store, 120) for st in STAGES}
             if not any(shown[st].returncode for st in ("train", "evaluate")):
                 out[(m, s)] = {st: json.loads(x.stdout) for st, x in shown.items() if not x.returncode}
-            elif (m, s) in built:
-                out[(m, s)] = built[(m, s)]
+            elif (name.get(m, m), s) in built:
+                out[(m, s)] = built[(name.get(m, m), s)]
             else:
                 out[(m, s)] = {"error": failure or "; ".join(x.stderr.strip() for x in shown.values() if x.returncode)}
     return out

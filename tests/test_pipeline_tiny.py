@@ -219,7 +219,9 @@ def _states(store, *sel):
 def test_a_param_reruns_only_its_stage_and_what_depends_on_it(store):
     st = _states(store, "-s", "randomize.seed=1")
     assert {s for s, v in st.items() if v != "fresh"} == {"randomize", "train", "evaluate"}
-    st = _states(store, "-s", "render.n_samples=6")
+    st = _states(store, "-s", "render.eps_bar=0.25")
+    assert {s for s, v in st.items() if v != "fresh"} == {"render", "randomize", "train", "evaluate"}
+    st = _states(store, "-s", "render.n_samples=6", "-s", "train.method=tn6-bc")  # the name says what is rendered
     assert {s for s, v in st.items() if v != "fresh"} == {"render", "randomize", "train", "evaluate"}
     st = _states(store, "-s", "colmap.overlap=5")
     assert {s for s, v in st.items() if v != "fresh"} == {"colmap", "align", "nerf", "render", "randomize", "train",
