@@ -42,7 +42,7 @@ FLOORS = [("demo", "mpc_ms_mean", "<=", 0.25, "MPC solve ms, mean over the fligh
           ("colmap", "reproj_px", "<=", 0.5, "mean reprojection error px"),
           ("align", "ate_gt_rmse_m", "<=", 0.01, "aligned cameras against the truth, RMSE m"),
           ("nerf", "psnr_holdout_db", ">=", 26.0, "held-out PSNR dB at 128x96"),
-          ("nerf", "render_fps", ">=", 50.0, "the stage's own field, images/s at 128x96")]
+          ("nerf", "render_fps", ">=", 50.0, "the stage's own field, images/s at the policy resolution")]
 CLI = [sys.executable, "-m", "tubenerf_flow.cli"]
 
 
@@ -79,10 +79,19 @@ def show(stage: str, sel: list[str], env: dict) -> dict:
     return json.loads(p.stdout) if p.returncode == 0 else {}
 
 
-def floor_rows(metrics: dict[str, dict]) -> list[dict]:
+def fps_metric(policy_width: int | None) -> str:
+    """The nerf metric that times the student's resolution (task.image_width, 4:3): render_fps is 128x96."""
+    w = policy_width or 128
+    return "render_fps" if w == 128 else f"render_fps_{w}x{w * 3 // 4}"
+
+
+def floor_rows(metrics: dict[str, dict], policy_width: int | None = None) -> list[dict]:
     rows = []
     for stage, name, op, target, what in FLOORS:
         m = metrics.get(stage, {})
+        if name == "render_fps":
+            name = fps_metric(policy_width)
+            what = f"{what} ({name.removeprefix('render_fps_') if name != 'render_fps' else '128x96'})"
         value = m.get(name)
         if name == "registered_frac" and "registered" in m and m.get("frames"):
             value = round(m["registered"] / m["frames"], 4)
@@ -114,7 +123,9 @@ def main() -> int:
         rc_eval, ev_eval, wall_eval, err_eval = cli(["run", "evaluate", "--json", *sel], env) if rc_train == 0 else (None, [], 0.0, "")
         events = {e["stage"]: e for e in ev_train if "status" in e}  # what `run train` ran, then evaluate's own
         events.update({e["stage"]: e for e in ev_eval if "status" in e and e["stage"] not in events})
-        metrics = {s: show(s, sel, env).get("metrics", {}) for s in BUDGET_S}
+        shown = {s: show(s, sel, env) for s in BUDGET_S}
+        metrics = {s: d.get("metrics", {}) for s, d in shown.items()}
+        policy_width = shown["task"].get("params", {}).get("image_width")
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -136,12 +147,15 @@ def main() -> int:
         if rc not in (0, None):
             print(f"\nrun {name} failed (exit {rc}):\n{err.strip()[-2000:]}")
 
-    floors = floor_rows(metrics)
+    floors = floor_rows(metrics, policy_width)
     print(f"\n{'floor':<26} {'value':>9} {'target':>8}  ok   what")
     for r in floors:
         ok = "-" if r["ok"] is None else ("ok" if r["ok"] else "MISS")
         print(f"{r['stage'] + '.' + r['metric']:<26} {'' if r['value'] is None else r['value']:>9} {r['target']:>8}  "
               f"{ok:<4} {r['what']}")
+    if fps_metric(policy_width) != "render_fps" and "render_fps" in metrics.get("nerf", {}):
+        print(f"{'(nerf.render_fps':<26} {metrics['nerf']['render_fps']:>9} {'':>8}  {'':<4} the same at 128x96, the paper "
+              "profile's policy resolution)")
 
     results = metrics.get("evaluate", {}).get("results", [])
     if results:

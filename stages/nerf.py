@@ -4,7 +4,8 @@ frames with their poses in the robot frame, every k-th frame held out.
 
 Metrics (measured by :mod:`tubenerf_flow.nerf.evaluate`): held-out PSNR at 128×96 and at the
 training resolution, SSIM, ``render_fps`` (held-out views at 128×96 per second, best of 3 passes,
-after the one-time render cache: ``render_cache_s``), and, for the built-in world, ``psnr_tube_db``:
+after the one-time render cache: ``render_cache_s``) and ``render_fps_64x48`` (the same at 64×48, what
+the quick profile's student reads), and, for the built-in world, ``psnr_tube_db``:
 NeRF renders against world renders at states sampled inside the tube around the trajectory —
 exactly the views the augmentation will ask for. What ran: ``steps_per_level``, ``levels_reached``,
 ``voxel_m_reached``, ``samples_per_ray`` (training, per level) and ``render_occupancy`` (the open

@@ -117,5 +117,5 @@ def test_closed_form_tv_gradient_matches_autograd():
     ref.backward()
     assert value == pytest.approx(float(ref.detach()), rel=1e-5)
     assert torch.allclose(sink.grad, table.grad, atol=1e-6)
-    sink.clear()  # zeroes exactly the rows it wrote
+    sink.clear()  # the next step starts from zero
     assert not sink.grad.any()

@@ -2,8 +2,8 @@
 
 - :func:`holdout_mask` every k-th frame held out;
 - :func:`evaluate_holdout` PSNR / SSIM of the held-out frames at 128×96 and at the training
-  resolution, and ``render_fps`` (held-out views at 128×96 per second, after the one-time render
-  cache);
+  resolution, and the render speed at each policy resolution (held-out views per second, after the
+  one-time render cache): ``render_fps`` at 128×96, ``render_fps_64x48`` at 64×48;
 - :func:`tube_psnr` NeRF renders against world renders at states sampled inside the tube around
   a demonstration (the views the augmentation will ask for; built-in world only);
 - :func:`side_by_side` a PNG of real | rendered rows.
@@ -22,7 +22,10 @@ from tubenerf_flow.nerf.field import Field
 from tubenerf_flow.nerf.render import psnr, render, ssim
 
 EVAL_WH = (128, 96)
-"""The policy's resolution: held-out and tube metrics are taken there."""
+"""The paper profile's policy resolution: held-out and tube metrics are taken there."""
+FPS_WH = ((128, 96), (64, 48))
+"""``render_fps`` is timed at each resolution a student reads: 128×96 (the paper profile; the metric
+``render_fps``) and 64×48 (the quick profile's ``task.image_width = 64``; ``render_fps_64x48``)."""
 FPS_PASSES = 3
 """``render_fps`` is the best of this many passes over the held-out poses (another process on the
 machine only ever slows a pass down), as ``benchmarks/nerf.py`` times it."""
@@ -70,17 +73,27 @@ def evaluate_holdout(field: Field, images: np.ndarray, poses: np.ndarray, camera
     t = time.perf_counter()
     render(field, poses[:1], small)  # builds the render cache (corner values per occupied cell) once
     cache_s = time.perf_counter() - t
-    best = np.inf
-    for _ in range(FPS_PASSES):
-        t = time.perf_counter()
-        pred_small = render(field, poses, small)
-        best = min(best, time.perf_counter() - t)
+    fps = {}
+    for wh in FPS_WH:
+        fps["render_fps" if wh == EVAL_WH else "render_fps_%dx%d" % wh] = render_fps(field, poses, camera.scaled(*wh))
+    pred_small = render(field, poses, small)
     pred_train = render(field, poses, train_cam)
     metrics = {"psnr_holdout_db": round(psnr(pred_small, gt_small), 3),
                "psnr_holdout_train_res_db": round(psnr(pred_train, gt_train), 3),
                "ssim_holdout": round(ssim(pred_small, gt_small), 4),
-               "render_fps": round(len(poses) / best, 2), "render_cache_s": round(cache_s, 2)}
+               **fps, "render_cache_s": round(cache_s, 2)}
     return Holdout(metrics, gt_small, pred_small)
+
+
+def render_fps(field: Field, poses: np.ndarray, camera: Camera) -> float:
+    """Images per second of ``field`` rendering poses (N, 4, 4) through ``camera``: the best of
+    FPS_PASSES passes, rounded to 0.01."""
+    best = np.inf
+    for _ in range(FPS_PASSES):
+        t = time.perf_counter()
+        render(field, poses, camera)
+        best = min(best, time.perf_counter() - t)
+    return round(len(poses) / best, 2)
 
 
 def tube_psnr(field: Field, camera: Camera, log, design, world: dict, n_views: int, seed: int,

@@ -118,29 +118,27 @@ def ray_box(rays: Rays, lo: torch.Tensor, hi: torch.Tensor, near_m: float) -> tu
 
 
 class GradSink:
-    """A table's gradient kept across optimizer steps and cleared only where it was written.
+    """A table's gradient kept across optimizer steps.
 
     Training adds each step's gradient row by row (the corners its samples read, the TV pairs)
-    instead of autograd allocating and zeroing a dense gradient of the whole table every step
-    (``benchmarks/NOTES.md``). The optimizer still sees a dense gradient (zero in untouched rows).
+    instead of autograd allocating a dense gradient of the whole table and scattering into it in
+    2-D every step (``benchmarks/NOTES.md``). The optimizer still sees a dense gradient (zero in
+    untouched rows).
     """
 
     def __init__(self, table: torch.Tensor):
         self.grad = torch.zeros_like(table)
-        self._rows: list[torch.Tensor] = []
 
     def add(self, rows: torch.Tensor, values: torch.Tensor) -> None:
         """grad[rows] += values: (K, C) for rows: (K,) (repeated rows accumulate)."""
         c = values.shape[1]
         flat = (rows.unsqueeze(1) * c + torch.arange(c, device=rows.device)).reshape(-1)
         self.grad.view(-1).index_add_(0, flat, values.reshape(-1))  # 1-D: faster than index_add_ of rows
-        self._rows.append(rows)
 
     def clear(self) -> None:
-        """Zero the rows written since the last clear."""
-        for r in self._rows:
-            self.grad.index_fill_(0, r, 0.0)
-        self._rows.clear()
+        """Zero the gradient: a step writes 8 corner rows a sample, many times the table's rows, so one
+        memset is cheaper than refilling the rows it wrote."""
+        self.grad.zero_()
 
 
 class _GatherTrilinear(torch.autograd.Function):
@@ -410,7 +408,7 @@ class Field(nn.Module):
         w = _corner_weights(u - i0)
         i0 = i0.long()
         base = (i0[:, 0] * ny + i0[:, 1]) * nz + i0[:, 2]
-        rows = self.index[base.unsqueeze(1) + self.corner_offsets].long()
+        rows = self.index.index_select(0, (base.unsqueeze(1) + self.corner_offsets).view(-1)).view(-1, 8).long()
         return rows, w
 
     def raw(self, pts: torch.Tensor) -> torch.Tensor:

@@ -239,7 +239,7 @@ def exclusive_segment_cumsum(x: torch.Tensor, first: torch.Tensor) -> torch.Tens
     """sum_{j < i, same segment} x_j for packed segments x: (S,) (float64 accumulation)."""
     cs = torch.cumsum(x.double(), dim=0)
     excl = cs - x.double()
-    return (excl - excl[first]).to(x.dtype)
+    return (excl - excl.index_select(0, first)).to(x.dtype)
 
 
 @dataclass
@@ -264,7 +264,7 @@ def composite_samples(field: Field, rays: Rays, smp: Samples, step_m: float) -> 
     """Evaluate the field at the samples and composite them, with gradients (eq. 3)."""
     n = rays.origins.shape[0]
     dev = rays.origins.device
-    pts = rays.origins[smp.ray] + smp.t.unsqueeze(-1) * rays.dirs[smp.ray]
+    pts = rays.origins.index_select(0, smp.ray) + smp.t.unsqueeze(-1) * rays.dirs.index_select(0, smp.ray)
     sigma, colors = field.sigma_rgb(pts)
     sd = sigma * step_m
     trans_in = torch.exp(-exclusive_segment_cumsum(sd, smp.first))

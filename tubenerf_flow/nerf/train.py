@@ -74,6 +74,9 @@ class NerfConfig:
     """A cell stays occupied if a training ray gives one of its samples at least this weight."""
     occ_every: int = 600
     """Rebuild the occupancy grid every this many steps (and at the end of each level)."""
+    occ_every_first: int = 100
+    """The same on the first level, whose dense grid evaluates every sample of a ray until it is pruned
+    (about 95 a ray on the quick room, against 19 once pruned)."""
     occ_sweep_stride: int = 2
     """The rebuild renders every this-many-th pixel (in x and y) of the training frames."""
     weight_distortion: float = 1e-2
@@ -125,7 +128,7 @@ class NerfConfig:
             raise NerfError(f"NerfConfig.alpha_init must be in (0, 1), got {self.alpha_init!r}")
         if not 0 <= self.occ_threshold < 1:
             raise NerfError(f"NerfConfig.occ_threshold must be in [0, 1), got {self.occ_threshold!r}")
-        for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
+        for name in ("window", "batch_rays", "occ_every", "occ_every_first", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
                      "max_vertices",
                      "max_train_samples", "progress_every"):
             if not getattr(self, name) >= 1:
@@ -184,7 +187,7 @@ def prepare_data(images: np.ndarray, c2w: np.ndarray, camera: Camera, train_widt
 
 
 def _subset(rays: Rays, idx: torch.Tensor) -> Rays:
-    return Rays(rays.origins[idx], rays.dirs[idx])
+    return Rays(rays.origins.index_select(0, idx), rays.dirs.index_select(0, idx))
 
 
 @torch.no_grad()
@@ -198,17 +201,17 @@ def add_tv_grad_(field: Field, sink: GradSink, gen: torch.Generator, n: int, wei
     """
     dev = field.table.device
     rows = torch.randint(1, field.n_rows + 1, (min(n, field.n_rows),), generator=gen, device="cpu").to(dev)
-    v = field.vertices[rows - 1]
+    v = field.vertices.index_select(0, rows - 1)
     nx, ny, nz = field.vert_shape
     coords = (v // (ny * nz), (v // nz) % ny, v % nz)
     table = field.table.detach()
-    f0 = table[rows]
+    f0 = table.index_select(0, rows)
     scale = torch.tensor([weight_density] + [weight_color / 3] * 3, device=dev)
     value, idx_l, grad_l = 0.0, [], []
     for c, st, sz in zip(coords, (ny * nz, nz, 1), (nx, ny, nz)):
-        nb = field.index[(v + st).clamp(max=field.index.numel() - 1)].long()
+        nb = field.index.index_select(0, (v + st).clamp(max=field.index.numel() - 1)).long()
         ok = (c < sz - 1) & (nb > 0)
-        diff = (table[nb] - f0) * ok.unsqueeze(-1)
+        diff = (table.index_select(0, nb) - f0) * ok.unsqueeze(-1)
         w = scale / ok.sum().clamp(min=1)
         value += float((diff * diff * w).sum())
         g = 2 * diff * w
@@ -283,7 +286,7 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
         smp = train_samples(field, rays, settings, jitter)
         n_samples += smp.ray.numel()
         comp = composite_samples(field, rays, smp, field.step_m)
-        loss = ((comp.rgb - data.colors[idx]) ** 2).mean()
+        loss = ((comp.rgb - data.colors.index_select(0, idx)) ** 2).mean()
         loss_v = float(loss.detach())
         if config.weight_distortion > 0:
             loss = loss + config.weight_distortion * distortion_loss(comp.weights, smp.t, smp.first,
@@ -303,7 +306,7 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
         done = it + 1
         if progress is not None and (step0 + done) % config.progress_every == 0:
             progress(step0 + done, total, loss_v)
-        if done % config.occ_every == 0 and done < level.steps:
+        if done % (config.occ_every_first if level.index == 0 else config.occ_every) == 0 and done < level.steps:
             rebuild_occupancy(field, data, config)
     field.grad_sink = None
     return done, loss_v, n_samples / max(1, done * config.batch_rays)
