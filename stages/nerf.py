@@ -37,6 +37,9 @@ class Params:
     """Training resolution (px wide, the frames' aspect); rays go through COLMAP's distortion."""
     batch_rays: int = 4096
     """Rays per optimizer step."""
+    occ_every_first: int = 0
+    """Prune the first (dense) level's occupancy every this many steps (0: only at its end, as the finer
+    levels every 600): sooner is faster, for a little PSNR."""
     time_budget_s: float = 0.0
     """Opt-in cap on the training wall time (0 = none, the default: ``steps`` alone say how long it
     trains). A capped fit depends on the machine's load (a busy machine skips levels), so its metrics
@@ -65,8 +68,9 @@ class Params:
                              f"{self.holdout_every}, {self.train_width}, {self.threads}")
         if min(self.voxel_m) <= 0 or min(self.steps) < 1:
             raise ValueError(f"voxel_m must be > 0 and steps >= 1 at every level, got {list(self.voxel_m)} and {list(self.steps)}")
-        if self.batch_rays < 1:
-            raise ValueError(f"batch_rays must be >= 1, got {self.batch_rays}")
+        if self.batch_rays < 1 or self.occ_every_first < 0:
+            raise ValueError(f"batch_rays >= 1 and occ_every_first >= 0 required, got {self.batch_rays}, "
+                             f"{self.occ_every_first}")
         if self.time_budget_s < 0 or self.box_margin_m < 0 or self.tube_views < 0 or self.seed < 0:
             raise ValueError(f"time_budget_s, box_margin_m, tube_views and seed must be >= 0, got {self.time_budget_s}, "
                              f"{self.box_margin_m}, {self.tube_views}, {self.seed}")
@@ -93,7 +97,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     hold = holdout_mask(len(T), params.holdout_every)
     box = scene_box(T[:, :3, 3], np.array(a["points_xyz"]), params.box_margin_m)
     cfg = NerfConfig(voxel_m=params.voxel_m, steps=params.steps, train_width=params.train_width,
-                     batch_rays=params.batch_rays, seed=params.seed)
+                     batch_rays=params.batch_rays, occ_every_first=params.occ_every_first or None, seed=params.seed)
 
     stamps: list[tuple[int, float]] = []
 

@@ -63,6 +63,7 @@ OUTSIDE: dict[str, list] = {
     "nerf.steps": [(300, 1200, 0), (300, 1200)],
     "nerf.train_width": [15],
     "nerf.batch_rays": [0, -1],
+    "nerf.occ_every_first": [-1],
     "nerf.time_budget_s": [-1.0],
     "nerf.holdout_every": [1],
     "nerf.box_margin_m": [-0.1],

@@ -74,9 +74,10 @@ class NerfConfig:
     """A cell stays occupied if a training ray gives one of its samples at least this weight."""
     occ_every: int = 600
     """Rebuild the occupancy grid every this many steps (and at the end of each level)."""
-    occ_every_first: int = 100
-    """The same on the first level, whose dense grid evaluates every sample of a ray until it is pruned
-    (about 95 a ray on the quick room, against 19 once pruned)."""
+    occ_every_first: int | None = None
+    """The same on the first level (None: ``occ_every``). Its dense grid evaluates every sample of a ray
+    until it is pruned (about 95 a ray on the quick room, 40 when pruned every 100 steps): sooner pruning
+    is faster, for a little PSNR (``benchmarks/NOTES.md``)."""
     occ_sweep_stride: int = 2
     """The rebuild renders every this-many-th pixel (in x and y) of the training frames."""
     weight_distortion: float = 1e-2
@@ -128,7 +129,7 @@ class NerfConfig:
             raise NerfError(f"NerfConfig.alpha_init must be in (0, 1), got {self.alpha_init!r}")
         if not 0 <= self.occ_threshold < 1:
             raise NerfError(f"NerfConfig.occ_threshold must be in [0, 1), got {self.occ_threshold!r}")
-        for name in ("window", "batch_rays", "occ_every", "occ_every_first", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
+        for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
                      "max_vertices",
                      "max_train_samples", "progress_every"):
             if not getattr(self, name) >= 1:
@@ -137,6 +138,8 @@ class NerfConfig:
                      "weight_opacity"):
             if getattr(self, name) < 0:
                 raise NerfError(f"NerfConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.occ_every_first is not None and self.occ_every_first < 1:
+            raise NerfError(f"NerfConfig.occ_every_first must be >= 1 or None, got {self.occ_every_first!r}")
         if self.train_width is not None and self.train_width < 8:
             raise NerfError(f"NerfConfig.train_width must be >= 8 px or None, got {self.train_width!r}")
         if len(self.env_hw) != 2 or min(self.env_hw) < 2:
@@ -306,7 +309,8 @@ def _train_level(field: Field, data: TrainData, config: NerfConfig, level: _Leve
         done = it + 1
         if progress is not None and (step0 + done) % config.progress_every == 0:
             progress(step0 + done, total, loss_v)
-        if done % (config.occ_every_first if level.index == 0 else config.occ_every) == 0 and done < level.steps:
+        every = config.occ_every_first if level.index == 0 and config.occ_every_first else config.occ_every
+        if done % every == 0 and done < level.steps:
             rebuild_occupancy(field, data, config)
     field.grad_sink = None
     return done, loss_v, n_samples / max(1, done * config.batch_rays)
