@@ -357,7 +357,7 @@ def plot_curves(result: TrainResult, path: str | Path, title: str = "student tra
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE(u) + λ MSE(x), normalized")
-    ax.set_title(f"{title}: {result.epochs_run} epochs, {result.seconds:.1f} s"
+    ax.set_title(f"{title}: {result.epochs_run} epochs"  # no wall seconds: the PNG is the same however loaded the machine
                  + (" (early stop)" if result.stopped_early else ""))
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
