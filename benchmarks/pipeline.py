@@ -80,9 +80,11 @@ def show(stage: str, sel: list[str], env: dict) -> dict:
 
 
 def fps_metric(policy_width: int | None) -> str:
-    """The nerf metric that times the student's resolution (task.image_width, 4:3): render_fps is 128x96."""
+    """The nerf metric that times the student's resolution (task.image_width, 4:3)."""
+    from tubenerf_flow.nerf.evaluate import fps_metric as named
+
     w = policy_width or 128
-    return "render_fps" if w == 128 else f"render_fps_{w}x{w * 3 // 4}"
+    return named(w, w * 3 // 4)
 
 
 def floor_rows(metrics: dict[str, dict], policy_width: int | None = None) -> list[dict]:

@@ -97,7 +97,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     hold = holdout_mask(len(T), params.holdout_every)
     box = scene_box(T[:, :3, 3], np.array(a["points_xyz"]), params.box_margin_m)
     cfg = NerfConfig(voxel_m=params.voxel_m, steps=params.steps, train_width=params.train_width,
-                     batch_rays=params.batch_rays, occ_every_first=params.occ_every_first or None, seed=params.seed)
+                     batch_rays=params.batch_rays, occ_every_first=params.occ_every_first, seed=params.seed)
 
     stamps: list[tuple[int, float]] = []
 

@@ -73,10 +73,11 @@ def evaluate_holdout(field: Field, images: np.ndarray, poses: np.ndarray, camera
     t = time.perf_counter()
     render(field, poses[:1], small)  # builds the render cache (corner values per occupied cell) once
     cache_s = time.perf_counter() - t
-    fps = {}
+    fps, pred_small = {}, None
     for wh in FPS_WH:
-        fps["render_fps" if wh == EVAL_WH else "render_fps_%dx%d" % wh] = render_fps(field, poses, camera.scaled(*wh))
-    pred_small = render(field, poses, small)
+        fps[fps_metric(*wh)], pred = render_fps(field, poses, camera.scaled(*wh))
+        if wh == EVAL_WH:
+            pred_small = pred
     pred_train = render(field, poses, train_cam)
     metrics = {"psnr_holdout_db": round(psnr(pred_small, gt_small), 3),
                "psnr_holdout_train_res_db": round(psnr(pred_train, gt_train), 3),
@@ -85,15 +86,21 @@ def evaluate_holdout(field: Field, images: np.ndarray, poses: np.ndarray, camera
     return Holdout(metrics, gt_small, pred_small)
 
 
-def render_fps(field: Field, poses: np.ndarray, camera: Camera) -> float:
-    """Images per second of ``field`` rendering poses (N, 4, 4) through ``camera``: the best of
-    FPS_PASSES passes, rounded to 0.01."""
-    best = np.inf
+def fps_metric(width: int, height: int) -> str:
+    """The name of the render-speed metric at width x height: ``render_fps`` at 128×96, else
+    ``render_fps_<w>x<h>``."""
+    return "render_fps" if (width, height) == EVAL_WH else f"render_fps_{width}x{height}"
+
+
+def render_fps(field: Field, poses: np.ndarray, camera: Camera) -> tuple[float, np.ndarray]:
+    """(images per second, the images) of ``field`` rendering poses (N, 4, 4) through ``camera``:
+    the best of FPS_PASSES passes, rounded to 0.01."""
+    best, imgs = np.inf, None
     for _ in range(FPS_PASSES):
         t = time.perf_counter()
-        render(field, poses, camera)
+        imgs = render(field, poses, camera)
         best = min(best, time.perf_counter() - t)
-    return round(len(poses) / best, 2)
+    return round(len(poses) / best, 2), imgs
 
 
 def tube_psnr(field: Field, camera: Camera, log, design, world: dict, n_views: int, seed: int,

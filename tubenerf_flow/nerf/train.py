@@ -74,8 +74,8 @@ class NerfConfig:
     """A cell stays occupied if a training ray gives one of its samples at least this weight."""
     occ_every: int = 600
     """Rebuild the occupancy grid every this many steps (and at the end of each level)."""
-    occ_every_first: int | None = None
-    """The same on the first level (None: ``occ_every``). Its dense grid evaluates every sample of a ray
+    occ_every_first: int = 0
+    """The same on the first level (0: ``occ_every``). Its dense grid evaluates every sample of a ray
     until it is pruned (about 95 a ray on the quick room, 40 when pruned every 100 steps): sooner pruning
     is faster, for a little PSNR (``benchmarks/NOTES.md``)."""
     occ_sweep_stride: int = 2
@@ -138,8 +138,8 @@ class NerfConfig:
                      "weight_opacity"):
             if getattr(self, name) < 0:
                 raise NerfError(f"NerfConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.occ_every_first is not None and self.occ_every_first < 1:
-            raise NerfError(f"NerfConfig.occ_every_first must be >= 1 or None, got {self.occ_every_first!r}")
+        if self.occ_every_first < 0:
+            raise NerfError(f"NerfConfig.occ_every_first must be >= 0, got {self.occ_every_first!r}")
         if self.train_width is not None and self.train_width < 8:
             raise NerfError(f"NerfConfig.train_width must be >= 8 px or None, got {self.train_width!r}")
         if len(self.env_hw) != 2 or min(self.env_hw) < 2:
