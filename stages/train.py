@@ -134,7 +134,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     import torch
 
     from tubenerf_flow.control.tube import TubeDesign
-    from tubenerf_flow.imitation.rounds import Hooks, RoundsConfig, SimInputs, train_rounds
+    from tubenerf_flow.imitation.rounds import Hooks, RoundsConfig, SimInputs, train_rounds, without_timings
     from tubenerf_flow.policy.dataset import read_index
     from tubenerf_flow.policy.export import export_onnx
     from tubenerf_flow.policy.net import StudentConfig, save_student
@@ -169,7 +169,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
 
         plot_rounds(out.rounds_log, out.curves, ctx.out / "curves.png", title)
     ctx.write_json("curves.json", out.curves)
-    ctx.write_json("rounds.json", out.rounds_log)
+    ctx.write_json("rounds.json", without_timings(out.rounds_log))
     last, log = out.last, out.rounds_log
     ctx.metrics.update(method=params.method, n_samples=int(index.meta.get("n_samples", 0)), demos=log[-1]["demos"],
                        rounds=params.rounds, epochs=len(out.curves["round"]),

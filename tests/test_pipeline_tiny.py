@@ -170,6 +170,13 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     assert lo * MultirotorParams().weight_n - 1e-3 <= np.linalg.norm(wind) <= hi * MultirotorParams().weight_n + 1e-3  # |F| in W_T
     assert all(set(e["score"]) == {"noise", "noise+wind"} for e in (first, second))
     assert np.isfinite(second["val_loss"]) and second["val_loss"] < 10  # normalized on the aggregate
+    # The artifact keeps the log without its seconds (the manifest's metric has them): the same
+    # bytes however busy the machine was.
+    from tubenerf_flow.imitation.rounds import TIMED_KEYS
+
+    stored = json.loads((Path(train["output_path"]) / "rounds.json").read_text())
+    assert stored == [{k: v for k, v in e.items() if k not in TIMED_KEYS} for e in m["rounds_log"]]
+    assert all(e["wall_s"] > 0 for e in m["rounds_log"])
     # The refit itself: round 1's statistics are those of the randomize set; the saved (round-2)
     # student's label statistics must be the aggregate's, which adds a wind flight, so they differ.
     from tubenerf_flow.policy.dataset import ShardDataset

@@ -104,6 +104,16 @@ def test_rerun_agrees_within_tolerance(result, textured_frames, tmp_path):
     assert rotation_rmse_deg(aligned, T1) < 0.05
 
 
+def test_one_thread_reruns_write_the_same_bytes(textured_frames, tmp_path):
+    """With one thread COLMAP is deterministic, and what it writes holds no timing: two runs
+    give byte-identical outputs (what benchmarks/same_outputs.py relies on)."""
+    runs = [reconstruct(textured_frames.images, tmp_path / name, None, ColmapOptions(num_threads=1)).workdir
+            for name in ("a", "b")]
+    assert "timings_s" not in (runs[0] / "colmap.json").read_text()
+    for rel in ("colmap.json", "points3d.npz", "sparse/0/images.bin", "sparse/0/points3D.bin"):
+        assert (runs[0] / rel).read_bytes() == (runs[1] / rel).read_bytes(), rel
+
+
 def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_path):
     """Paths as input; with the prior and focal refinement off, COLMAP keeps the prior focal."""
     paths = []

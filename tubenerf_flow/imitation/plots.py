@@ -18,7 +18,9 @@ def _figure(figsize, dpi: int = 110):
 
 def plot_rounds(rounds_log: list[dict], curves: dict, path: str | Path, title: str) -> Path:
     """PNG: per-epoch losses across rounds (round boundaries marked) and, per environment, the
-    quick score's episode length against demonstrations and against training wall time."""
+    quick score's episode length against demonstrations and against training epochs so far (not
+    wall time, which would make the PNG depend on how busy the machine was: the manifest's
+    ``rounds_log`` metric has the seconds)."""
     fig = _figure((13, 3.6))
     ax = fig.subplots(1, 3)
     ep = np.arange(1, len(curves["train_loss"]) + 1)
@@ -30,14 +32,14 @@ def plot_rounds(rounds_log: list[dict], curves: dict, path: str | Path, title: s
     ax[0].set(yscale="log", xlabel="epoch (all rounds)", ylabel="loss", title=title)
     ax[0].legend(fontsize=7)
     envs = sorted({e for r in rounds_log for e in r.get("score", {})})
+    epochs_so_far = np.cumsum([r["epochs"] for r in rounds_log])
     for env in envs:
-        demos = [r["demos"] for r in rounds_log if env in r.get("score", {})]
-        wall = [r["wall_s"] for r in rounds_log if env in r.get("score", {})]
-        length = [r["score"][env]["episode_length_mean"] for r in rounds_log if env in r.get("score", {})]
-        ax[1].plot(demos, length, "o-", label=env)
-        ax[2].plot(wall, length, "o-", label=env)
+        scored = [i for i, r in enumerate(rounds_log) if env in r.get("score", {})]
+        length = [rounds_log[i]["score"][env]["episode_length_mean"] for i in scored]
+        ax[1].plot([rounds_log[i]["demos"] for i in scored], length, "o-", label=env)
+        ax[2].plot(epochs_so_far[scored], length, "o-", label=env)
     ax[1].set(xlabel="demonstrations", ylabel="episode length (steps)", title="NeRF-camera simulator score")
-    ax[2].set(xlabel="collection + training wall time (s)", ylabel="episode length (steps)")
+    ax[2].set(xlabel="training epochs, all rounds so far", ylabel="episode length (steps)")
     for a in ax[1:]:
         a.grid(alpha=0.3)
         if envs:

@@ -115,6 +115,16 @@ def _fit_round(folder, student, train_cfg, init_state, round_no: int, rounds: in
     return result
 
 
+TIMED_KEYS = ("fit_s", "collect_s", "wall_s", "score_s")
+"""The seconds in a ``rounds_log`` entry: metrics of the manifest, kept out of the artifact."""
+
+
+def without_timings(rounds_log: list[dict]) -> list[dict]:
+    """``rounds_log`` as the train artifact stores it (``rounds.json``): the same bytes however
+    busy the machine was."""
+    return [{k: v for k, v in r.items() if k not in TIMED_KEYS} for r in rounds_log]
+
+
 def _round_entry(round_no: int, demos: int, result, fit_s: float, collect_s: float, wall_s: float, **extra) -> dict:
     val = result.val_loss[result.best_epoch] if result.val_loss else float("nan")
     return {"round": round_no, "demos": demos, "epochs": result.epochs_run, "val_loss": round(float(val), 5),

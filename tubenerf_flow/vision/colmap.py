@@ -177,7 +177,8 @@ class ColmapResult:
     points_rgb: np.ndarray
     """Their colours (P, 3) uint8."""
     timings_s: dict[str, float]
-    """Seconds spent in ``extraction``, ``matching`` and ``mapping``."""
+    """Seconds spent in ``extraction``, ``matching`` and ``mapping``: the stage's metrics, not
+    written to ``colmap.json`` (an output must not depend on how busy the machine was)."""
     model_sizes: tuple[int, ...] = ()
     """Registered frames of every model COLMAP returned (the largest is kept)."""
     workdir: Path | None = None
@@ -211,7 +212,6 @@ class ColmapResult:
             "reprojection_px": self.reprojection_px,
             "num_points": int(len(self.points_xyz)),
             "model_sizes": list(self.model_sizes),
-            "timings_s": dict(self.timings_s),
             "sparse_dir": SPARSE_DIR,
             "points_file": POINTS_NPZ,
         }
@@ -226,7 +226,7 @@ def load_result(workdir: str | os.PathLike) -> ColmapResult:
         camera=Camera.from_json(d["camera"]),
         T_wc={int(k): np.array(v["T_wc"]) for k, v in d["frames"].items()},
         total=int(d["total"]), reprojection_px=float(d["reprojection_px"]),
-        points_xyz=pts["xyz"], points_rgb=pts["rgb"], timings_s=d["timings_s"],
+        points_xyz=pts["xyz"], points_rgb=pts["rgb"], timings_s={},
         model_sizes=tuple(d["model_sizes"]), workdir=workdir,
         colmap_params=tuple(d["colmap_camera"]["params"]), image_files=tuple(d["image_files"]),
     )
