@@ -172,14 +172,15 @@ def file_differences(a: Path, b: Path) -> dict[str, list[str]]:
 
 def compare(base: dict, head: dict) -> tuple[str, list[str]]:
     """(verdict, notes): "same" (the same output digest), else the most serious kind of
-    difference (``KINDS``), the untimed metrics counted as values."""
+    difference (``KINDS``); a metric is a timing, a field (on one side only) or a value."""
     found: dict[str, list[str]] = {k: [] for k in KINDS}
     if base["output_digest"] != head["output_digest"]:
         found = file_differences(Path(base["output_path"]), Path(head["output_path"]))
     a, b = flatten(base.get("metrics", {})), flatten(head.get("metrics", {}))
     for k in sorted(set(a) | set(b)):
         if a.get(k) != b.get(k):
-            found["timing" if timed(k) else "value"].append(f"metric {k} {a.get(k, '-')} / {b.get(k, '-')}")
+            kind = "timing" if timed(k) else "field" if (k in a) != (k in b) else "value"
+            found[kind].append(f"metric {k} {a.get(k, '-')} / {b.get(k, '-')}")
     kinds = [k for k in KINDS if found[k]]
     verdict = kinds[-1] if kinds else "same"
     if verdict == "timing" and base["output_digest"] == head["output_digest"]:
@@ -249,7 +250,8 @@ def main() -> int:
                 sha = export(rev, src)
                 seconds = build(src, store, opts, root / name / "run.log")
             runs[name] = (sha, seconds, manifests(src, store, opts))
-            print(f"{name} {rev} ({sha}): run {opts.target} in {seconds:.1f} s", flush=True)
+            print(f"{name} {rev}: " + (f"the store in {store}" if opts.reuse else
+                                        f"({sha}) run {opts.target} in {seconds:.1f} s"), flush=True)
 
         (bsha, bsec, bm), (hsha, hsec, hm) = runs["base"], runs["head"]
         print(f"\nprofile {opts.profile}, target {opts.target}, selection: {' '.join(opts.set) or '(defaults)'}")
@@ -266,7 +268,8 @@ def main() -> int:
                 ok &= verdict != "value"
                 print(f"{stage:<10} {i:>7}  {x['output_digest'][:16]} {y['output_digest'][:16]} "
                       f"{verdict:<7}  {'; '.join(notes) or '-'}")
-        print(f"\nrun {opts.target}: base {bsec:.1f} s, head {hsec:.1f} s, ratio head/base {hsec / bsec:.2f}")
+        if not opts.reuse:
+            print(f"\nrun {opts.target}: base {bsec:.1f} s, head {hsec:.1f} s, ratio head/base {hsec / bsec:.2f}")
         print("no value differs (same: the same bytes; timing: only what times something; plot: and the pixels "
               "of PNG plots; field: and arrays or keys on one side only)" if ok else "DIFFERENT: see the rows marked value")
         return 0 if ok else 1

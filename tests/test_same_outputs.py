@@ -51,3 +51,4 @@ def test_each_kind_of_difference_is_named(tmp_path):
     # the same digest is the same, whatever the timing metrics say; an untimed metric is a value
     assert same_outputs.compare(a, _artifact(base, "A", {"points": 10, "mapping_s": 5.0}))[0] == "same"
     assert same_outputs.compare(a, _artifact(base, "A", {"points": 11, "mapping_s": 1.2}))[0] == "value"
+    assert same_outputs.compare(a, _artifact(base, "A", {"points": 10, "mapping_s": 1.2, "new": 1}))[0] == "field"
