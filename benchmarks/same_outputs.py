@@ -24,7 +24,7 @@ earlier ``--keep DIR`` built, without building.
 figures of its JSON output, leaving out the timings and what ``--ignore REGEX`` names:
 
     python benchmarks/same_outputs.py BASE HEAD --bench "benchmarks/expert.py --json" \
-        --ignore "timing|load_avg|ratio|passes|_s$|_ms"
+        --ignore "\.ms\.|load_avg|ratio_|passes|design_s|solve_ms"
 """
 
 from __future__ import annotations
@@ -190,13 +190,24 @@ def compare(base: dict, head: dict) -> tuple[str, list[str]]:
     return verdict, notes
 
 
+def last_json(stdout: str, what: str) -> dict:
+    """The last line of a benchmark's output that is a JSON object (its table comes before it)."""
+    for line in reversed(stdout.splitlines()):
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except json.JSONDecodeError:
+                continue
+    sys.exit(f"{what}: no JSON object on a line of its output (does it take --json?)")
+
+
 def bench(root: Path, opts: argparse.Namespace) -> int:
     """``--bench "SCRIPT ARGS"``: the benchmark's JSON at both revisions, compared figure by figure."""
     ignore = re.compile(opts.ignore) if opts.ignore else None
     figures, seconds = {}, {}
     for name, rev in (("base", opts.base), ("head", opts.head)):
         src = root / name / "src"
-        out = root / name / "bench.json"
+        out = root / name / "bench.out"
         if not opts.reuse:
             sha = export(rev, src)
             t0 = time.perf_counter()
@@ -205,9 +216,9 @@ def bench(root: Path, opts: argparse.Namespace) -> int:
             if r.returncode != 0:
                 sys.exit(f"{name} {rev}: {opts.bench} exited {r.returncode}:\n{r.stderr[-2000:]}")
             seconds[name] = time.perf_counter() - t0
-            out.write_text(r.stdout[r.stdout.index("{"):] if "{" in r.stdout else r.stdout)
+            out.write_text(r.stdout)
             print(f"{name} {rev} ({sha}): {opts.bench} in {seconds[name]:.1f} s", flush=True)
-        figures[name] = flatten(json.loads(out.read_text()))
+        figures[name] = flatten(last_json(out.read_text(), f"{name} {rev}: {opts.bench}"))
     a, b = figures["base"], figures["head"]
     skipped = [k for k in sorted(set(a) | set(b)) if timed(k) or (ignore and ignore.search(k))]
     keys = [k for k in sorted(set(a) | set(b)) if k not in skipped]
