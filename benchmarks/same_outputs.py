@@ -1,4 +1,4 @@
-"""Does a code change leave every artifact the same? Two revisions, one selection, compared
+r"""Does a code change leave every artifact the same? Two revisions, one selection, compared
 stage by stage: the check that a refactor is a pure move.
 
 Each revision is exported with ``git archive`` into a folder of its own and runs the real graph
