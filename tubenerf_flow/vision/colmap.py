@@ -22,7 +22,7 @@ Outputs written under ``workdir``::
     images/000000.png ...      the input frames, named by frame index
     database.db                COLMAP database (features, matches)
     sparse/0/cameras.bin images.bin points3D.bin   the kept model (opens in the COLMAP GUI)
-    colmap.json                intrinsics, poses keyed by frame index, metrics, timings
+    colmap.json                intrinsics, poses keyed by frame index and metrics (no timings: those are the stage's metrics)
     points3d.npz               sparse points: xyz (P, 3) float64, rgb (P, 3) uint8, error_px (P,)
 """
 
