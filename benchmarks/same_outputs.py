@@ -63,8 +63,12 @@ def cli(src: Path, args: list[str], **kw) -> subprocess.CompletedProcess:
                           cwd=src, env=env, text=True, **kw)
 
 
+def selection(store: Path, opts: argparse.Namespace) -> list[str]:
+    return ["--store", str(store), "--profile", opts.profile, *(a for kv in opts.set for a in ("-s", kv))]
+
+
 def build(src: Path, store: Path, opts: argparse.Namespace, log: Path) -> float:
-    sel = ["--store", str(store), "--profile", opts.profile, *sum((["-s", s] for s in opts.set), [])]
+    sel = selection(store, opts)
     t0 = time.perf_counter()
     with open(log, "w") as f:
         r = cli(src, ["run", opts.target, *sel], stdout=f, stderr=subprocess.STDOUT)
@@ -77,7 +81,7 @@ def manifests(src: Path, store: Path, opts: argparse.Namespace) -> dict[str, lis
     """Every stage's manifests for the selection (one per variant), from the revision's own CLI."""
     dag = cli(src, ["dag"], capture_output=True, check=True).stdout
     stages = [line.split()[0] for line in dag.splitlines() if line.strip()]
-    sel = ["--store", str(store), "--profile", opts.profile, *sum((["-s", s] for s in opts.set), [])]
+    sel = selection(store, opts)
     out = {}
     for stage in stages:
         r = cli(src, ["show", stage, "--json", *sel], capture_output=True)

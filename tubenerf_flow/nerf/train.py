@@ -135,11 +135,9 @@ class NerfConfig:
             if not getattr(self, name) >= 1:
                 raise NerfError(f"NerfConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("weight_distortion", "weight_tv_density", "weight_tv_color", "weight_sparsity",
-                     "weight_opacity"):
+                     "weight_opacity", "occ_every_first"):
             if getattr(self, name) < 0:
                 raise NerfError(f"NerfConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.occ_every_first < 0:
-            raise NerfError(f"NerfConfig.occ_every_first must be >= 0, got {self.occ_every_first!r}")
         if self.train_width is not None and self.train_width < 8:
             raise NerfError(f"NerfConfig.train_width must be >= 8 px or None, got {self.train_width!r}")
         if len(self.env_hw) != 2 or min(self.env_hw) < 2:
