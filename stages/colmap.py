@@ -95,7 +95,7 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
     import numpy as np
 
     from tubenerf_flow.flow import StageError
-    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+    from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
     from tubenerf_flow.vision.colmap import ColmapError, ColmapInputError, ColmapOptions, reconstruct
 
     log = read_demo_mcap(demo.path / "demo.mcap")
@@ -125,8 +125,9 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
     ctx.metrics.update(registered=len(res.registered), frames=int(res.total),
                        reproj_px=round(float(res.reprojection_px), 4), points=int(len(res.points_xyz)),
                        **{f"{k}_s": round(v, 2) for k, v in res.timings_s.items()})
-    if log.has_ground_truth:  # a simulated flight: its calibration is the true camera
-        ctx.metrics["focal_rel_error"] = round(float(res.camera.fx / log.camera.fx - 1), 5)
+    # against the true camera in the built-in world; a user's flight has only its own calibration to compare with
+    focal = "focal_rel_error" if builtin_world(log) is not None else "focal_rel_calibration"
+    ctx.metrics[focal] = round(float(res.camera.fx / log.camera.fx - 1), 5)
 
 
 def view(rec, art: Artifact) -> list:

@@ -35,4 +35,6 @@ def test_a_ros2_bag_of_the_tiny_flight_runs_through_colmap_and_align(tmp_path):
     d, c, a = (_show(store, s, *sel)["metrics"] for s in ("demo", "colmap", "align"))
     assert d["source"] == "mcap" and d["steps"] == 80 and d["images"] == log.n_images
     assert c["registered"] == c["frames"] == 24 and c["reproj_px"] < 1.0
+    # a user's flight has no true camera: COLMAP's focal is compared with the bag's own calibration, under that name
+    assert "focal_rel_error" not in c and c["focal_rel_calibration"] == 0.0  # tiny keeps the calibration (refine off)
     assert a["ate_gt_rmse_m"] < 0.15 and 0.05 < a["scale"] < 20
