@@ -43,7 +43,10 @@ class Params:
     scene_seed: int = 0
     """Seed of the procedural room."""
     textured: bool = True
-    """False: the room in flat colours (COLMAP must then refuse it)."""
+    """False: the room in flat colours (COLMAP must then refuse it); the glyph room's only."""
+    scene: Literal["glyphs", "office"] = "glyphs"
+    """The built-in room: "glyphs" (random marks edge to edge, a best case for SIFT) or "office" (painted
+    walls, a repeated plank floor, furniture and pictures from pybullet_data); both seeded by scene_seed."""
     min_images: int = 10
     """Importing a flight: fewest camera images accepted, counted after dropping those outside the poses."""
     min_steps: int = 10
@@ -82,6 +85,8 @@ class Params:
             raise ValueError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
         if self.seed < 0 or self.scene_seed < 0:
             raise ValueError(f"seed and scene_seed must be >= 0, got {self.seed}, {self.scene_seed}")
+        if self.scene != "glyphs" and not self.textured:
+            raise ValueError(f"textured=false is the glyph room's (its flat-colour twin); scene={self.scene} has none")
         if self.min_images < 1 or self.min_steps < 2 or not 0 < self.step_dt_rel_tol < 1:
             raise ValueError(f"min_images >= 1, min_steps >= 2 and step_dt_rel_tol in (0, 1) required, got "
                              f"{self.min_images}, {self.min_steps}, {self.step_dt_rel_tol}")
@@ -106,7 +111,8 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
             log, report = import_demonstration(params.source, config, ros2_mapping(params), ctx.log)
             ctx.metrics.update(images_dropped=report.images_dropped, crc_unprotected=report.crc.unprotected())
         else:
-            spec = WorldSpec(scene_seed=params.scene_seed, textured=params.textured, map_width=params.image_width)
+            spec = WorldSpec(scene_seed=params.scene_seed, textured=params.textured, map_width=params.image_width,
+                             scene=params.scene)
             log = fly_demonstration(design, spec, params.trajectory, params.steps, params.seed, params.noise_scale,
                                     params.wind_weight_frac, params.image_hz // 10, params.jpeg_quality,
                                     ctx.executor, ctx.log)

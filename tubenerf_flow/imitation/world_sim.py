@@ -17,6 +17,10 @@ from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.frames import camera_extrinsic
 
 
+SCENES = ("glyphs", "office")
+"""The built-in rooms, by name."""
+
+
 @dataclass(frozen=True)
 class WorldSpec:
     scene_seed: int = 0
@@ -33,6 +37,18 @@ class WorldSpec:
     """Mapping-frame width (px); the height follows 4:3."""
     policy_width: int = 128
     """Policy-image width (px); the height follows 4:3."""
+    scene: str = "glyphs"
+    """The room: "glyphs" (:mod:`tubenerf_flow.world.scene`, textured edge to edge) or "office"
+    (:mod:`tubenerf_flow.world.office`: painted walls, a plank floor, furniture)."""
+
+    def __post_init__(self) -> None:
+        from tubenerf_flow.world.errors import WorldConfigError
+
+        if self.scene not in SCENES:
+            raise WorldConfigError(f"WorldSpec.scene must be one of {', '.join(SCENES)}, got {self.scene!r}")
+        if self.scene != "glyphs" and not self.textured:
+            raise WorldConfigError(f"WorldSpec: textured=False is the glyph room's (its flat-colour twin); "
+                                   f"the {self.scene} room has no such twin")
 
     def mapping_camera(self) -> Camera:
         from tubenerf_flow.world.renderer import default_camera
@@ -47,7 +63,12 @@ class WorldSpec:
         return camera_extrinsic(self.tilt_deg)
 
     def to_json(self) -> dict:
-        return asdict(self)
+        """The spec as plain JSON; ``scene`` only where it is not the glyph room, so that room's JSON (in
+        every demo artifact written before the field existed) is unchanged."""
+        d = asdict(self)
+        if d["scene"] == "glyphs":
+            del d["scene"]
+        return d
 
     @classmethod
     def from_json(cls, d: dict) -> "WorldSpec":
@@ -83,7 +104,12 @@ def open_scene(spec: WorldSpec) -> Iterator[tuple[int, object]]:
 
     client = p.connect(p.DIRECT)
     try:
-        yield client, build_scene(client, SceneConfig(seed=spec.scene_seed, textured=spec.textured))
+        if spec.scene == "office":
+            from tubenerf_flow.world.office import OfficeConfig, build_office
+
+            yield client, build_office(client, OfficeConfig(seed=spec.scene_seed))
+        else:
+            yield client, build_scene(client, SceneConfig(seed=spec.scene_seed, textured=spec.textured))
     finally:
         p.disconnect(client)
 
