@@ -100,15 +100,11 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
     from tubenerf_flow.imitation.demonstration import (DemonstrationError, fly_demonstration, import_demonstration,
                                                        write_demonstration)
     from tubenerf_flow.imitation.world_sim import WorldSpec
-    from tubenerf_flow.logs.mcap_io import DemoReadConfig
 
     design = TubeDesign.from_json(tube.json("tube.json"))
     try:
         if params.source:
-            config = DemoReadConfig(min_images=params.min_images, min_steps=params.min_steps, step_dt_s=design.ts_s,
-                                    step_dt_rel_tol=params.step_dt_rel_tol,
-                                    images_outside_poses=params.images_outside_poses, fix_prefix="-s demo.")
-            log, report = import_demonstration(params.source, config, ros2_mapping(params), ctx.log)
+            log, report = import_demonstration(params.source, read_config(params, design.ts_s), ros2_mapping(params), ctx.log)
             ctx.metrics.update(images_dropped=report.images_dropped, crc_unprotected=report.crc.unprotected())
         else:
             spec = WorldSpec(scene_seed=params.scene_seed, textured=params.textured, map_width=params.image_width,
@@ -129,6 +125,23 @@ def run(ctx: Context, params: Params, tube: Artifact) -> None:
     )
     if log.solve_ms is not None:
         ctx.metrics["mpc_ms_mean"] = round(float(np.mean(log.solve_ms)), 4)
+
+
+IMPORT_LIMITS = ("min_images", "min_steps", "step_dt_rel_tol", "images_outside_poses")
+"""The parameters that, with the ``ros_*`` names, decide whether an imported flight is accepted."""
+
+
+def read_config(params: Params, step_dt_s: float):
+    """How an imported flight is judged, from the parameters (``inspect`` judges it the same way)."""
+    import shlex
+    from dataclasses import fields
+
+    from tubenerf_flow.logs.mcap_io import DemoReadConfig
+
+    keys = [f.name for f in fields(Params) if f.name in IMPORT_LIMITS or f.name.startswith("ros_")]
+    changed = [k for k in keys if getattr(params, k) != getattr(Params, k)]  # what `inspect FILE` must be told
+    return DemoReadConfig(**{k: getattr(params, k) for k in IMPORT_LIMITS}, step_dt_s=step_dt_s, fix_prefix="-s demo.",
+                          inspect_args="".join(f" -s {shlex.quote(f'demo.{k}={getattr(params, k)}')}" for k in changed))
 
 
 def ros2_mapping(params: Params):

@@ -551,15 +551,14 @@ def cmd_inspect(args) -> int:
     """Every problem of a flight file, each with its fix; exit 0 when ``-s demo.source=FILE`` would import it."""
     from tubenerf_flow.flow.config import Resolver
     from tubenerf_flow.logs.inspect import inspect_flight
-    from tubenerf_flow.logs.mcap_io import DemoReadConfig
 
     pipe, profile = open_pipeline(args)
     if "demo" not in pipe.specs:
         raise UsageError("inspect reads the topic names from the demo stage's parameters, and this project has no stages/demo.py")
     demo = Resolver(pipe.specs, pipe.config).variants(profile, args.overrides)[0].params["demo"]
-    mapping = sys.modules["stages.demo"].ros2_mapping(demo)  # the stage's own mapping of its ros_* parameters
+    stage = sys.modules["stages.demo"]  # the stage's own mapping of its ros_* parameters, and its import limits
     expert_period_s = 0.1  # the tube's T_s (control.model's ts_s), which the demo stage checks the steps against
-    report = inspect_flight(args.file, DemoReadConfig(step_dt_s=expert_period_s), mapping)
+    report = inspect_flight(args.file, stage.read_config(demo, expert_period_s), stage.ros2_mapping(demo))
     print(json.dumps(report.to_json(), indent=1) if args.json else report.render())
     return 0 if report.usable else 2
 

@@ -15,12 +15,15 @@ and topics outside the contract (``/imu``, ``/chatter``). Hooks break it in one 
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 from typing import Any, Callable
 
 import cv2
 import numpy as np
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer
 
 from tubenerf_flow.logs.demo_log import DemoLog
@@ -116,16 +119,22 @@ Edit = Callable[[str, int, dict], "dict | None"]
 def write_ros2_bag(path: Path, log: DemoLog, *, image: str = "compressed", estimator: str = "odometry",
                    links: list[tuple[str, str, np.ndarray]] | None = None, drop: tuple[str, ...] = (),
                    edit: Edit | None = None, metadata: bool = True, latency_ns: int = 2_000_000,
-                   odom_child: str = "base_link") -> Path:
+                   odom_child: str = "base_link", crcs: bool = True, data_crcs: bool = False) -> Path:
     """Record ``log`` as a rosbag2 MCAP. image: "compressed" (jpeg bytes as logged), "png" or "raw"
     (rgb8); estimator: "odometry" or "pose" (PoseStamped). links: the camera's TF chain (default
     :func:`tf_chain`). drop: topics left out. edit(topic, index, message) returns the message to
     write or None to leave it out. Log time = header stamp + ``latency_ns`` (rosbag2 receive time).
-    odom_child: the child of ``odom`` on /tf (the estimator's pose of that frame)."""
+    odom_child: the child of ``odom`` on /tf (the estimator's pose of that frame). crcs: chunk and summary
+    CRCs (mcap_ros2's default; rosbag2 writes no chunk CRC unless told ``noChunkCRC: false``); data_crcs:
+    the data-section CRC, as rosbag2 writes with ``enableDataCRC: true`` (mcap_ros2's Writer has no such
+    option, so its inner mcap Writer is replaced by one that has)."""
     msgs = _messages(log, image, estimator, links if links is not None else tf_chain(log.T_BC), odom_child)
     msgs.sort(key=lambda m: m[0])
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(io.BytesIO() if data_crcs else f, enable_crcs=crcs)
+        if data_crcs:
+            w._writer = McapWriter(f, compression=CompressionType.ZSTD, enable_crcs=crcs, enable_data_crcs=True)
+            w._writer.start(profile="ros2", library="tests/logs/rosbag.py")
         schemas: dict[str, Any] = {}
         counts: dict[str, int] = {}
         for t_ns, topic, short, msg in msgs:

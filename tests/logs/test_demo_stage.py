@@ -59,7 +59,7 @@ def test_import_refusals_name_the_demo_parameter(tmp_path: Path) -> None:
     few = write_foreign(tmp_path / "nine.mcap", replace(log, image_t_s=log.image_t_s[:9], images_jpeg=log.images_jpeg[:9]))
     r = cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={few}")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "has 9 images with a pose, fewer than the minimum 10" in r.stderr and "lower -s demo.min_images" in r.stderr
+    assert "9 images" in r.stderr and "fewer than the minimum 10" in r.stderr and "lower -s demo.min_images" in r.stderr
     assert cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={few}", "-s", "demo.min_images=9").returncode == 0
     late = _flight_with_a_late_image(tmp_path / "late.mcap")
     r = cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={late}", "-s", "demo.images_outside_poses=refuse")

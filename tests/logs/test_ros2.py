@@ -235,3 +235,54 @@ def test_the_demo_stage_parameters_are_the_ros2_mapping_with_the_same_defaults()
 
     assert ros2_mapping(Params()) == Ros2Mapping()
     assert ros2_mapping(Params(ros_body_frame="base")).body_frame == "base"
+
+
+def test_a_ground_truth_topic_named_but_not_in_the_bag_is_refused_naming_the_key_and_the_topics(tmp_path):
+    bag = write_ros2_bag(tmp_path / "gt.mcap", make_log())  # ground truth on /ground_truth/odom
+    with pytest.raises(DemoLogError) as e:
+        read_demo_mcap(bag, ros2_mapping=Ros2Mapping(ground_truth_topic="/vicon/typo"))
+    assert e.value.topic == "/vicon/typo" and e.value.problem == "is missing"
+    assert "-s demo.ros_ground_truth_topic=TOPIC, or set it empty for none" in e.value.fix
+    assert "the bag has nav_msgs/msg/Odometry on /ground_truth/odom, /odom" in e.value.fix
+    # the default topic simply absent, or the topic set empty: no ground truth, no problem
+    real = write_ros2_bag(tmp_path / "real.mcap", make_log(ground_truth=False))
+    assert read_demo_mcap(real).gt_t_s is None
+    assert read_demo_mcap(bag, ros2_mapping=Ros2Mapping(ground_truth_topic="")).gt_t_s is None
+    assert read_demo_mcap(bag).gt_t_s is not None
+
+
+def test_a_missing_topic_says_where_the_bag_has_that_type(tmp_path):
+    bag = write_ros2_bag(tmp_path / "raw.mcap", make_log(), image="raw", drop=("/tubenerf/expert_step",))
+    scan = scan_ros2(bag, _read_container(bag), DemoReadConfig(), Ros2Mapping())
+    fixes = {p.topic: p.fix for p in scan.problems}
+    assert fixes["/camera/color/image_raw/compressed"].endswith("; the bag has sensor_msgs/msg/Image on /camera/color/image_raw")
+    assert fixes["/tubenerf/expert_step"].endswith("; the bag has no tubenerf_msgs/msg/ExpertStep topic")
+
+
+def test_the_refusal_names_the_inspect_command_with_the_same_settings(tmp_path):
+    bag = write_ros2_bag(tmp_path / "my flight.mcap", make_log(), image="raw", drop=("/tubenerf/expert_step",),
+                         edit=_edit("/camera/color/camera_info", lambda i, m: {**m, "distortion_model": "fisheye"}))
+    config = DemoReadConfig(inspect_args=" -s demo.ros_image_topic=/camera/color/image_raw")
+    with pytest.raises(DemoLogError) as e:
+        read_demo_mcap(bag, config, ros2_mapping=RAW)
+    assert e.value.fix.endswith(f"(1 more problem: tubenerf-flow inspect '{bag}' -s demo.ros_image_topic=/camera/color/image_raw "
+                                "lists them all)")
+
+
+def test_a_ros2_bag_without_chunk_crcs_names_rosbag2s_writer_options_and_with_data_crcs_is_covered(tmp_path):
+    """rosbag2's MCAP plugin writes chunks with CRC 0 and no data-section CRC unless its storage config
+    says ``noChunkCRC: false`` / ``enableDataCRC: true``; the note names those, not a Python Writer argument."""
+    bag = write_ros2_bag(tmp_path / "plain.mcap", make_log(), crcs=False)
+    cov = _read_container(bag).crc
+    assert cov.ros2 and cov.chunks_without_crc == cov.chunks > 0 and not cov.data_section_crc
+    note = cov.note(bag)
+    assert "chunks (written with CRC 0)" in note and "enable_data_crcs" not in note
+    assert "ros2 bag record -s mcap --storage-config-file FILE.yaml" in note
+    assert "'noChunkCRC: false' and 'enableDataCRC: true'" in note
+    covered = write_ros2_bag(tmp_path / "crc.mcap", make_log(), crcs=False, data_crcs=True)
+    assert _read_container(covered).crc.unprotected() == [] and read_demo_mcap(covered).n_images == 20
+    data = covered.read_bytes()
+    assert data.count(b"contract_version") == 1
+    covered.write_bytes(data.replace(b"contract_version", b"contract_versioN"))  # a metadata key, outside every chunk
+    with pytest.raises(DemoLogError, match="crc validation failed in DataEnd"):
+        read_demo_mcap(covered)

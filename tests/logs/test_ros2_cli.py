@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -140,3 +142,30 @@ def test_inspect_of_a_missing_or_corrupt_file_exits_2(store, tmp_path):
     cut.write_bytes(write_ros2_bag(tmp_path / "whole.mcap", make_log()).read_bytes()[:5000])
     r = cli(store, "inspect", str(cut), "--json")
     assert r.returncode == 2 and "truncated or corrupt" in json.loads(r.stdout)["problems"][0]["problem"]
+
+
+def test_the_inspect_command_a_refusal_prints_lists_the_same_problems(store, tmp_path):
+    """Topics named by -s: the hint carries them, so inspect, run as printed, finds the run's problem (and
+    not the default topics missing); inspect also judges with the run's limits (demo.min_images)."""
+    bag = write_ros2_bag(tmp_path / "flight.mcap", make_log(), image="raw", drop=("/tubenerf/expert_step",),
+                         edit=lambda topic, i, msg: {**msg, "distortion_model": "fisheye"} if "camera_info" in topic else msg)
+    sel = ["-s", "demo.ros_image_topic=/camera/color/image_raw", "-s", "demo.min_images=21"]
+    r = cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={bag}", *sel)
+    assert r.returncode == 2 and "distortion_model 'fisheye'" in r.stderr, r.stderr[-2000:]
+    printed = re.search(r"\(2 more[a-z ]*: (tubenerf-flow inspect .*) lists them all\)", r.stderr).group(1)
+    assert printed == f"tubenerf-flow inspect {bag} -s demo.min_images=21 -s demo.ros_image_topic=/camera/color/image_raw"
+    r = cli(store, *shlex.split(printed)[1:], "--json")
+    assert r.returncode == 2, r.stderr
+    problems = {p["topic"]: p["problem"] for p in json.loads(r.stdout)["problems"]}
+    assert problems == {"/camera/color/camera_info": problems["/camera/color/camera_info"],
+                        "/camera/color/image_raw": "has 20 images, fewer than the minimum 21",
+                        "/tubenerf/expert_step": "is missing"}
+    assert "fisheye" in problems["/camera/color/camera_info"]
+
+
+def test_run_demo_refuses_a_ground_truth_topic_not_in_the_bag(store, tmp_path):
+    bag = write_ros2_bag(tmp_path / "real.mcap", make_log(ground_truth=False))
+    r = cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={bag}", "-s", "demo.ros_ground_truth_topic=/vicon/typo")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "topic /vicon/typo: is missing" in r.stderr and "-s demo.ros_ground_truth_topic=TOPIC" in r.stderr
+    assert "the bag has nav_msgs/msg/Odometry on /odom" in r.stderr

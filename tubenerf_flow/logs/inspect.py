@@ -198,9 +198,11 @@ def _foxglove_facts(report: FlightReport, path: Path, c: Any, config: io.DemoRea
         step_ns = [s["t_ns"] for s in steps]
         report.expert = _expert_json(io.TOPIC_EXPERT, step_ns, steps[0]["x_des"].shape[0] - 1, steps[0]["x_true"] is not None)
         if len(steps) < config.min_steps:
-            add(Problem(io.TOPIC_EXPERT, f"has {len(steps)} steps, fewer than the minimum {config.min_steps}", "record a longer flight"))
+            add(Problem(io.TOPIC_EXPERT, f"has {len(steps)} steps, fewer than the minimum {config.min_steps}",
+                        f"record a longer flight, or lower {config.fix_prefix}min_steps"))
     if images is not None and len(images) < config.min_images:
-        add(Problem(io.TOPIC_IMAGE, f"has {len(images)} images, fewer than the minimum {config.min_images}", "record a longer flight"))
+        add(Problem(io.TOPIC_IMAGE, f"has {len(images)} images, fewer than the minimum {config.min_images}",
+                    f"record a longer flight, or lower {config.fix_prefix}min_images"))
     spans = [[t for t, *_ in images]] if images else []
     if steps:
         spans.append([s["t_ns"] for s in steps])

@@ -113,6 +113,9 @@ class DemoReadConfig:
     logged): "drop" them (counted in :class:`ImportReport`), or "refuse" the file."""
     fix_prefix: str = "DemoReadConfig."
     """How the fix names a limit: the demo stage sets "-s demo." so that messages name its parameters."""
+    inspect_args: str = ""
+    """What follows FILE in the ``tubenerf-flow inspect FILE`` a refusal points to, so that inspect judges
+    the file with the same settings (the demo stage passes its ``-s demo.…`` import settings)."""
 
     def __post_init__(self) -> None:
         if self.min_images < 1:
@@ -142,6 +145,8 @@ class CrcCoverage:
     metadata and every record of the data section)."""
     summary_crc: bool | None = None
     """The footer carries a summary CRC; None: the file has no summary section."""
+    ros2: bool = False
+    """The file is a ROS 2 recording (rosbag2): the note names rosbag2's writer options."""
 
     def unprotected(self) -> list[str]:
         """What the importer reads that no CRC protects, in words ([] if everything is)."""
@@ -159,8 +164,14 @@ class CrcCoverage:
         parts = self.unprotected()
         if not parts:
             return None
-        return (f"{path}: accepted without CRC protection of {'; '.join(parts)}: a changed byte there goes unnoticed; "
-                "record with CRCs on (mcap Python: Writer(..., enable_crcs=True, enable_data_crcs=True))")
+        return f"{path}: accepted without CRC protection of {'; '.join(parts)}: a changed byte there goes unnoticed; {self.fix()}"
+
+    def fix(self) -> str:
+        """How to record with every CRC on, for the writer that made this kind of file."""
+        if self.ros2:  # rosbag2's MCAP plugin sets noChunkCRC and leaves enableDataCRC off by default
+            return ("record with CRCs on: ros2 bag record -s mcap --storage-config-file FILE.yaml, the YAML holding "
+                    "'noChunkCRC: false' and 'enableDataCRC: true' (mcap_ros2's Python Writer has no data-section CRC)")
+        return "record with CRCs on (Python: mcap.writer.Writer(..., enable_data_crcs=True); chunk and summary CRCs are on by default)"
 
 
 @dataclass(frozen=True)
@@ -384,7 +395,7 @@ def _scan_records(f: IO[bytes]) -> _Container:
     c.end_offset = f.tell()
     has_summary = c.footer is not None and c.footer.summary_start != 0
     c.crc = CrcCoverage(**cov, data_section_crc=data_crc,
-                        summary_crc=(c.footer.summary_crc != 0) if has_summary else None)
+                        summary_crc=(c.footer.summary_crc != 0) if has_summary else None, ros2=_is_ros2(c))
     return c
 
 

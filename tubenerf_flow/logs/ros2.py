@@ -25,6 +25,7 @@ installation. The ROS 2 profile of the contract (README, "Bring your own flight"
 
 from __future__ import annotations
 
+import shlex
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,7 +139,8 @@ def read_ros2_demo(path: Path, container: Any, config: Any, mapping: Ros2Mapping
     scan = scan_ros2(path, container, config, mapping or Ros2Mapping())
     if scan.problems:
         first, more = scan.problems[0], len(scan.problems) - 1
-        extra = f" ({more} more problem{'s' * (more > 1)}: tubenerf-flow inspect {path} lists them all)" if more else ""
+        inspect = f"tubenerf-flow inspect {shlex.quote(str(path))}{config.inspect_args}"  # the same settings: the same problems
+        extra = f" ({more} more problem{'s' * (more > 1)}: {inspect} lists them all)" if more else ""
         raise DemoLogError(path, first.topic, first.problem, first.fix + extra)
     assert scan.log is not None
     return scan.log
@@ -177,8 +179,9 @@ def scan_ros2(path: Path, c: Any, config: Any, mapping: Ros2Mapping) -> Ros2Scan
     except (AttributeError, TypeError) as e:
         scan.add("/tf_static", f"a TFMessage lacks what the contract reads ({e})", "record the standard tf2_msgs/msg/TFMessage")
     read(m.estimator_topic, POSE_TYPES, "ros_estimator_topic", True, poses(m.estimator_topic, "est"))
-    if m.ground_truth_topic or config.require_ground_truth:
-        read(m.ground_truth_topic, POSE_TYPES, "ros_ground_truth_topic", config.require_ground_truth,
+    if m.ground_truth_topic or config.require_ground_truth:  # a topic the user named must be there; the default may not
+        named = m.ground_truth_topic not in ("", Ros2Mapping.ground_truth_topic)
+        read(m.ground_truth_topic, POSE_TYPES, "ros_ground_truth_topic", config.require_ground_truth or named,
              poses(m.ground_truth_topic, "gt"))
     read(m.expert_topic, EXPERT_TYPES, "ros_expert_topic", True, lambda msgs: _read_steps(scan, msgs))
     _check_together(scan, config)
@@ -196,7 +199,8 @@ def _decoded(scan: Ros2Scan, c: Any, topic: str, types: tuple[str, ...], param: 
     from mcap_ros2.decoder import DecoderFactory
 
     want = " or ".join(types)
-    fix_topic = f"record {want} on {topic}" + (f" ({_FIX_PARAM.format(param=param)})" if param else "")
+    none = ", or set it empty for none" if param == "ros_ground_truth_topic" else ""  # the one optional mapped topic
+    fix_topic = f"record {want} on {topic}" + (f" ({_FIX_PARAM.format(param=param)}{none})" if param else "")
     channels = [ch for ch in c.channels.values() if ch.topic == topic]
     decoders: dict[int, tuple[str, Callable]] = {}
     for ch in channels:
@@ -218,7 +222,7 @@ def _decoded(scan: Ros2Scan, c: Any, topic: str, types: tuple[str, ...], param: 
     records = sorted(((m, ch_id) for ch_id in decoders for m in c.messages.get(ch_id, [])), key=lambda r: r[0].log_time)
     if not records:
         if required:
-            scan.add(topic, "is missing" if not channels else "has no messages", fix_topic)
+            scan.add(topic, "is missing" if not channels else "has no messages", fix_topic + _of_type(c, types, topic))
         return None
     out: _Decoded = []
     for i, (m, ch_id) in enumerate(records):
@@ -230,6 +234,18 @@ def _decoded(scan: Ros2Scan, c: Any, topic: str, types: tuple[str, ...], param: 
                             f"({type(e).__name__}: {e})", "re-record the topic; the bag may be damaged")
             return None
     return out
+
+
+def _of_type(c: Any, types: tuple[str, ...], topic: str) -> str:
+    """``; the bag has TYPE on /a, /b``: where the bag carries the types wanted on a missing ``topic``."""
+    on: dict[str, list[str]] = {}
+    for ch in sorted(c.channels.values(), key=lambda ch: ch.topic):
+        name = _type_name(c.schemas[ch.schema_id].name) if ch.schema_id in c.schemas else ""
+        if name in types and ch.topic != topic and c.messages.get(ch.id):
+            on.setdefault(name, []).append(ch.topic)
+    if not on:
+        return f"; the bag has no {' or '.join(types)} topic"
+    return "; the bag has " + "; ".join(f"{name} on {', '.join(topics)}" for name, topics in on.items())
 
 
 def _decode_errors() -> tuple[type[BaseException], ...]:
