@@ -144,6 +144,28 @@ def read_config(params: Params, step_dt_s: float):
                           inspect_args="".join(f" -s {shlex.quote(f'demo.{k}={getattr(params, k)}')}" for k in changed))
 
 
+def preflight(params: Params, path: str | None = None):
+    """Before any stage runs, an imported flight (``params.source``) gets the verdict ``inspect`` gives,
+    from the same code with the same limits (``read_config``, ``ros2_mapping``): an unusable one is
+    refused (``ValueError``: its first problem, as ``inspect`` words it). With ``path``
+    (``tubenerf-flow inspect PATH``), that file's report is returned whatever it says."""
+    target = path or params.source
+    if not target:
+        return None
+    from tubenerf_flow.control.model import MultirotorModel
+    from tubenerf_flow.logs.inspect import inspect_flight
+
+    config = read_config(params, MultirotorModel.ts_s)
+    report = inspect_flight(target, config, ros2_mapping(params))
+    if path is None and not report.usable:
+        import shlex
+
+        more = len(report.problems) - 1
+        extra = f" ({more} more: tubenerf-flow inspect {shlex.quote(target)}{config.inspect_args} lists them all)" if more else ""
+        raise ValueError(f"demo.source = {target}: {report.problems[0].line()}{extra}")
+    return report
+
+
 def ros2_mapping(params: Params):
     """The topic and frame names of a ROS 2 flight, from the ``ros_*`` parameters (also used by ``inspect``):
     each field of ``Ros2Mapping`` is the parameter of the same name behind ``ros_``."""

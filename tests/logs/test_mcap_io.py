@@ -169,7 +169,9 @@ def _read_error(path: Path, config: DemoReadConfig = DemoReadConfig()) -> DemoLo
 def test_truncated_files(tmp_path: Path, demo_log: DemoLog) -> None:
     data = (write_demo_mcap(tmp_path / "demo.mcap", demo_log)).read_bytes()
     bad = tmp_path / "cut.mcap"
-    for n in [0, 4, 8, 9, 30, 500, len(data) // 3, len(data) // 2, len(data) - 40, len(data) - 9, len(data) - 1,
+    bad.write_bytes(b"")
+    assert _read_error(bad).problem == "is empty (0 bytes)"
+    for n in [4, 8, 9, 30, 500, len(data) // 3, len(data) // 2, len(data) - 40, len(data) - 9, len(data) - 1,
               *range(1, len(data), 211)]:
         bad.write_bytes(data[:n])
         e = _read_error(bad)

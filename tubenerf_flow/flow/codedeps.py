@@ -11,7 +11,8 @@ project supports.
 
 A stage module's presentation hooks (``view`` and ``sweep_report``: top-level functions that
 only read finished artifacts) are left out of its digest, with the imports inside them, so
-restyling a Rerun view or a report never reruns a stage.
+restyling a Rerun view or a report never reruns a stage; so is ``preflight``, which only checks
+an input before the stage runs and never changes an output.
 
 Everything is cached in the store (``cache/code.json``): per file, its digest and imports by
 (size, mtime_ns); per dotted import name, the files it resolves to, checked against the
@@ -27,8 +28,9 @@ from pathlib import Path
 
 from tubenerf_flow.flow.graph import GraphError
 from tubenerf_flow.flow.hashing import hash_bytes
+from tubenerf_flow.flow.paths import entry_kind
 
-PRESENTATION_HOOKS = ("view", "sweep_report")
+PRESENTATION_HOOKS = ("view", "sweep_report", "preflight")
 CACHE_FORMAT = "codedeps/2"
 
 
@@ -52,6 +54,9 @@ class CodeIndex:
         self._resolved: dict[str, list[str]] = {}       # this run's resolution of each dotted name
         self._known: dict[str, tuple[str, list[str]]] = {}  # this run's (digest, imported files) per file
         self._tops: set[str] | None = None
+        self.skipped: dict[str, str] = {}
+        """Project entries an import could name that are neither a regular file nor a folder (a link
+        loop, a link to nothing, a FIFO…): left out of every digest, named by ``status``."""
 
     # --- file system, each path stat'ed at most once per run ---------------------------------
     def _sig(self, rel: str) -> list[int] | None:
@@ -60,7 +65,7 @@ class CodeIndex:
             try:
                 st = os.stat(os.path.join(self._root, rel) if rel else self._root)
                 self._stats[rel] = [st.st_size, st.st_mtime_ns]
-            except (FileNotFoundError, NotADirectoryError):
+            except OSError:  # missing, or a link loop or a link to nothing (left out, see ``skipped``)
                 self._stats[rel] = None
         return self._stats[rel]
 
@@ -69,11 +74,19 @@ class CodeIndex:
         if self._tops is None:
             hit, sig = self.cache["tops"], self._sig("")
             if hit.get("sig") != sig:
-                names = {e.name[:-3] if e.name.endswith(".py") else e.name for e in os.scandir(self._root)
-                         if (e.name.endswith(".py") and e.is_file()) or (e.name.isidentifier() and e.is_dir())}
-                hit = self.cache["tops"] = {"sig": sig, "names": sorted(names)}
+                names, skipped = set(), {}
+                for e in os.scandir(self._root):
+                    if e.name.endswith(".py") or e.name.isidentifier():
+                        kind = entry_kind(e.path)
+                        if kind in ("file", "folder"):
+                            if (kind == "file") == e.name.endswith(".py"):
+                                names.add(e.name[:-3] if kind == "file" else e.name)
+                        else:
+                            skipped[e.name] = kind
+                hit = self.cache["tops"] = {"sig": sig, "names": sorted(names), "skipped": skipped}
                 self.dirty = True
             self._tops = set(hit["names"])
+            self.skipped.update(hit.get("skipped") or {})
         return self._tops
 
     # --- resolution ---------------------------------------------------------------------------
@@ -88,9 +101,11 @@ class CodeIndex:
             if hit and all(self._sig(d) == sig for d, sig in hit["dirs"]) and all(self._sig(f) for f in hit["files"]):
                 files = hit["files"]
             else:
-                files, dirs = _resolve(self.root, dotted)
-                self.cache["modules"][dotted] = {"files": files, "dirs": [[d, self._sig(d)] for d in dirs]}
+                files, dirs, skipped = _resolve(self.root, dotted)
+                hit = self.cache["modules"][dotted] = {"files": files, "dirs": [[d, self._sig(d)] for d in dirs],
+                                                       "skipped": skipped}
                 self.dirty = True
+            self.skipped.update(hit.get("skipped") or {})
             self._resolved[dotted] = files
         return files
 
@@ -133,24 +148,29 @@ class CodeIndex:
         return dict(sorted(seen.items()))
 
 
-def _resolve(root: Path, dotted: str) -> tuple[list[str], list[str]]:
-    """(files, folders looked in), both relative to ``root``, for a dotted import name."""
+
+def _resolve(root: Path, dotted: str) -> tuple[list[str], list[str], dict[str, str]]:
+    """(files, folders looked in, entries skipped: what is there but neither a regular file nor a
+    folder), all relative to ``root``, for a dotted import name."""
     parts = dotted.split(".")
-    files, dirs = [], [""]
+    files, dirs, skipped = [], [""], {}
     for i in range(1, len(parts) + 1):
         rel = "/".join(parts[:i])
-        base = root / rel
-        if (base / "__init__.py").is_file():
+        init, module, folder = (entry_kind(str(root / p)) for p in (f"{rel}/__init__.py", f"{rel}.py", rel))
+        for p, kind in ((f"{rel}/__init__.py", init), (f"{rel}.py", module), (rel, folder)):
+            if kind not in ("file", "folder", None):
+                skipped[p] = kind
+        if init == "file":
             files.append(f"{rel}/__init__.py")
             dirs.append(rel)
-        elif base.with_suffix(".py").is_file():
+        elif module == "file":
             files.append(f"{rel}.py")
             break
-        elif base.is_dir():
+        elif folder == "folder":
             dirs.append(rel)  # a namespace package
         else:
             break
-    return files, dirs
+    return files, dirs, skipped
 
 
 def _digest_source(src: bytes, rel: str, stage: bool) -> tuple[str, list[str]]:

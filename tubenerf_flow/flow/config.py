@@ -86,7 +86,7 @@ def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
     are checked here; :func:`check_config` checks the rest against the stages. With ``cache`` (a
     JSON file in the store), an unchanged file is read back from there: a no-op run imports no
     TOML parser."""
-    if not path.is_file():
+    if _check_config_path(path) is None:
         return PipelineConfig(path, {})
     data, lines, entry = _read_toml(path, cache)
     config = PipelineConfig(path, data, lines, cache if entry is not None else None, entry)
@@ -95,6 +95,18 @@ def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
             raise ConfigError(f"{config.where(k)}: unknown top-level key `{k}`{_nearest(k, TOP_KEYS)}; "
                               f"allowed: {', '.join(TOP_KEYS)}")
     return config
+
+
+def _check_config_path(path: Path) -> str | None:
+    """``"file"``, or None where nothing is there; a folder, a FIFO, a link loop or a link to nothing is
+    refused (never read as "no profiles", never opened to block on)."""
+    from tubenerf_flow.flow.paths import entry_kind
+
+    kind = entry_kind(str(path))
+    if kind not in ("file", None):
+        raise ConfigError(f"{path}: {'a folder' if kind == 'folder' else kind}, not a TOML file; "
+                          "make it the config file, or move it away")
+    return kind
 
 
 def _read_toml(path: Path, cache: Path | None) -> tuple[dict, dict, dict | None]:
@@ -339,6 +351,11 @@ class Resolver:
 
     def profile_values(self, profile: str) -> dict[str, dict[str, Any]]:
         profiles = self.config.section("profiles")
+        if not profiles and profile != self.config.default_profile:
+            raise ConfigError(f"--profile {profile!r}: there are no profiles in {self.config.path} (no "
+                              f"[profiles.<name>.<stage>] tables), so only the default, {self.config.default_profile!r}, "
+                              f"runs (with the stages' defaults); add [profiles.{profile}.<stage>] there, or leave "
+                              "--profile out")
         if profiles and profile not in profiles:
             raise ConfigError(f"--profile {profile!r}: no [profiles.{profile}] in {self.config.path.name}; profiles: {', '.join(sorted(profiles))}{_nearest(profile, profiles)}")
         values: dict[str, dict[str, Any]] = {}

@@ -6,7 +6,9 @@ reads, optionally ``VERSIONS`` (libraries whose version changes results),
 ``USES_DEVICE = True`` (its results depend on ``--device``) and
 ``inputs(params) -> list[str]`` (the subset of its upstream that these params need) and
 ``check(params) -> None`` (raise ``ValueError`` when its Params do not fit the other stages':
-``params`` maps every stage's name to its Params; called once the whole selection is resolved).
+``params`` maps every stage's name to its Params; called once the whole selection is resolved) and
+``preflight(params) -> None`` (raise ``ValueError`` when an external input, such as an imported file,
+cannot be used: called before any stage runs, for each stage the run will build).
 Importing a stage module must stay cheap: heavy imports belong inside ``run``.
 """
 
@@ -23,6 +25,7 @@ from types import ModuleType
 from typing import Any, Callable
 
 from tubenerf_flow.flow.api import Artifact
+from tubenerf_flow.flow.paths import entry_kind
 
 
 class GraphError(Exception):
@@ -51,6 +54,9 @@ class StageSpec:
     select_inputs: Callable[[Any], list[str]] | None
     sweep_report: Callable[[list], str] | None = None
     check: Callable[[dict[str, Any]], None] | None = None
+    preflight: Callable[[Any], None] | None = None
+    """``preflight(params)``: checks the stage's external inputs (an imported file) once a run knows it
+    will build the stage, before any stage starts; raises ``ValueError`` with the one-line refusal."""
 
     def used_inputs(self, params: Any) -> tuple[str, ...]:
         if self.select_inputs is None:
@@ -147,7 +153,7 @@ def load_stage(name: str, file: Path) -> StageSpec:
         optional=frozenset(optional), versions=tuple(getattr(mod, "VERSIONS", ())),
         uses_device=bool(getattr(mod, "USES_DEVICE", False)),
         select_inputs=getattr(mod, "inputs", None), sweep_report=getattr(mod, "sweep_report", None),
-        check=getattr(mod, "check", None),
+        check=getattr(mod, "check", None), preflight=getattr(mod, "preflight", None),
     )
 
 
@@ -158,7 +164,13 @@ def discover(root: Path) -> dict[str, StageSpec]:
         raise GraphError(f"no stages/ folder under {root}")
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    specs = {f.stem: load_stage(f.stem, f) for f in sorted(folder.glob("*.py")) if not f.stem.startswith("_")}
+    files = [f for f in sorted(folder.glob("*.py")) if not f.stem.startswith("_")]
+    for f in files:
+        kind = entry_kind(str(f))
+        if kind != "file":
+            raise GraphError(f"stages/{f.name}: {kind or 'gone'}, not a stage module; remove it, or make it the "
+                             "stage's source file")
+    specs = {f.stem: load_stage(f.stem, f) for f in files}
     for s in specs.values():
         for i in s.inputs:
             if i not in specs:

@@ -28,6 +28,7 @@ from tubenerf_flow.flow.codedeps import CodeIndex
 from tubenerf_flow.flow.config import ConfigError, PipelineConfig, Resolver, Variant, params_dict
 from tubenerf_flow.flow.graph import StageSpec, topo_order
 from tubenerf_flow.flow.hashing import hash_struct
+from tubenerf_flow.flow.paths import NO_SPACE, naming
 from tubenerf_flow.flow.store import FileDigests, LocalStore, _read_json, atomic_write_json, atomic_write_text
 
 KEY_FORMAT = "tubenerf-key/1"
@@ -82,6 +83,7 @@ class Event:
     log_path: str = ""
     bad_input: bool = False
     metrics: dict = field(default_factory=dict)
+    no_space: bool = False  # a full disk: ``message`` is the whole story (the path, the free space, the fix)
 
 
 class StageFailed(Exception):
@@ -131,10 +133,14 @@ class Pipeline:
         write, or that no build has marked yet (the caches only save time)."""
         if not self.store.marked or not self.store.writable:
             return
-        if self.code.dirty or self._versions_dirty:
-            atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,
-                                                "versions": self._versions_cache})
-        self._files.save()
+        try:
+            if self.code.dirty or self._versions_dirty:
+                atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,
+                                                    "versions": self._versions_cache})
+            self._files.save()
+        except OSError as e:  # a full disk: the caches only save time (the next run works them out again)
+            if e.errno not in NO_SPACE:
+                raise
         self.config.save_cache()
 
     _versions_dirty = False
@@ -195,12 +201,7 @@ class Pipeline:
                 value = getattr(params, f.name)
                 if not value:
                     continue
-                path = Path(value).expanduser()
-                if not path.is_absolute():
-                    path = (Path.cwd() / path)
-                if not path.is_file():
-                    raise ConfigError(f"{spec.name}.{f.name} = {value!r}: no such file; give the path of an existing file")
-                out[f.name] = self._files.digest(path)
+                out[f.name] = self._files.digest(_input_file(f"{spec.name}.{f.name}", value))
         return out
 
     def _freshness(self, node: Node, force: set[str]) -> None:
@@ -336,6 +337,25 @@ class Pipeline:
         return out
 
     def _build(self, node: Node, forced: bool, on_progress, stop, after_stage) -> Event:
+        """:meth:`_build_one`; a full disk met by the runner's own writes (staging, the stage's spec, the
+        manifest, the refs) fails the stage with one line naming the path, the free space and the fix."""
+        from tubenerf_flow.flow.paths import no_space_message
+
+        t0 = time.perf_counter()
+        try:
+            return self._build_one(node, forced, on_progress, stop, after_stage)
+        except OSError as e:
+            if e.errno not in NO_SPACE:
+                raise
+            if node.key and self.store.manifest(node.stage, node.key) is None:
+                with contextlib.suppress(OSError):  # its build is not stored: nothing points at its log
+                    (self.store.root / "logs" / node.stage / f"{node.key}.log").unlink()
+            raise StageFailed(Event(node.stage, "failed", node.key, time.perf_counter() - t0,
+                                    no_space_message(e.filename, self.store.root), no_space=True)) from None
+
+    def _build_one(self, node: Node, forced: bool, on_progress, stop, after_stage) -> Event:
+        from tubenerf_flow.flow.store import _rmtree
+
         t0 = time.perf_counter()
         key = node.compute_key()
         assert key is not None, "upstream must be built first"
@@ -348,18 +368,24 @@ class Pipeline:
             if m is not None and not forced and self.store.object_path(m["output_digest"]).exists():
                 self.store.quarantine(self.store.object_path(m["output_digest"]))
             staging = self.store.new_staging(key)
-            log_path = self.store.log_path(node.stage, key)
-            result = self._run_worker(node, staging, log_path, on_progress, stop, after_stage)
-            seconds = time.perf_counter() - t0
-            if stop.is_set():  # interrupted: commit nothing, even a stage that just finished
-                result = {"status": "error", "message": "interrupted"}
-            if result.get("status") != "ok":
-                from tubenerf_flow.flow.store import _rmtree
-
-                _rmtree(staging)
-                raise StageFailed(Event(node.stage, "failed", key, seconds, result.get("message", "stage failed"),
-                                        str(log_path), result.get("status") == "bad_input"))
-            digest, path, files = self.store.commit(staging)
+            try:
+                log_path = self.store.log_path(node.stage, key)
+                result = self._run_worker(node, staging, log_path, on_progress, stop, after_stage)
+                seconds = time.perf_counter() - t0
+                if stop.is_set():  # interrupted: commit nothing, even a stage that just finished
+                    result = {"status": "error", "message": "interrupted"}
+                if result.get("status") != "ok":
+                    raise StageFailed(Event(node.stage, "failed", key, seconds, result.get("message", "stage failed"),
+                                            str(log_path), result.get("status") == "bad_input",
+                                            no_space=result.get("status") == "no_space"))
+                digest, path, files = self.store.commit(staging)
+            except BaseException as e:  # nothing half-built stays in staging/, whatever stopped the build
+                with contextlib.suppress(OSError):
+                    _rmtree(staging)
+                if isinstance(e, StageFailed) and e.event.no_space:
+                    with contextlib.suppress(OSError):
+                        log_path.unlink()  # cut short by the full disk; the one line says it all
+                raise
             manifest = {
                 "format": "tubenerf-manifest/1",
                 "stage": node.stage,
@@ -435,7 +461,8 @@ class Pipeline:
         spec.update(result=str(result_path), tmp=str(tmp))
         try:
             tmp.mkdir(parents=True)
-            spec_path.write_text(json.dumps(spec))
+            with naming(spec_path):
+                spec_path.write_text(json.dumps(spec))
             r, w = os.pipe()
             env = dict(os.environ, TMPDIR=str(tmp),
                        PYTHONPATH=os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")]))
@@ -447,22 +474,47 @@ class Pipeline:
             if stop.is_set():
                 proc.terminate()
             try:
+                piped: dict = {}
                 with os.fdopen(r) as events:
                     for line in events:
                         try:
-                            on_progress(json.loads(line))
+                            event = json.loads(line)
                         except json.JSONDecodeError:
-                            pass
+                            continue
+                        if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
+                            piped = event.get("result") or {}
+                        else:
+                            on_progress(event)
                 rc = proc.wait()
             finally:
                 with self._procs_lock:
                     self._procs.discard(proc)
-            result = _read_json(result_path) or {}
+            result = _read_json(result_path) or piped
         finally:
             _rmtree(run_dir)
         if not result:
+            from tubenerf_flow.flow.paths import nearly_full, no_space_message
+
+            if nearly_full(staging):  # it died writing: the disk filled under it
+                return {"status": "no_space", "message": no_space_message(None, staging)}
             result = {"status": "error", "message": f"stage {node.stage} crashed (exit code {rc}); see {log_path}"}
         return result
+
+
+def _input_file(name: str, value: str) -> Path:
+    """The regular file an ``InputFile`` parameter names (relative to the working folder): a link loop, a
+    link to nothing, a folder or a FIFO is refused naming the parameter."""
+    from tubenerf_flow.flow.paths import PathError, check_user_path, entry_kind
+
+    try:
+        path = check_user_path(value, name)
+    except PathError as e:
+        raise ConfigError(str(e)) from None
+    kind = entry_kind(str(path))
+    if kind != "file":
+        what = {None: "no such file", "folder": "a folder, not a file"}.get(kind, f"{kind}, not a file")
+        raise ConfigError(f"{name} = {value!r}: {what}; give the path of an existing file")
+    return path
 
 
 def _code_cache(data: Any) -> dict:

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from tubenerf_flow.flow.hashing import hash_file, hash_tree, list_tree
+from tubenerf_flow.flow.paths import naming
 
 _counter = itertools.count()
 
@@ -59,11 +60,16 @@ def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` so that readers see the old file or the whole new one."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{next(_counter)}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with naming(path), open(tmp, "w") as f:  # a full disk's write() names no file: name the one meant
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()  # never a .<name>.<pid>.<n>.tmp left behind
+        raise
     _fsync_dir(path.parent)
 
 
@@ -244,8 +250,9 @@ class LocalStore:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
-            os.ftruncate(fd, 0)
-            os.write(fd, str(os.getpid()).encode())
+            with naming(path):
+                os.ftruncate(fd, 0)
+                os.write(fd, str(os.getpid()).encode())
             yield
         finally:
             fcntl.flock(fd, fcntl.LOCK_UN)

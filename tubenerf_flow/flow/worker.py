@@ -25,8 +25,14 @@ from pathlib import Path
 
 
 def main(spec_path: str, fd: int) -> int:
-    spec = json.loads(Path(spec_path).read_text())
-    log = open(spec["log_path"], "w", buffering=1)
+    try:
+        spec = json.loads(Path(spec_path).read_text())
+        log = open(spec["log_path"], "w", buffering=1)
+    except OSError as e:  # the disk filled before the stage could start: say so to the runner, never a traceback
+        with os.fdopen(fd, "w") as pipe:
+            result = no_space_result(e, spec_path) or {"status": "error", "message": f"{type(e).__name__}: {e}"}
+            pipe.write(json.dumps({"event": "result", "result": result}) + "\n")
+        return 1
     os.dup2(log.fileno(), 1)
     os.dup2(log.fileno(), 2)
     sys.stdout = sys.stderr = log
@@ -67,15 +73,15 @@ def main(spec_path: str, fd: int) -> int:
                          Artifact(spec["stage"], Path(spec["out"]), "", spec["params"], result["metrics"]))
     except StageError as e:
         result = {"status": "bad_input", "message": str(e)}
-        traceback.print_exc()
+        _print_exc()
     except QualityError as e:
         result = {"status": "error", "message": str(e)}
         logging.getLogger(f"stage.{spec['stage']}").error("%s", e)
     except KeyboardInterrupt:
         result = {"status": "error", "message": "interrupted"}
     except Exception as e:  # noqa: BLE001 - a stage bug: the message and the log path go to the user
-        result = {"status": "error", "message": f"{type(e).__name__}: {e}"}
-        traceback.print_exc()
+        result = no_space_result(e, spec["out"]) or {"status": "error", "message": f"{type(e).__name__}: {e}"}
+        _print_exc()
     finally:
         if executor is not None:
             executor.close()
@@ -83,9 +89,38 @@ def main(spec_path: str, fd: int) -> int:
             import shutil
 
             shutil.rmtree(spec["tmp"], ignore_errors=True)
-    Path(spec["result"]).write_text(json.dumps(result))
-    log.flush()
+    emit({"event": "result", "result": result})  # the runner's copy where result.json cannot be written (a full disk)
+    try:
+        Path(spec["result"]).write_text(json.dumps(result))
+        log.flush()
+    except OSError:
+        pass
     return 0 if result["status"] == "ok" else 1
+
+
+def _print_exc() -> None:
+    """The traceback into the stage log, unless the log cannot be written (a full disk)."""
+    try:
+        traceback.print_exc()
+    except OSError:
+        pass
+
+
+def no_space_result(e: BaseException, out: str) -> dict | None:
+    """``{"status": "no_space", "message"}`` when ``e`` comes from a full disk: an ENOSPC (or EDQUOT) on
+    its chain of causes (a pool worker's comes back as its cause), or a pool broken while the disk that
+    holds ``out`` is full (a worker that died writing). None otherwise."""
+    from tubenerf_flow.flow.paths import NO_SPACE, nearly_full, no_space_message
+
+    seen, x = set(), e
+    while x is not None and id(x) not in seen:
+        seen.add(id(x))
+        if isinstance(x, OSError) and x.errno in NO_SPACE:
+            return {"status": "no_space", "message": no_space_message(x.filename, out)}
+        x = x.__cause__ or x.__context__
+    if type(e).__name__ == "BrokenProcessPool" and nearly_full(out):
+        return {"status": "no_space", "message": no_space_message(None, out)}
+    return None
 
 
 def _run_profiled(run, ctx, params, inputs: dict, profile: str | None, log_path: str) -> None:

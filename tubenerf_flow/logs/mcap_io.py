@@ -24,6 +24,7 @@ from __future__ import annotations
 import heapq
 import json
 import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -346,14 +347,27 @@ def _describe(e: BaseException) -> str:
     return f"{type(e).__name__}: {text}"
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def _read_container(path: Path) -> _Container:
     try:
+        mode = os.stat(path).st_mode
+        if not stat.S_ISREG(mode):  # a folder, a FIFO (opening one would block), a device
+            what = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
+            raise DemoLogError(path, None, f"cannot be opened ({what}, not a file)", "pass the path of an .mcap file")
         f = open(path, "rb")
     except FileNotFoundError:
         raise DemoLogError(path, None, "no such file", "pass the path of an existing .mcap (-s demo.source=PATH.mcap)") from None
     except OSError as e:
         raise DemoLogError(path, None, f"cannot be opened ({e.strerror or e})", "check the path and its permissions") from e
     with f:
+        head = f.read(len(MCAP_MAGIC))
+        if not MCAP_MAGIC.startswith(head) or not head:  # empty, a README, a ROS 1 bag: not an MCAP at all
+            what = "is empty (0 bytes)" if not head else f"is not an MCAP file (it starts with {head!r}, not {MCAP_MAGIC!r})"
+            raise DemoLogError(path, None, what, "pass an MCAP recording of the flight (ros2 bag record -s mcap, or "
+                                                 "the contract's Foxglove JSON writer)")
+        f.seek(0)
         try:
             c = _scan_records(f)
             _check_summary_crc(f, c)
