@@ -15,6 +15,8 @@ import re
 import sys
 from pathlib import Path
 
+from tubenerf_flow.flow.paths import PathError, check_user_path
+
 EPILOG = """examples:
   tubenerf-flow run train                      build everything up to a trained policy (quick profile)
   tubenerf-flow run evaluate -s train.method=bc,tn100-bc   a sweep: two variants, shared upstream
@@ -79,7 +81,7 @@ def _selection(p: argparse.ArgumentParser) -> None:
     g.add_argument("--profile", help="profile from pipeline.toml: tiny, quick (default) or paper")
     g.add_argument("-s", "--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE",
                    help="override a parameter; a comma list makes a sweep (repeatable)")
-    g.add_argument("--store", help="store folder (default: $TUBENERF_STORE or artifacts/ in the project)")
+    g.add_argument("--store", help="store folder (default: $TUBENERF_STORE, where set and not empty, or artifacts/ in the project)")
     g.add_argument("--project", help="project root holding pipeline.toml and stages/ (default: found from cwd)")
     g.add_argument("--device", default=None, help="torch device for stages that use one: cpu (default) or cuda")
     g.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -137,8 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def find_root(arg: str | None) -> Path:
-    if arg:
-        root = Path(arg).resolve()
+    if arg is not None:
+        root = check_user_path(arg, "--project")
         if not (root / "stages").is_dir():
             raise UsageError(f"--project {arg}: no stages/ folder there")
         return root
@@ -150,6 +152,20 @@ def find_root(arg: str | None) -> Path:
     if (pkg_root / "stages").is_dir():
         return pkg_root
     raise UsageError("no pipeline.toml with a stages/ folder here or above; cd into the project or pass --project")
+
+
+def store_path(arg: str | None, root: Path) -> tuple[str, Path]:
+    """(how messages name it, its checked path) of the store: ``--store``, else ``$TUBENERF_STORE``
+    (set but empty means unset; blanks are refused, never a folder name), else the default."""
+    env = os.environ.get("TUBENERF_STORE", "")
+    if arg is not None:
+        return "--store", check_user_path(arg, "--store")
+    if env:
+        if not env.strip():
+            raise UsageError(f"TUBENERF_STORE={env!r}: only blanks; set it to a folder, or unset it "
+                             "(set but empty means unset)")
+        return "TUBENERF_STORE", check_user_path(env, "TUBENERF_STORE")
+    return "the default store", check_user_path(root / "artifacts", "the default store")
 
 
 def open_pipeline(args, write: bool = False, check_store: bool = True, create: bool = True):
@@ -166,8 +182,7 @@ def open_pipeline(args, write: bool = False, check_store: bool = True, create: b
     else:
         device = check_device(os.environ.get("TUBENERF_DEVICE") or "cpu", "TUBENERF_DEVICE")
     root = find_root(args.project)
-    flag = "--store" if args.store else ("TUBENERF_STORE" if os.environ.get("TUBENERF_STORE") else "the default store")
-    store_dir = Path(args.store or os.environ.get("TUBENERF_STORE") or root / "artifacts").expanduser().resolve()
+    flag, store_dir = store_path(args.store, root)
     config = load_config(root / "pipeline.toml", cache=store_dir / "cache" / "config.json")
     specs = discover(root)
     check_config(config, specs)
@@ -192,6 +207,12 @@ def _before_building(pipe, todo) -> None:
         check_device_present(pipe.device)
     if pipe.executor.get("kind") == "ray" and importlib.util.find_spec("ray") is None:
         raise UsageError("executor kind \"ray\": Ray is not installed; pip install '.[ray]', or use --executor local")
+    for n in todo:  # an imported file is judged now, not after the stages above it have run
+        if n.spec.preflight is not None:
+            try:
+                n.spec.preflight(n.params)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
     ensure_writable(pipe.store)
 
 
@@ -231,11 +252,19 @@ def cmd_run(args) -> int:
                               after_stage=_rerun_hook(args.rerun))
     failed = [e for e in events if e.status == "failed"]
     if failed:
-        e = failed[0]
-        print(f"error: stage {e.stage} failed: {e.message}\n  log: {e.log_path}", file=sys.stderr)
-        return 2 if e.bad_input else 1
+        return _failed(failed[0], f"stage {failed[0].stage} failed")
     _sweep_reports(pipe, order, args.targets, profile)
     return 0
+
+
+def _failed(e, what: str) -> int:
+    """Report a failed stage: its message and log (exit 1; 2 for bad input), or, for a full disk,
+    the one line that names the path, the free space and the fix (exit 2)."""
+    if e.no_space:
+        print(f"error: {e.stage}: {e.message}", file=sys.stderr)
+        return 2
+    print(f"error: {what}: {e.message}\n  log: {e.log_path}", file=sys.stderr)
+    return 2 if e.bad_input else 1
 
 
 def _rerun_hook(addr: str | None) -> dict | None:
@@ -327,8 +356,16 @@ def cmd_status(args) -> int:
             print(json.dumps({"stage": n.stage, "state": n.state, "reasons": n.reasons, "key": n.key}))
         else:
             print(f"{n.stage:<10} {n.state:<8} {'; '.join(n.reasons)}")
+    _note_skipped(pipe)
     pipe.save_caches()
     return 0
+
+
+def _note_skipped(pipe) -> None:
+    """Name, on stderr, each project entry the code walk left out (a link loop, a link to nothing, a FIFO)."""
+    for name, kind in sorted(pipe.code.skipped.items()):
+        print(f"note: {name} in the project is {kind}: left out of the code digests (no stage can import it)",
+              file=sys.stderr)
 
 
 def cmd_show(args) -> int:
@@ -396,6 +433,7 @@ def cmd_verify(args) -> int:
     Exit 0 all intact, 1 corrupted artifacts, 2 entries the store did not write (named, untouched)."""
     pipe, profile = open_pipeline(args, write=args.repair, create=False)
     store = pipe.store
+    require_store(store)
     findings = store.audit()
     for f in findings:
         rel = _rel(store, f.path)
@@ -425,6 +463,14 @@ def cmd_verify(args) -> int:
               file=sys.stderr)
         return 2
     return rc
+
+
+def require_store(store) -> None:
+    """Refuse a folder where no store exists (missing, or empty): "verified 0 artifacts" would hide
+    that the store meant is elsewhere."""
+    if not store.root.is_dir() or not any(store.root.iterdir()):
+        raise UsageError(f"{store.where}: there is no store there ({'no such folder' if not store.root.is_dir() else 'an empty folder'}); "
+                         "check the path (--store DIR, or TUBENERF_STORE)")
 
 
 def _rel(store, path: Path) -> str:
@@ -460,9 +506,7 @@ def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:
         events = pipe.execute(order, jobs=args.jobs, report=ui.stage_done, only={n.plan_id for n in todo})
         failed = [e for e in events if e.status == "failed"]
         if failed:
-            e = failed[0]
-            print(f"error: repairing {e.stage} failed: {e.message}\n  log: {e.log_path}", file=sys.stderr)
-            return 2 if e.bad_input else 1
+            return _failed(failed[0], f"repairing {failed[0].stage} failed")
         for n in todo:
             if (n.stage, n.key) in bad:
                 print(f"repaired: {n.stage} key {n.key[:16]} (rebuilt)")
@@ -550,17 +594,29 @@ def cmd_view(args) -> int:
 def cmd_inspect(args) -> int:
     """Every problem of a flight file, each with its fix; exit 0 when ``-s demo.source=FILE`` would import it."""
     from tubenerf_flow.flow.config import Resolver
-    from tubenerf_flow.logs.inspect import inspect_flight
 
     pipe, profile = open_pipeline(args)
     if "demo" not in pipe.specs:
         raise UsageError("inspect reads the topic names from the demo stage's parameters, and this project has no stages/demo.py")
     demo = Resolver(pipe.specs, pipe.config).variants(profile, args.overrides)[0].params["demo"]
-    stage = sys.modules["stages.demo"]  # the stage's own mapping of its ros_* parameters, and its import limits
-    expert_period_s = 0.1  # the tube's T_s (control.model's ts_s), which the demo stage checks the steps against
-    report = inspect_flight(args.file, stage.read_config(demo, expert_period_s), stage.ros2_mapping(demo))
+    check_user_path(args.file, "FILE")  # a link loop or a link to nothing, refused as for every path given
+    # the demo stage's own verdict (its read_config limits and ros_* mapping), as a run gets it before any stage
+    report = pipe.specs["demo"].preflight(demo, args.file)
     print(json.dumps(report.to_json(), indent=1) if args.json else report.render())
     return 0 if report.usable else 2
+
+
+def check_no_blank_values(parser: argparse.ArgumentParser, args) -> None:
+    """Refuse an empty or blank value of any option or argument of the verb (``--profile ''``,
+    ``--store '  '``, ``-s ''``), naming it: an empty value never means the option was left out."""
+    verb = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[args.verb]
+    for action in verb._actions:
+        values = getattr(args, action.dest, None)
+        for v in values if isinstance(values, list) else [values]:
+            if isinstance(v, str) and not v.strip():
+                name = action.option_strings[0] if action.option_strings else action.metavar or action.dest
+                raise UsageError(f"{name} {v!r}: an empty value; give one, or leave {name} out"
+                                 if action.option_strings else f"{name} {v!r}: an empty value; name one")
 
 
 VERBS = {"run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
@@ -568,17 +624,19 @@ VERBS = {"run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_sho
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if not args.verb:
-        build_parser().print_help()
+        parser.print_help()
         return 2
     from tubenerf_flow.flow.config import ConfigError
     from tubenerf_flow.flow.graph import GraphError
     from tubenerf_flow.flow.store import StoreError
 
     try:
+        check_no_blank_values(parser, args)
         return VERBS[args.verb](args)
-    except (ConfigError, GraphError, UsageError, StoreError) as e:
+    except (ConfigError, GraphError, UsageError, StoreError, PathError) as e:
         if args.debug:
             raise
         print(f"error: {e}", file=sys.stderr)
@@ -595,6 +653,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # a store changed under us (permissions, a read-only remount): name it, no traceback
         if args.debug or e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT):
             raise
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            from tubenerf_flow.flow.paths import no_space_message
+
+            print(f"error: {no_space_message(e.filename, getattr(args, 'store', None) or 'the store')}", file=sys.stderr)
+            return 2
         print(f"error: {e.strerror}: {e.filename}; fix its permissions or free space, or pass --store DIR elsewhere",
               file=sys.stderr)
         return 2
