@@ -207,13 +207,19 @@ def _before_building(pipe, todo) -> None:
         check_device_present(pipe.device)
     if pipe.executor.get("kind") == "ray" and importlib.util.find_spec("ray") is None:
         raise UsageError("executor kind \"ray\": Ray is not installed; pip install '.[ray]', or use --executor local")
-    for n in todo:  # an imported file is judged now, not after the stages above it have run
+    preflight(todo)
+    ensure_writable(pipe.store)
+
+
+def preflight(todo) -> None:
+    """Each stage's ``preflight`` on the nodes a run would build: an imported file is judged before any
+    stage starts (and by ``--dry-run``), not after the stages above it have run."""
+    for n in todo:
         if n.spec.preflight is not None:
             try:
                 n.spec.preflight(n.params)
             except ValueError as e:
                 raise UsageError(str(e)) from None
-    ensure_writable(pipe.store)
 
 
 def cmd_run(args) -> int:
@@ -223,6 +229,7 @@ def cmd_run(args) -> int:
     force = set(args.force)
     order = pipe.plan(args.targets, profile, args.overrides, force)
     if args.dry_run:
+        preflight([n for n in order if n.state != "fresh"])
         for n in order:
             row = {"stage": n.stage, "state": n.state, "reasons": n.reasons, "key": n.key}
             if args.json:
