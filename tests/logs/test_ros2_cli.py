@@ -169,3 +169,34 @@ def test_run_demo_refuses_a_ground_truth_topic_not_in_the_bag(store, tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert "topic /vicon/typo: is missing" in r.stderr and "-s demo.ros_ground_truth_topic=TOPIC" in r.stderr
     assert "the bag has nav_msgs/msg/Odometry on /odom" in r.stderr
+
+
+def _walkthrough() -> str:
+    text = (REPO / "README.md").read_text()
+    start = text.index("## Your own robot, step by step")
+    return text[start:text.index("\n## ", start + 1)]
+
+
+def test_the_readme_walkthrough_records_the_contracts_topics_and_its_commands_parse(tmp_path):
+    """The README's "Your own robot, step by step": `ros2 bag record` names exactly the topics the
+    demo stage reads by default, and each tubenerf-flow command is one this CLI and config accept."""
+    from tubenerf_flow.cli import build_parser
+    from tubenerf_flow.flow.config import Resolver, load_config
+    from tubenerf_flow.flow.graph import discover
+    from tubenerf_flow.logs.ros2 import TF_TOPICS, Ros2Mapping
+
+    blocks = re.findall(r"```sh\n(.*?)```", _walkthrough(), re.S)
+    lines = [line.split("#")[0].split("|")[0].strip() for b in blocks for line in b.replace("\\\n", " ").splitlines()]
+    (record,) = [line for line in lines if line.startswith("ros2 bag record")]
+    m = Ros2Mapping()
+    wanted = {m.image_topic, m.camera_info_topic, m.estimator_topic, m.expert_topic, *TF_TOPICS}
+    assert {w for w in record.split() if w.startswith("/")} == wanted
+    assert "--storage-config-file mcap_crc.yaml" in record and "-s mcap" in record
+    bag = write_ros2_bag(tmp_path / "flight_0.mcap", make_log())
+    commands = [shlex.split(line.replace("FLIGHT", str(bag)))[1:] for line in lines if line.startswith("tubenerf-flow")]
+    assert [c[:2] for c in commands] == [["inspect", str(bag)], ["run", "train"], ["run", "evaluate"], ["show", "train"]]
+    resolver = Resolver(discover(REPO), load_config(REPO / "pipeline.toml"))
+    for argv in commands:
+        args = build_parser().parse_args(argv)
+        demo = resolver.variants("quick", args.overrides)[0].params["demo"]
+        assert demo.source == ("" if argv[0] == "inspect" else str(bag))  # the -s keys exist and take these values
