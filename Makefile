@@ -10,13 +10,13 @@ DEV    := $(VENV)/.dev-stamp
 setup: $(STAMP)
 
 # Idempotent: reinstalls only when the pins or the project metadata change.
-$(STAMP): requirements.txt pyproject.toml
+$(STAMP): requirements.txt pyproject.toml setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
 	touch $(STAMP)
 
-# Test extras (Ray for the distributed-executor tests), on top of the runtime pins.
+# The test-only lock (pytest; Ray for the distributed-executor tests), on top of the runtime pins.
 $(DEV): $(STAMP) requirements-dev.txt
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
 	touch $(DEV)

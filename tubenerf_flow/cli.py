@@ -13,6 +13,7 @@ import json
 import os
 import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from tubenerf_flow.flow.paths import PathError, check_user_path
@@ -83,6 +84,8 @@ def _selection(p: argparse.ArgumentParser) -> None:
                    help="override a parameter; a comma list makes a sweep (repeatable)")
     g.add_argument("--store", help="store folder (default: $TUBENERF_STORE, where set and not empty, or artifacts/ in the project)")
     g.add_argument("--project", help="project root holding pipeline.toml and stages/ (default: found from cwd)")
+    g.add_argument("--config", metavar="FILE", help="the pipeline.toml to use (default: ./pipeline.toml here or in "
+                   "the nearest parent folder, else the packaged default)")
     g.add_argument("--device", default=None, help="torch device for stages that use one: cpu (default) or cuda")
     g.add_argument("--debug", action="store_true", help="show tracebacks")
 
@@ -90,7 +93,12 @@ def _selection(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="tubenerf-flow", description=__doc__.split("\n")[0],
                                  epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="store_true",
+                    help="print the version, and those of the libraries that enter the stage keys")
     sub = ap.add_subparsers(dest="verb", metavar="VERB")
+    p = sub.add_parser("init", help="write a commented pipeline.toml to edit, here or in DIR")
+    p.add_argument("dir", nargs="?", default=".", metavar="DIR", help="the folder to write it in (default: here)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
     p = sub.add_parser("run", help="build targets and what they need")
     p.add_argument("targets", nargs="+", metavar="TARGET")
     p.add_argument("-j", "--jobs", type=_at_least(1, "-j"), default=1, help="stages run in parallel (default 1)")
@@ -113,15 +121,19 @@ def build_parser() -> argparse.ArgumentParser:
     _selection(p)
     p = sub.add_parser("dag", help="the stage graph")
     p.add_argument("--dot", action="store_true", help="Graphviz dot output")
+    p.add_argument("--json", action="store_true", help="one JSON object per line per stage")
     _selection(p)
     p = sub.add_parser("verify", help="rehash every stored artifact and name the corrupted ones")
     p.add_argument("--repair", action="store_true",
                    help="then rebuild every corrupted artifact of the selection (default profile unless --profile)")
     p.add_argument("-j", "--jobs", type=_at_least(1, "-j"), default=1, help="stages rebuilt in parallel (default 1)")
+    p.add_argument("--json", action="store_true", help="the findings as one JSON object")
     _selection(p)
     p = sub.add_parser("gc", help="remove what no current artifact of any profile needs")
     p.add_argument("--keep-last", type=_at_least(0, "--keep-last"), default=1, metavar="N",
                    help="also keep the last N builds per stage and profile (N >= 0)")
+    p.add_argument("--dry-run", action="store_true", help="list what it would delete, with sizes; delete nothing")
+    p.add_argument("--json", action="store_true", help="the entries as one JSON object")
     _selection(p)
     p = sub.add_parser("view", help="a Rerun recording of what the stages produced")
     p.add_argument("stages", nargs="*", metavar="STAGE", help="stages to show (default: all that are built)")
@@ -134,24 +146,64 @@ def build_parser() -> argparse.ArgumentParser:
     _selection(p)
     p = sub.add_parser("params", help="every stage parameter with its default and docstring")
     p.add_argument("--markdown", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON object per line per stage")
     _selection(p)
     return ap
 
 
-def find_root(arg: str | None) -> Path:
-    if arg is not None:
-        root = check_user_path(arg, "--project")
+@dataclass(frozen=True)
+class Project:
+    """Where a command's pieces are: ``root`` holds the ``stages/`` it runs (a project's own, a
+    checkout's, or the installed package's), ``config`` is the pipeline.toml in use, and ``home`` is
+    the folder whose ``artifacts/`` is the default store (never a folder of the installed package)."""
+    root: Path
+    config: Path
+    home: Path
+
+
+def builtin_root() -> Path:
+    """The folder holding the stages that come with the package, and beside them the default
+    pipeline.toml: the package itself once installed from the wheel (``tubenerf_flow/stages/``,
+    ``tubenerf_flow/pipeline.toml``), or the checkout an editable install or PYTHONPATH points into."""
+    pkg = Path(__file__).resolve().parent
+    for root in (pkg, pkg.parent):
+        if (root / "stages").is_dir():
+            return root
+    raise UsageError(f"{pkg}: the package has no stages/ folder; reinstall tubenerf-flow")
+
+
+def locate(args) -> Project:
+    """The project of a command. Stages: ``--project DIR``'s, else those of the nearest folder, from
+    the working one up, with a ``pipeline.toml`` and a ``stages/`` (a checkout), else the package's.
+    Config: ``--config FILE``, else that folder's pipeline.toml, else the nearest ``pipeline.toml`` of
+    the working folder or a parent (as git finds .git), else the packaged default. The default store
+    is ``artifacts/`` in the folder of the config found, else in the working folder."""
+    config = None
+    if getattr(args, "config", None) is not None:
+        config = check_user_path(args.config, "--config")
+        if not config.exists():
+            raise UsageError(f"--config {args.config}: no such file; give the path of a pipeline.toml "
+                             "(tubenerf-flow init writes one)")
+    if args.project is not None:
+        root = check_user_path(args.project, "--project")
         if not (root / "stages").is_dir():
-            raise UsageError(f"--project {arg}: no stages/ folder there")
-        return root
-    here = Path.cwd().resolve()
-    for d in (here, *here.parents):
-        if (d / "pipeline.toml").is_file() and (d / "stages").is_dir():
-            return d
-    pkg_root = Path(__file__).resolve().parent.parent
-    if (pkg_root / "stages").is_dir():
-        return pkg_root
-    raise UsageError("no pipeline.toml with a stages/ folder here or above; cd into the project or pass --project")
+            raise UsageError(f"--project {args.project}: no stages/ folder there")
+        return Project(root, config or root / "pipeline.toml", root)
+    here = Path.cwd()
+    found = next((d for d in (here, *here.parents) if os.path.lexists(d / "pipeline.toml")), None)
+    if found is not None and (found / "stages").is_dir():
+        return Project(found, config or found / "pipeline.toml", found)
+    root = builtin_root()
+    if found is not None:
+        return Project(root, config or found / "pipeline.toml", found)
+    return Project(root, config or root / "pipeline.toml", here)
+
+
+def _note_config(path: Path) -> None:
+    """Name, on stderr, the pipeline.toml in use (``status`` and ``show``)."""
+    packaged = (path.parent / "__init__.py").is_file()
+    print(f"config: {path}" + (" (the packaged default; tubenerf-flow init writes one here to edit)" if packaged else ""),
+          file=sys.stderr)
 
 
 def store_path(arg: str | None, root: Path) -> tuple[str, Path]:
@@ -172,7 +224,7 @@ def open_pipeline(args, write: bool = False, check_store: bool = True, create: b
     """The project, its checked pipeline.toml and its store, opened for reading (a verb that
     builds calls ``flow.store.ensure_writable`` once it knows it will write) or for writing; a verb
     that never touches the store (``dag``, ``params``) passes ``check_store=False``."""
-    from tubenerf_flow.flow.config import check_config, load_config
+    from tubenerf_flow.flow.config import Resolver, check_config, load_config
     from tubenerf_flow.flow.graph import discover
     from tubenerf_flow.flow.runner import Pipeline
     from tubenerf_flow.flow.store import LocalStore, open_store
@@ -181,9 +233,10 @@ def open_pipeline(args, write: bool = False, check_store: bool = True, create: b
         device = check_device(args.device, "--device")
     else:
         device = check_device(os.environ.get("TUBENERF_DEVICE") or "cpu", "TUBENERF_DEVICE")
-    root = find_root(args.project)
-    flag, store_dir = store_path(args.store, root)
-    config = load_config(root / "pipeline.toml", cache=store_dir / "cache" / "config.json")
+    project = locate(args)
+    root = project.root
+    flag, store_dir = store_path(args.store, project.home)
+    config = load_config(project.config, cache=store_dir / "cache" / "config.json")
     specs = discover(root)
     check_config(config, specs)
     store = open_store(store_dir, write=write, flag=flag, create=create) if check_store else LocalStore(store_dir)
@@ -193,6 +246,7 @@ def open_pipeline(args, write: bool = False, check_store: bool = True, create: b
     pipe = Pipeline(root, specs, config, store, device=device, executor=executor,
                     rehash=True if getattr(args, "verify", False) else None)
     profile = args.profile or config.default_profile
+    Resolver(specs, config, checked=True).profile_values(profile)  # every verb refuses an unknown --profile
     return pipe, profile
 
 
@@ -364,6 +418,7 @@ def cmd_status(args) -> int:
         else:
             print(f"{n.stage:<10} {n.state:<8} {'; '.join(n.reasons)}")
     _note_skipped(pipe)
+    _note_config(pipe.config.path)
     pipe.save_caches()
     return 0
 
@@ -391,6 +446,7 @@ def cmd_show(args) -> int:
         else:
             print(f"{m['stage']}  {n.state}  key {m['key'][:16]}  {m['seconds']} s\n  output {m['output_path']}\n"
                   f"  log    {m['log_path']}\n  params {json.dumps(m['params'])}\n  metrics {json.dumps(m['metrics'])}")
+    _note_config(pipe.config.path)
     return 0
 
 
@@ -416,7 +472,10 @@ def _built_for_another_selection(pipe, node, m: dict, memo: dict | None = None) 
 
 def cmd_dag(args) -> int:
     pipe, _ = open_pipeline(args, check_store=False)
-    if args.dot:
+    if args.json:
+        for s in pipe.specs.values():
+            print(json.dumps({"stage": s.name, "inputs": list(s.inputs), "optional": sorted(s.optional), "doc": s.doc}))
+    elif args.dot:
         print("digraph tubenerf {\n  rankdir=LR;")
         for s in pipe.specs.values():
             for i in s.inputs:
@@ -441,28 +500,35 @@ def cmd_verify(args) -> int:
     pipe, profile = open_pipeline(args, write=args.repair, create=False)
     store = pipe.store
     require_store(store)
+    report: dict = {"store": str(store.root), "verified": 0, "corrupted": [], "foreign": [], "repaired": [], "not_repaired": []}
+    say = (lambda line: None) if args.json else print  # --json: one object at the end instead of the lines
     findings = store.audit()
     for f in findings:
         rel = _rel(store, f.path)
         hint = (f"; if it was a current build of {f.path.parent.name}, the next run that needs it rebuilds it and writes "
                 "a valid manifest in its place") if rel.startswith("manifests/") and f.path.suffix == ".json" else ""
-        print(f"not the store's: {rel}: {f.problem} (left as it is{hint})")
+        report["foreign"].append({"path": rel, "problem": f.problem})
+        say(f"not the store's: {rel}: {f.problem} (left as it is{hint})")
     bad = store.verify()
-    total = sum(1 for _ in store.manifests())
+    total = report["verified"] = sum(1 for _ in store.manifests())
     moved = store.writable
     for m in bad:
         obj = store.object_path(m["output_digest"])
         if not obj.exists():
-            what = "its output is missing"
+            what, state, where = "its output is missing", "missing", None
         elif moved:
-            what = f"moved to {_rel(store, store.quarantine(obj))}"
+            where = _rel(store, store.quarantine(obj))
+            what, state = f"moved to {where}", "moved"
         else:
-            what = f"at {obj}"
-        print(_corrupt_line(m, what, moved, args.repair))
-    print(f"verified {total} artifacts: {len(bad)} corrupted" + (f", {len(findings)} entries not the store's" if findings else ""))
+            what, state, where = f"at {obj}", "in_place", str(obj)
+        report["corrupted"].append({"stage": m["stage"], "key": m["key"], "state": state, "path": where})
+        say(_corrupt_line(m, what, moved, args.repair))
+    say(f"verified {total} artifacts: {len(bad)} corrupted" + (f", {len(findings)} entries not the store's" if findings else ""))
     rc = 1 if bad else 0
     if bad and args.repair:
-        rc = _repair(pipe, profile, args, {(m["stage"], m["key"]) for m in bad})
+        rc = _repair(pipe, profile, args, {(m["stage"], m["key"]) for m in bad}, report, say)
+    if args.json:
+        print(json.dumps(report))
     if findings:
         f = findings[0]
         print(f"error: {store.root} holds {len(findings)} entr{'y' if len(findings) == 1 else 'ies'} the store did not "
@@ -502,9 +568,10 @@ def _corrupt_line(m: dict, what: str, writable: bool, repairing: bool) -> str:
     return f"{head}; the next run of a target that needs {m['stage']} rebuilds it (now: tubenerf-flow verify --repair{sel})"
 
 
-def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:
+def _repair(pipe, profile: str, args, bad: set[tuple[str, str]], report: dict, say) -> int:
     """Rebuild the corrupted artifacts that the selection's plan holds, and below them what was
-    built on them; name those it cannot rebuild (another profile or an older key)."""
+    built on them; name those it cannot rebuild (another profile or an older key): each line
+    through ``say``, and in ``report``'s "repaired" and "not_repaired"."""
     order = pipe.plan(list(pipe.specs), profile, args.overrides)
     todo = pipe.repair_set(order)
     if todo:
@@ -516,10 +583,12 @@ def _repair(pipe, profile: str, args, bad: set[tuple[str, str]]) -> int:
             return _failed(failed[0], f"repairing {failed[0].stage} failed")
         for n in todo:
             if (n.stage, n.key) in bad:
-                print(f"repaired: {n.stage} key {n.key[:16]} (rebuilt)")
+                report["repaired"].append({"stage": n.stage, "key": n.key})
+                say(f"repaired: {n.stage} key {n.key[:16]} (rebuilt)")
     left = sorted((stage, key) for stage, key in bad if not _intact(pipe.store, stage, key))
     for stage, key in left:
-        print(f"not repaired: {stage} key {key[:16]} is not built by this selection (profile {profile}"
+        report["not_repaired"].append({"stage": stage, "key": key})
+        say(f"not repaired: {stage} key {key[:16]} is not built by this selection (profile {profile}"
               f"{''.join(' -s ' + o for o in args.overrides)}); the run that built it rebuilds it, or: "
               f"tubenerf-flow verify --repair{_built_with(pipe.store.manifest(stage, key))} with the -s it was built with")
     pipe.save_caches()
@@ -532,7 +601,7 @@ def _intact(store, stage: str, key: str) -> bool:
 
 
 def cmd_gc(args) -> int:
-    pipe, _ = open_pipeline(args, write=True, create=False)
+    pipe, _ = open_pipeline(args, write=not args.dry_run, create=False)
     findings = pipe.store.audit()
     if findings:
         f = findings[0]
@@ -546,9 +615,20 @@ def cmd_gc(args) -> int:
                 keep.add((n.stage, n.key))
     for _, stage, keys in pipe.store.refs():
         keep.update((stage, k) for k in keys[: args.keep_last])
-    freed, removed = pipe.store.gc(keep)
-    print(f"freed {freed / 1e6:.1f} MB ({removed} entries); kept {len(keep)} artifacts")
+    entries = pipe.store.gc(keep, dry_run=args.dry_run)
+    freed = sum(n for _, n in entries)
+    if args.json:
+        print(json.dumps({"dry_run": args.dry_run, "freed_bytes": freed, "kept": len(keep),
+                          "entries": [{"path": _rel(pipe.store, p), "bytes": n} for p, n in entries]}))
+        return 0
+    for p, n in entries if args.dry_run else []:
+        print(f"would remove {_rel(pipe.store, p)}  ({_size(n)})")
+    print(f"{'would free' if args.dry_run else 'freed'} {_size(freed)} ({len(entries)} entries); kept {len(keep)} artifacts")
     return 0
+
+
+def _size(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 100_000 else f"{n / 1e3:.1f} kB"
 
 
 def cmd_params(args) -> int:
@@ -558,6 +638,11 @@ def cmd_params(args) -> int:
 
     for s in pipe.specs.values():
         docs = field_docs(s)
+        if args.json:
+            print(json.dumps({"stage": s.name, "doc": s.doc, "params": [
+                {"key": f.name, "type": _type_name(f.type), "default": f.default, "doc": " ".join(docs[f.name].split())}
+                for f in s.fields]}, default=str))
+            continue
         if args.markdown:
             print(f"\n### `{s.name}` — {s.doc}\n\n| key | type | default | meaning |\n|---|---|---|---|")
         else:
@@ -626,14 +711,59 @@ def check_no_blank_values(parser: argparse.ArgumentParser, args) -> None:
                                  if action.option_strings else f"{name} {v!r}: an empty value; name one")
 
 
-VERBS = {"run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
+INIT_HEADER = """\
+# pipeline.toml, written by `tubenerf-flow init` (tubenerf-flow {version}): edit it to change runs.
+# tubenerf-flow reads the pipeline.toml of the folder it runs in, or of the nearest folder above
+# it (else its packaged default), and keeps its store in artifacts/ beside it.
+# [profiles.<name>.<stage>] sets keys of one stage for `--profile <name>`; `tubenerf-flow params`
+# lists every key with its default and meaning; `-s stage.key=value` wins over both.
+
+"""
+
+
+def cmd_init(args) -> int:
+    """Write the packaged pipeline.toml, with a header, into DIR (made if missing); never overwrite one."""
+    import tubenerf_flow
+
+    folder = check_user_path(args.dir, "DIR")
+    target = folder / "pipeline.toml"
+    if os.path.lexists(target):
+        raise UsageError(f"{target} exists; init never overwrites one: edit it, or move it away and rerun init")
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{args.dir}: not a folder; name the folder to write pipeline.toml in")
+    text = INIT_HEADER.format(version=tubenerf_flow.__version__) + (builtin_root() / "pipeline.toml").read_text()
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(target, "x", encoding="utf-8") as f:  # "x": nor one written since the check above
+        f.write(text)
+    print(f"wrote {target}; edit it, then run from {folder}: tubenerf-flow run train --profile tiny "
+          f"(the store will be {folder / 'artifacts'})")
+    return 0
+
+
+def cmd_version() -> int:
+    """``--version``: the package's, then those of the libraries that enter the stage keys (the
+    stages' ``VERSIONS``, read as the keys read them)."""
+    import tubenerf_flow
+    from tubenerf_flow.flow.graph import discover
+    from tubenerf_flow.flow.runner import _versions
+
+    print(f"tubenerf-flow {tubenerf_flow.__version__}")
+    specs = discover(locate(argparse.Namespace(project=None, config=None)).root)
+    print("libraries that enter the stage keys:")
+    for name, version in _versions({v for s in specs.values() for v in s.versions}, {}).items():
+        print(f"  {name} {version}")
+    return 0
+
+
+VERBS = {"init": cmd_init, "run": cmd_run, "view": cmd_view, "status": cmd_status, "show": cmd_show, "dag": cmd_dag, "verify": cmd_verify,
          "gc": cmd_gc, "params": cmd_params, "inspect": cmd_inspect}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not args.verb:
+    args.debug = getattr(args, "debug", False)  # --version has no verb
+    if not args.verb and not args.version:
         parser.print_help()
         return 2
     from tubenerf_flow.flow.config import ConfigError
@@ -641,6 +771,8 @@ def main(argv: list[str] | None = None) -> int:
     from tubenerf_flow.flow.store import StoreError
 
     try:
+        if args.version:
+            return cmd_version()
         check_no_blank_values(parser, args)
         return VERBS[args.verb](args)
     except (ConfigError, GraphError, UsageError, StoreError, PathError) as e:

@@ -42,8 +42,14 @@ class CodeIndex:
     """
 
     def __init__(self, root: Path, cache: dict | None = None):
-        self.root = root
-        self._root = str(root)
+        self._installed = (root / "__init__.py").is_file()
+        """``root`` is an installed package's own folder (the wheel's ``tubenerf_flow/``, with the
+        stages inside it as ``tubenerf_flow/stages/``): only that package is the project's code, and
+        its files are named as in the checkout (``stages/<name>.py``, ``tubenerf_flow/…``), so a
+        stage's code digest, and its key, are the same from the wheel and from the checkout."""
+        self.root = root.parent if self._installed else root
+        self._package = root.name
+        self._root = str(self.root)
         self.cache: dict = cache if cache is not None else {}
         self.dirty = False
         if self.cache.get("format") != CACHE_FORMAT:
@@ -70,7 +76,10 @@ class CodeIndex:
         return self._stats[rel]
 
     def _top_names(self) -> set[str]:
-        """Top-level names importable from the root: its folders and its ``*.py`` files."""
+        """Top-level names importable from the root: its folders and its ``*.py`` files (for an
+        installed package, that package alone: the rest of site-packages is not the project's)."""
+        if self._tops is None and self._installed:
+            self._tops = {self._package}
         if self._tops is None:
             hit, sig = self.cache["tops"], self._sig("")
             if hit.get("sig") != sig:
@@ -145,8 +154,13 @@ class CodeIndex:
             if rel not in seen:
                 seen[rel], files = self._direct(rel, stage=rel == first)
                 todo.extend(files)
-        return dict(sorted(seen.items()))
+        return dict(sorted((self._name(rel), sha) for rel, sha in seen.items()))
 
+    def _name(self, rel: str) -> str:
+        """The name a file has in digests and ``status`` reasons: its path from the root, with an
+        installed package's ``<package>/stages/`` named ``stages/`` as in the checkout."""
+        inside = f"{self._package}/stages/"
+        return "stages/" + rel[len(inside):] if self._installed and rel.startswith(inside) else rel
 
 
 def _resolve(root: Path, dotted: str) -> tuple[list[str], list[str], dict[str, str]]:

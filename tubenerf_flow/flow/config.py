@@ -357,7 +357,8 @@ class Resolver:
                               f"runs (with the stages' defaults); add [profiles.{profile}.<stage>] there, or leave "
                               "--profile out")
         if profiles and profile not in profiles:
-            raise ConfigError(f"--profile {profile!r}: no [profiles.{profile}] in {self.config.path.name}; profiles: {', '.join(sorted(profiles))}{_nearest(profile, profiles)}")
+            raise ConfigError(f"--profile {profile!r}: no [profiles.{profile}] in {self.config.path}; profiles: "
+                              f"{', '.join(sorted(profiles))}{_nearest(profile, profiles)}")
         values: dict[str, dict[str, Any]] = {}
         for stage, table in profiles.get(profile, {}).items():
             where_t = self.config.where("profiles", profile, stage)

@@ -95,11 +95,14 @@ def field_docs(spec: "StageSpec") -> dict[str, str]:
 
 
 def load_module(name: str, file: Path) -> ModuleType:
-    """The stage module ``stages/<name>.py``, executed once per process as ``stages.<name>``.
+    """The stage module ``stages/<name>.py``, executed once per process as ``stages.<name>`` (as
+    ``tubenerf_flow.stages.<name>`` from the wheel, the name it imports by there: a pool worker
+    unpickling one of its functions imports it by that name).
 
     The one place stage modules are imported: the runner, the worker and the viewer all come here.
     """
-    modname = f"stages.{name}"
+    root = file.parent.parent
+    modname = f"stages.{name}" if import_path(root) else f"{root.name}.stages.{name}"
     mod = sys.modules.get(modname)
     if mod is not None and getattr(mod, "__file__", None) == str(file):
         return mod
@@ -157,13 +160,22 @@ def load_stage(name: str, file: Path) -> StageSpec:
     )
 
 
+def import_path(root: Path) -> str | None:
+    """The ``sys.path`` entry that lets a project's stages import its own modules: ``root``, or
+    None where ``root`` is an installed package's own folder (the wheel's ``tubenerf_flow/``, its
+    stages inside it): its modules import by the package's name, and on the path its subpackages
+    (``stages``, ``flow``…) would become top-level names."""
+    return None if (root / "__init__.py").is_file() else str(root)
+
+
 def discover(root: Path) -> dict[str, StageSpec]:
     """Every ``stages/<name>.py`` under ``root``, checked, with its upstream known to exist."""
     folder = root / "stages"
     if not folder.is_dir():
         raise GraphError(f"no stages/ folder under {root}")
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
+    path = import_path(root)
+    if path and path not in sys.path:
+        sys.path.insert(0, path)
     files = [f for f in sorted(folder.glob("*.py")) if not f.stem.startswith("_")]
     for f in files:
         kind = entry_kind(str(f))

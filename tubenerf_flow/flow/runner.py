@@ -26,7 +26,7 @@ from typing import Any, Callable
 from tubenerf_flow.flow.api import InputFile
 from tubenerf_flow.flow.codedeps import CodeIndex
 from tubenerf_flow.flow.config import ConfigError, PipelineConfig, Resolver, Variant, params_dict
-from tubenerf_flow.flow.graph import StageSpec, topo_order
+from tubenerf_flow.flow.graph import StageSpec, import_path, topo_order
 from tubenerf_flow.flow.hashing import hash_struct
 from tubenerf_flow.flow.paths import NO_SPACE, naming
 from tubenerf_flow.flow.store import FileDigests, LocalStore, _read_json, atomic_write_json, atomic_write_text
@@ -465,7 +465,7 @@ class Pipeline:
                 spec_path.write_text(json.dumps(spec))
             r, w = os.pipe()
             env = dict(os.environ, TMPDIR=str(tmp),
-                       PYTHONPATH=os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")]))
+                       PYTHONPATH=os.pathsep.join([*filter(None, [import_path(self.root)]), os.environ.get("PYTHONPATH", "")]))
             proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
                                     pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
             os.close(w)

@@ -303,31 +303,36 @@ class LocalStore:
                 out += _AUDITS.get(p.name, lambda d: [])(p)
         return out
 
-    def gc(self, keep: set[tuple[str, str]]) -> tuple[int, int]:
-        """Drop manifests not in ``keep`` ((stage, key) pairs), unreferenced objects,
-        stale staging folders and logs. Only entries the store wrote are touched (the caller
-        refuses a store with :meth:`audit` findings). Returns (bytes freed, entries removed)."""
-        freed = removed = 0
+    def gc(self, keep: set[tuple[str, str]], dry_run: bool = False) -> list[tuple[Path, int]]:
+        """Drop manifests not in ``keep`` ((stage, key) pairs) with their logs, unreferenced objects,
+        stale staging folders and quarantined copies. Only entries the store wrote are touched (the
+        caller refuses a store with :meth:`audit` findings). Returns each entry removed (with
+        ``dry_run``, each it would remove; nothing is touched) and its size in bytes."""
+        files: list[tuple[Path, int]] = []
         live_digests = set()
         for m in list(self.manifests()):
             if (m["stage"], m["key"]) in keep:
                 live_digests.add(m["output_digest"])
-            else:
-                self.drop_manifest(m["stage"], m["key"])
-                for suffix in (".log", ".pstats"):
-                    with contextlib.suppress(FileNotFoundError):
-                        (self.root / "logs" / m["stage"] / f"{m['key']}{suffix}").unlink()
-                removed += 1
+                continue
+            logs = self.root / "logs" / m["stage"]
+            for f in (self.manifest_path(m["stage"], m["key"]), logs / f"{m['key']}.log", logs / f"{m['key']}.pstats"):
+                if f.is_file():
+                    files.append((f, f.lstat().st_size))
+        folders: list[tuple[Path, int]] = []
         for folder in ("objects", "staging", "corrupt"):
             for p in sorted((self.root / folder).glob("*")):
                 if folder == "objects" and (p.name in live_digests or not _HEX64.fullmatch(p.name)):
                     continue
                 if folder == "staging" and _pid_alive(p.name):
                     continue
-                freed += _du(p)
+                folders.append((p, _du(p)))
+        if not dry_run:
+            for f, _ in files:  # the manifests first: a gc cut short leaves no manifest without its output
+                with contextlib.suppress(FileNotFoundError):
+                    f.unlink()
+            for p, _ in folders:
                 _rmtree(p)
-                removed += 1
-        return freed, removed
+        return files + folders
 
 
 def _ref_keys(data: Any) -> list[str] | None:

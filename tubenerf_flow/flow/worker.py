@@ -51,10 +51,11 @@ def main(spec_path: str, fd: int) -> int:
 
     from tubenerf_flow.flow.api import Artifact, Context, QualityError, StageError
     from tubenerf_flow.flow.executors import make_executor
-    from tubenerf_flow.flow.graph import load_module, load_stage
+    from tubenerf_flow.flow.graph import import_path, load_module, load_stage
 
-    root = Path(spec["root"])
-    sys.path.insert(0, str(root))
+    path = import_path(Path(spec["root"]))
+    if path:
+        sys.path.insert(0, path)
     result: dict = {"status": "error"}
     executor = None
     try:
