@@ -26,11 +26,18 @@ class Params:
     the estimator's (0 = no floor). On the tiny profile they are 1.3 cm from it with the
     mocap-grade estimator (``demo.noise_scale = 0.05``), a figure that grows with the estimator's own
     error (σ = 0.2 m at ``noise_scale = 1``); a wrong alignment is off by metres, the room's size."""
+    min_inlier_ratio: float = 0.9
+    """Quality floor: the stage fails when fewer than this fraction of COLMAP's registered cameras agree
+    with the estimator after the alignment (RANSAC inliers; 0 = no floor). A frame is an outlier when it
+    is far beyond the others' spread (3 robust σ), so a sound model keeps them all: the tiny built-in room
+    24 of 24, the same room without texture 18 of 22 (its cameras 3.9 cm from the truth, against 0.3 cm)."""
 
     def __post_init__(self):
         if self.threshold_m < 0 or self.iterations < 1 or self.max_ate_m < 0:
             raise ValueError(f"threshold_m >= 0, iterations >= 1 and max_ate_m >= 0 required, got "
                              f"{self.threshold_m}, {self.iterations}, {self.max_ate_m}")
+        if not 0 <= self.min_inlier_ratio <= 1:
+            raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
 
@@ -84,12 +91,25 @@ def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:
         T_gt = interp_poses(log.gt_t_s, log.gt_T_IB, t_img) @ log.T_BC
         ctx.metrics["ate_gt_rmse_m"] = round(float(ate_rmse_m(T_robot, T_gt)), 5)
         ctx.metrics["rot_gt_rmse_deg"] = round(float(rotation_rmse_deg(T_robot, T_gt)), 4)
-    ate = ctx.metrics["ate_rmse_m"]
-    if params.max_ate_m and not ate <= params.max_ate_m:
-        from tubenerf_flow.flow import QualityError
+    _check_floors(ctx.metrics, params, len(keep), sim3.s, res.warnings)
 
+
+def _check_floors(m: dict, params: Params, registered: int, scale: float, colmap_warnings) -> None:
+    """The aligned cameras against the estimator's: how many agree, and how far they are."""
+    from tubenerf_flow.flow import QualityError
+
+    warned = "".join(f"; colmap warned: {w}" for w in colmap_warnings)
+    agree = m["frames"] / registered
+    if not agree >= params.min_inlier_ratio:
+        raise QualityError(f"align: {m['frames']} of COLMAP's {registered} registered cameras ({agree:.0%}) agree with "
+                           f"the estimator after the alignment, below the floor align.min_inlier_ratio = "
+                           f"{params.min_inlier_ratio:g} ({m['outlier_frames']} outliers; the inliers are "
+                           f"{m['ate_rmse_m']:.3f} m RMSE from it){warned}; check colmap's metrics (reproj_px, points, "
+                           "warnings) and the demo's extrinsic, or lower the floor")
+    ate = m["ate_rmse_m"]
+    if params.max_ate_m and not ate <= params.max_ate_m:
         raise QualityError(f"align: cameras {ate:.3f} m RMSE from the estimator's, above the floor align.max_ate_m = "
-                           f"{params.max_ate_m:g} m ({int(len(reg))} frames, scale {sim3.s:.3g}); check colmap's "
+                           f"{params.max_ate_m:g} m ({m['frames']} frames, scale {scale:.3g}){warned}; check colmap's "
                            "metrics (registered, reproj_px) and the demo's extrinsic, or raise the floor")
 
 

@@ -54,10 +54,24 @@ class Params:
     """Smallest triangulation angle of the mapper's initial pair (COLMAP's default, 16°, warped
     short flights of the built-in world)."""
     min_registered_ratio: float = 0.9
-    """Fail (exit 2) when fewer than this fraction of the frames register."""
-    min_median_keypoints: int = 300
-    """Fail (exit 2) when the median frame has fewer SIFT keypoints than this, even if it registers
-    (too little texture for a trustworthy model; 0 turns the check off)."""
+    """Floor: fail (exit 2) when fewer than this fraction of the frames register."""
+    max_reproj_px: float = 1.5
+    """Floor: fail (exit 2) when the mean reprojection error is above this (px; 0 = none). The built-in
+    world gives 0.24-0.33 px (tiny) and 0.32 px (quick), a realistic room 0.51-0.63 px."""
+    min_points: int = 500
+    """Floor: fail (exit 2) when the model has fewer 3D points than this (0 = none). The tiny profile's 24 frames
+    give 3,555; the tiny room without texture 355 (cameras 3.9 cm off); a realistic room's 100 frames 702 at
+    first_octave 0 (cameras 5.9 mm off)."""
+    min_track_length: float = 3.0
+    """Floor: fail (exit 2) when the points' mean track length (frames that observe each) is below this (0 = none);
+    the built-in world gives 6.4-8.1."""
+    min_median_keypoints: int = 0
+    """Optional floor: fail (exit 2) when the median frame has fewer SIFT keypoints than this even though the
+    reconstruction passes the floors above (0 = none, the default: a count of keypoints is a proxy; below 300 it
+    is a warning in the log and in the metrics' ``warnings``)."""
+    retry_first_octave: bool = True
+    """When a floor fails at first_octave = 0, rerun extraction, matching and mapping once at -1 (SIFT on the
+    frames upsampled 2x) and judge that (metrics ``retried``, ``first_octave_used``)."""
     threads: int = 2
     """COLMAP threads (fixed, so reruns agree within tolerance)."""
     seed: int = 0
@@ -75,8 +89,12 @@ class Params:
                              f"{self.max_features}, {self.threads}, {self.seed}")
         if not 0 < self.init_min_tri_angle_deg < 90:
             raise ValueError(f"init_min_tri_angle_deg must be in (0, 90), got {self.init_min_tri_angle_deg}")
-        if self.min_median_keypoints < 0:
-            raise ValueError(f"min_median_keypoints must be >= 0, got {self.min_median_keypoints}")
+        if self.min_median_keypoints < 0 or self.min_points < 0:
+            raise ValueError(f"min_median_keypoints and min_points must be >= 0, got {self.min_median_keypoints}, "
+                             f"{self.min_points}")
+        if not 0 <= self.max_reproj_px <= 100 or not 0 <= self.min_track_length <= 1000:
+            raise ValueError(f"max_reproj_px in [0, 100] and min_track_length in [0, 1000] required, got "
+                             f"{self.max_reproj_px}, {self.min_track_length}")
         if self.first_octave not in (-1, 0):
             raise ValueError(f"first_octave must be -1 or 0, got {self.first_octave}")
         if not 1 < self.ba_global_ratio <= 10 or self.ba_global_iterations < 1:
@@ -106,7 +124,9 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
                          sequential_overlap=params.overlap, loop_detection=params.loop_detection,
                          vocab_tree_path=params.vocab_tree_path or None,
                          min_registered_ratio=params.min_registered_ratio, num_threads=params.threads,
-                         min_median_keypoints=params.min_median_keypoints,
+                         min_median_keypoints=params.min_median_keypoints, max_reproj_px=params.max_reproj_px,
+                         min_points=params.min_points, min_track_length=params.min_track_length,
+                         retry_first_octave=params.retry_first_octave, fix_prefix="colmap.",
                          seed=params.seed, keep_database=False, init_min_tri_angle_deg=params.init_min_tri_angle_deg,
                          refine_focal_length=params.refine_intrinsics,
                          refine_distortion=params.refine_intrinsics and params.refine_distortion)
@@ -119,11 +139,19 @@ def run(ctx: Context, params: Params, demo: Artifact) -> None:
         ctx.log.info("COLMAP on %d of %d frames", len(files), log.n_images)
         try:
             res = reconstruct(files, ctx.out, log.camera if params.use_calibration_prior else None, opts)
-        except (ColmapError, ColmapInputError) as e:
+        except ColmapError as e:
+            more = (f"\n  - more frames: -s colmap.frames={min(2 * len(pick), log.n_images)} (now {len(pick)} of the "
+                    f"demo's {log.n_images} images)" if len(pick) < log.n_images else "")
+            raise StageError(f"colmap: {e}{more}") from None
+        except ColmapInputError as e:
             raise StageError(f"colmap: {e}") from None
     ctx.write_json("frames.json", {"demo_image_index": pick.tolist(), "t_s": log.image_t_s[pick].tolist()})
+    for w in res.warnings:
+        ctx.log.warning("colmap: %s", w)
     ctx.metrics.update(registered=len(res.registered), frames=int(res.total),
                        reproj_px=round(float(res.reprojection_px), 4), points=int(len(res.points_xyz)),
+                       mean_track_length=round(res.mean_track_length, 3), median_keypoints=res.median_keypoints,
+                       first_octave_used=res.first_octave_used, retried=res.retried, warnings=list(res.warnings),
                        **{f"{k}_s": round(v, 2) for k, v in res.timings_s.items()})
     # against the true camera in the built-in world; a user's flight has only its own calibration to compare with
     focal = "focal_rel_error" if builtin_world(log) is not None else "focal_rel_calibration"

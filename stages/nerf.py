@@ -14,7 +14,10 @@ share of the box, what rendering samples); ``load_dependent`` is true when a wal
 
 The work is a step budget (``steps`` per level), so the field does not depend on the machine's load:
 the same inputs give the same bytes on CPU. The stage fails (exit 1) when the held-out PSNR falls
-below ``min_psnr_db``, rather than hand a blurred field to everything below it.
+below ``min_psnr_db``, the SSIM below ``min_ssim`` or the detail ratio (``detail_ratio_holdout``: mean
+|∇I| of the renders over the truth's) below ``min_detail_ratio``, rather than hand a blurred field to
+everything below it; ``ssim_holdout_blur2px`` and ``detail_ratio_holdout_blur2px`` say what the truth
+blurred by 2 px scores, the reference a field must beat.
 """
 
 from __future__ import annotations
@@ -46,6 +49,14 @@ class Params:
     say ``load_dependent: true``."""
     min_psnr_db: float = 20.0
     """Quality floor: the stage fails when the held-out PSNR at 128×96 is below it (0 = no floor)."""
+    min_ssim: float = 0.85
+    """Quality floor: the stage fails when the held-out SSIM at 128×96 is below it (0 = no floor). PSNR
+    flatters a plain room: a field that smoothed its planks away scored 31.8 dB there, SSIM 0.80 (its
+    frames blurred by 2 px: 0.82); the quick glyph room's field scores 0.94, its frames blurred 0.44."""
+    min_detail_ratio: float = 0.5
+    """Quality floor: the stage fails when the held-out renders keep less than this share of the truth's fine
+    detail, the mean image gradient |∇I| of the render over the truth's at 128×96 (0 = no floor). In the glyph
+    room the frames blurred by 0.5 px keep 0.74 of it, by 1 px 0.40, by 2 px 0.21."""
     holdout_every: int = 8
     """Hold out every k-th registered frame for evaluation."""
     box_margin_m: float = 0.3
@@ -63,6 +74,9 @@ class Params:
         if self.time_budget_s < 0 or self.min_psnr_db < 0:
             raise ValueError(f"time_budget_s >= 0 and min_psnr_db >= 0 required, got {self.time_budget_s}, "
                              f"{self.min_psnr_db}")
+        if not 0 <= self.min_ssim <= 1 or not 0 <= self.min_detail_ratio <= 2:
+            raise ValueError(f"min_ssim in [0, 1] and min_detail_ratio in [0, 2] required, got {self.min_ssim}, "
+                             f"{self.min_detail_ratio}")
         if self.holdout_every < 2 or self.train_width < 16 or self.threads < 1:
             raise ValueError(f"holdout_every >= 2, train_width >= 16, threads >= 1 required, got "
                              f"{self.holdout_every}, {self.train_width}, {self.threads}")
@@ -121,19 +135,30 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
                        render_occupancy=round(field.fit_report["render_occupancy"], 5),
                        level_s=level_seconds(stamps, ran, t0, t0 + train_s),
                        load_dependent=bool(params.time_budget_s))
-    _check_floor(ctx.metrics["psnr_holdout_db"], params, ran)
+    _check_floors(ctx.metrics, params, ran)
     side_by_side(ctx.out / "holdout.png", ev.truth[:6], ev.pred[:6])
     if params.tube_views:
         ctx.metrics.update(_tube_psnr(ctx, params, field, cam.scaled(*EVAL_WH), demo, tube))
 
 
-def _check_floor(psnr_db: float, params: Params, ran: list[int]) -> None:
+def _check_floors(m: dict, params: Params, ran: list[int]) -> None:
+    """Held-out PSNR, SSIM and detail ratio against their floors; every failure named in one message."""
     from tubenerf_flow.flow import QualityError
 
+    psnr_db, ssim, detail = m["psnr_holdout_db"], m["ssim_holdout"], m["detail_ratio_holdout"]
+    ref = f"the held-out frames blurred by 2 px score SSIM {m['ssim_holdout_blur2px']:.3f}, detail {m['detail_ratio_holdout_blur2px']:.2f}"
+    failed = []
     if params.min_psnr_db and not psnr_db >= params.min_psnr_db:
-        raise QualityError(f"nerf: held-out PSNR {psnr_db:.2f} dB is below the floor nerf.min_psnr_db = "
-                           f"{params.min_psnr_db:g} dB (steps per level {ran} of {list(params.steps)}); "
-                           "check colmap's and align's metrics, train longer (nerf.steps), or lower the floor")
+        failed.append(f"held-out PSNR {psnr_db:.2f} dB is below the floor nerf.min_psnr_db = {params.min_psnr_db:g} dB")
+    if params.min_ssim and not ssim >= params.min_ssim:
+        failed.append(f"held-out SSIM {ssim:.3f} is below the floor nerf.min_ssim = {params.min_ssim:g}")
+    if params.min_detail_ratio and not detail >= params.min_detail_ratio:
+        failed.append(f"the renders keep {detail:.2f} of the held-out frames' detail (mean |∇I|), below the floor "
+                      f"nerf.min_detail_ratio = {params.min_detail_ratio:g}")
+    if failed:
+        raise QualityError(f"nerf: {'; '.join(failed)} ({ref}; steps per level {ran} of {list(params.steps)}); "
+                           "check colmap's and align's metrics, train longer or finer (nerf.steps, nerf.voxel_m), "
+                           "or lower the floor")
 
 
 def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:

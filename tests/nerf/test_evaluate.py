@@ -18,9 +18,11 @@ def test_evaluate_holdout_scores_the_held_out_frames_at_128x96(flight, tiny_fiel
     ev = evaluate_holdout(tiny_field, f.images[f.test], f.poses[f.test], f.camera, 64)
     assert ev.truth.shape == ev.pred.shape == (int(f.test.sum()), 96, 128, 3)
     m = ev.metrics
-    assert set(m) == {"psnr_holdout_db", "psnr_holdout_train_res_db", "ssim_holdout", "render_fps", "render_fps_64x48",
+    assert set(m) == {"psnr_holdout_db", "psnr_holdout_train_res_db", "ssim_holdout", "detail_ratio_holdout",
+                      "ssim_holdout_blur2px", "detail_ratio_holdout_blur2px", "render_fps", "render_fps_64x48",
                       "render_cache_s"}
     assert m["psnr_holdout_db"] > 12 and m["render_fps_64x48"] > m["render_fps"] > 0 and 0 < m["ssim_holdout"] <= 1
+    assert 0 < m["detail_ratio_holdout_blur2px"] < 1 and 0 < m["ssim_holdout_blur2px"] < 1 and m["detail_ratio_holdout"] > 0
     side_by_side(tmp_path / "p.png", ev.truth[:2], ev.pred[:2])
     assert cv2.imread(str(tmp_path / "p.png")).shape == (192, 256, 3)
     side_by_side(tmp_path / "none.png", ev.truth[:0], ev.pred[:0])

@@ -1,7 +1,10 @@
-"""COLMAP on the textured fixture: registration, accuracy, outputs, and failure modes."""
+"""COLMAP on the textured fixture: registration, accuracy, outputs, the outcome floors (each on a
+model it must pass and one it must refuse), the retry at first_octave -1, and failure modes."""
 
 from __future__ import annotations
 
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -12,9 +15,9 @@ import pytest
 
 from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.vision.align import align_poses, ate_rmse_m, rotation_rmse_deg
-from tubenerf_flow.vision.colmap import (SUPPORTED_MODELS, ColmapError, ColmapInputError, ColmapOptions,
-                                         camera_from_colmap, colmap_params_from_camera, load_result,
-                                         reconstruct)
+from tubenerf_flow.vision.colmap import (KEYPOINT_WARNING, SUPPORTED_MODELS, ColmapError, ColmapInputError,
+                                         ColmapOptions, camera_from_colmap, colmap_params_from_camera,
+                                         floor_failures, load_result, reconstruct)
 
 
 @pytest.fixture(scope="module")
@@ -104,14 +107,61 @@ def test_rerun_agrees_within_tolerance(result, textured_frames, tmp_path):
     assert rotation_rmse_deg(aligned, T1) < 0.05
 
 
-def test_one_thread_reruns_write_the_same_bytes(textured_frames, tmp_path):
-    """With one thread COLMAP is deterministic, and what it writes holds no timing: two runs
-    give byte-identical outputs (what benchmarks/same_outputs.py relies on)."""
-    runs = [reconstruct(textured_frames.images, tmp_path / name, None, ColmapOptions(num_threads=1)).workdir
-            for name in ("a", "b")]
-    assert "timings_s" not in (runs[0] / "colmap.json").read_text()
-    for rel in ("colmap.json", "points3d.npz", "sparse/0/images.bin", "sparse/0/points3D.bin"):
-        assert (runs[0] / rel).read_bytes() == (runs[1] / rel).read_bytes(), rel
+def test_each_floor_passes_the_model_and_refuses_it_above_its_figure(result):
+    """The fixture's model (24 of 24 frames, 0.26 px, about 2,900 points seen by 7.5 frames each) passes
+    the default floors; each floor set just past its figure refuses it, naming the figure and the option."""
+    rec = pycolmap.Reconstruction(str(result.workdir / "sparse" / "0"))
+    n, reproj, points = result.total, rec.compute_mean_reprojection_error(), rec.num_points3D()
+    track = rec.compute_mean_track_length()
+    assert floor_failures(rec, n, 1000.0, ColmapOptions()) == []
+    assert floor_failures(rec, n, 10.0, ColmapOptions()) == []  # few keypoints: no floor by default
+    refused = {"min_registered_ratio": (dict(), 2 * n, 1000.0, f"{n} of {2 * n} frames registered"),
+               "max_reproj_px": (dict(max_reproj_px=0.9 * reproj), n, 1000.0, f"reprojection error {reproj:.2f} px"),
+               "min_points": (dict(min_points=points + 1), n, 1000.0, f"{points} 3D points"),
+               "min_track_length": (dict(min_track_length=1.1 * track), n, 1000.0, f"track length {track:.2f}"),
+               "min_median_keypoints": (dict(min_median_keypoints=300), n, 299.0, "median 299 SIFT keypoints")}
+    for option, (kw, total, kps, figure) in refused.items():
+        got = floor_failures(rec, total, kps, ColmapOptions(fix_prefix="colmap.", **kw))
+        assert len(got) == 1 and figure in got[0] and f"floor colmap.{option} = " in got[0], (option, got)
+    assert floor_failures(None, n, 1000.0, ColmapOptions()) == [f"0 of {n} frames registered (0%), below the floor "
+                                                                 "min_registered_ratio = 0.9"]
+
+
+def test_a_low_keypoint_count_is_a_warning_when_the_model_holds(textured_frames, tmp_path):
+    """128 SIFT features a frame: about 210 in the median frame, yet 12 of 12 frames register at 0.4 px.
+    That passes (a warning says so); the optional keypoint floor refuses the same frames."""
+    opts = ColmapOptions(first_octave=0, max_num_features=128, min_points=200, num_threads=1)
+    res = reconstruct(textured_frames.images[::2], tmp_path / "a", None, opts)
+    assert len(res.registered) == 12 and res.reprojection_px < 1.0 and res.median_keypoints < KEYPOINT_WARNING
+    assert not res.retried and res.first_octave_used == 0
+    assert len(res.warnings) == 1 and "too little texture" in res.warnings[0] and "first_octave=-1" in res.warnings[0]
+    assert load_result(res.workdir).warnings == res.warnings
+    with pytest.raises(ColmapError, match="below the floor min_median_keypoints = 300"):
+        reconstruct(textured_frames.images[::2], tmp_path / "b", None, replace(opts, min_median_keypoints=300))
+
+
+def test_a_thin_model_at_first_octave_0_is_retried_at_minus_1(textured_frames, tmp_path):
+    """12 frames give about 630 points at first_octave 0 and 1,500 at -1: with min_points = 1000 the
+    first attempt fails and the retry passes. With one thread the retry writes the same bytes as a
+    direct run at -1 (the same inputs, the same output), and no file holds a timing; without the
+    retry the error names the figure, the floor and the setting that fixes it."""
+    frames = textured_frames.images[::2]
+    opts = ColmapOptions(first_octave=0, min_points=1000, num_threads=1, fix_prefix="colmap.")
+    retried = reconstruct(frames, tmp_path / "retried", None, opts)
+    direct = reconstruct(frames, tmp_path / "direct", None, replace(opts, first_octave=-1))
+    assert retried.retried and retried.first_octave_used == -1 and not direct.retried
+    assert len(retried.points_xyz) >= 1000 and set(retried.timings_s) == {"extraction", "matching", "mapping",
+                                                                           "first_attempt"}
+    assert "first_octave = 0" in retried.warnings[-1] and "below the floor colmap.min_points = 1000" in retried.warnings[-1]
+    a, b = (json.loads((r.workdir / "colmap.json").read_text()) for r in (retried, direct))
+    assert "timings_s" not in a and {k for k in a if a[k] != b[k]} == {"retried", "warnings"}
+    for rel in ("points3d.npz", "sparse/0/cameras.bin", "sparse/0/images.bin", "sparse/0/points3D.bin"):
+        assert (retried.workdir / rel).read_bytes() == (direct.workdir / rel).read_bytes(), rel
+    with pytest.raises(ColmapError) as err:
+        reconstruct(frames, tmp_path / "refused", None, replace(opts, retry_first_octave=False))
+    msg = str(err.value)
+    assert msg.startswith("COLMAP registered 12 of 12 frames: a reconstruction below its floors.")
+    assert "3D points, below the floor colmap.min_points = 1000" in msg and "-s colmap.first_octave=-1" in msg
 
 
 def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_path):
@@ -138,7 +188,7 @@ def test_textureless_scene_raises_with_counts(flat_frames, tmp_path):
     e = err.value
     assert e.total == 10 and e.registered < 9
     assert f"registered {e.registered} of 10 frames" in str(e)
-    assert "texture" in str(e) and e.causes
+    assert "min_registered_ratio" in e.failures[0] and "too little texture" in e.causes[0]
 
 
 def test_bad_inputs_raise_typed_errors(textured_frames, tmp_path):

@@ -1,8 +1,8 @@
 """Evaluating a fitted field: held-out frames, views inside the tube, the render speed.
 
 - :func:`holdout_mask` every k-th frame held out;
-- :func:`evaluate_holdout` PSNR / SSIM of the held-out frames at 128×96 and at the training
-  resolution, and the render speed at each policy resolution (held-out views per second, after the
+- :func:`evaluate_holdout` PSNR / SSIM / detail ratio of the held-out frames at 128×96 (beside what the
+  truth blurred by 2 px scores, the reference a field must beat), PSNR at the training resolution, and the render speed at each policy resolution (held-out views per second, after the
   one-time render cache): ``render_fps`` at 128×96, ``render_fps_64x48`` at 64×48;
 - :func:`tube_psnr` NeRF renders against world renders at states sampled inside the tube around
   a demonstration (the views the augmentation will ask for; built-in world only);
@@ -19,13 +19,16 @@ import numpy as np
 
 from tubenerf_flow.vision.camera import Camera
 from tubenerf_flow.nerf.field import Field
-from tubenerf_flow.nerf.render import psnr, render, ssim
+from tubenerf_flow.nerf.render import blurred, detail_ratio, psnr, render, ssim
 
 EVAL_WH = (128, 96)
 """The paper profile's policy resolution: held-out and tube metrics are taken there."""
 FPS_WH = ((128, 96), (64, 48))
 """``render_fps`` is timed at each resolution a student reads: 128×96 (the paper profile; the metric
 ``render_fps``) and 64×48 (the quick profile's ``task.image_width = 64``; ``render_fps_64x48``)."""
+BLUR_REF_PX = 2.0
+"""The reference blur: the held-out truth blurred by a Gaussian of this sigma (px at 128×96) is scored
+too (``ssim_holdout_blur2px``, ``detail_ratio_holdout_blur2px``): a field no better than it is not good."""
 FPS_PASSES = 3
 """``render_fps`` is the best of this many passes over the held-out poses (another process on the
 machine only ever slows a pass down), as ``benchmarks/nerf.py`` times it."""
@@ -56,7 +59,8 @@ class Holdout:
     """What :func:`evaluate_holdout` measured."""
 
     metrics: dict
-    """psnr_holdout_db, psnr_holdout_train_res_db, ssim_holdout, render_fps, render_cache_s."""
+    """psnr_holdout_db, psnr_holdout_train_res_db, ssim_holdout, detail_ratio_holdout, the same two of the
+    truth blurred by 2 px (ssim_holdout_blur2px, detail_ratio_holdout_blur2px), render_fps, render_cache_s."""
     truth: np.ndarray
     """(N, 96, 128, 3) held-out frames at 128×96."""
     pred: np.ndarray
@@ -81,9 +85,18 @@ def evaluate_holdout(field: Field, images: np.ndarray, poses: np.ndarray, camera
     pred_train = render(field, poses, train_cam)
     metrics = {"psnr_holdout_db": round(psnr(pred_small, gt_small), 3),
                "psnr_holdout_train_res_db": round(psnr(pred_train, gt_train), 3),
-               "ssim_holdout": round(ssim(pred_small, gt_small), 4),
+               **detail_metrics(pred_small, gt_small),
                **fps, "render_cache_s": round(cache_s, 2)}
     return Holdout(metrics, gt_small, pred_small)
+
+
+def detail_metrics(pred: np.ndarray, truth: np.ndarray) -> dict:
+    """SSIM and detail ratio of renders pred against truth (N, H, W, 3), and of the truth blurred by
+    BLUR_REF_PX against itself (the figures a field must beat)."""
+    ref = blurred(truth, BLUR_REF_PX)
+    return {"ssim_holdout": round(ssim(pred, truth), 4), "detail_ratio_holdout": round(detail_ratio(pred, truth), 4),
+            "ssim_holdout_blur2px": round(ssim(ref, truth), 4),
+            "detail_ratio_holdout_blur2px": round(detail_ratio(ref, truth), 4)}
 
 
 def fps_metric(width: int, height: int) -> str:

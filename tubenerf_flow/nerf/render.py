@@ -1,4 +1,4 @@
-"""Rendering a fitted field at camera poses, and the image metrics (PSNR, SSIM)."""
+"""Rendering a fitted field at camera poses, and the image metrics (PSNR, SSIM, detail ratio)."""
 
 from __future__ import annotations
 
@@ -122,3 +122,28 @@ def ssim(a, b, window: int = 11, sigma: float = 1.5) -> float:
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
     return float(s.mean())
+
+
+def gradient_energy(img) -> float:
+    """Mean gradient magnitude |∇I| of the grey level of images (H, W, 3) or stacks (B, H, W, 3), uint8 or
+    [0, 1] (forward differences, in grey levels per pixel): the image's fine detail."""
+    t = _to_float(img).mean(-1)
+    dx, dy = t[..., :-1, 1:] - t[..., :-1, :-1], t[..., 1:, :-1] - t[..., :-1, :-1]
+    return float(torch.sqrt(dx * dx + dy * dy).mean())
+
+
+def detail_ratio(pred, truth) -> float:
+    """gradient_energy(pred) / gradient_energy(truth): 1 keeps the truth's detail, a field that
+    smooths it away scores below (the truth blurred by 2 px: 0.21 in the built-in room at 128×96). Noise
+    raises it, which SSIM and PSNR catch."""
+    if np.shape(pred) != np.shape(truth):
+        raise NerfError(f"detail_ratio needs equal shapes, got {tuple(np.shape(pred))} and {tuple(np.shape(truth))}")
+    return gradient_energy(pred) / max(gradient_energy(truth), 1e-12)
+
+
+def blurred(images: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Images (N, H, W, 3) uint8 blurred by a Gaussian of ``sigma_px`` (the reference a field must beat)."""
+    import cv2
+
+    return np.stack([cv2.GaussianBlur(im, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT) for im in images]) \
+        if len(images) else images

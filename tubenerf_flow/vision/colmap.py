@@ -8,7 +8,9 @@ RADTAN is COLMAP's ``OPENCV`` model (k1, k2, p1, p2), the model of
 Pipeline: CPU SIFT extraction into one shared camera (with the intrinsics prior when one is
 known), sequential matching (images ordered by frame index), incremental mapping with
 ``multiple_models`` on, and the largest model kept (pycolmap may return an empty dict or a
-small junk model first). Matching is multi-threaded and not bit-deterministic: with a
+small junk model first), judged by outcome floors (registered share, reprojection error, points,
+track length; a low keypoint count is only a warning), with one retry at ``first_octave = -1``
+when a floor fails at 0. Matching is multi-threaded and not bit-deterministic: with a
 fixed thread count and seed, reruns agree within tolerance, not to the byte.
 
 Conventions: COLMAP puts pixel centres at +0.5 (the centre of the top-left pixel is
@@ -23,6 +25,7 @@ Outputs written under ``workdir``::
     database.db                COLMAP database (features, matches)
     sparse/0/cameras.bin images.bin points3D.bin   the kept model (opens in the COLMAP GUI)
     colmap.json                intrinsics, poses keyed by frame index and metrics (no timings: those are the stage's metrics)
+                               and the warnings (few keypoints; a retry at first_octave -1)
     points3d.npz               sparse points: xyz (P, 3) float64, rgb (P, 3) uint8, error_px (P,)
 """
 
@@ -32,7 +35,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -51,6 +54,10 @@ DATABASE = "database.db"
 
 SUPPORTED_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
 """COLMAP camera models that are special cases of OPENCV, so they convert to a :class:`Camera`."""
+KEYPOINT_WARNING = 300
+"""A median below this many SIFT keypoints a frame is a warning (texture is thin), not a refusal: a
+realistic room gave 102 and still registered 100 of 100 frames at 0.63 px, its cameras 5.9 mm from
+the truth."""
 
 ImageInput = np.ndarray | str | os.PathLike
 
@@ -60,15 +67,21 @@ class ColmapInputError(ValueError):
 
 
 class ColmapError(RuntimeError):
-    """COLMAP ran but registered too few frames (or none).
+    """COLMAP ran but its reconstruction is below a floor: too few frames registered (or none), a
+    high reprojection error, too few points, too short tracks.
 
-    ``registered`` and ``total`` are frame counts; ``causes`` lists likely causes, each
-    with what to try, diagnosed from the feature and match counts in the database.
+    ``registered`` and ``total`` are frame counts; ``failures`` names each floor that failed (the
+    figure, the floor, the option); ``causes`` lists likely causes, each with what to try.
     """
 
-    def __init__(self, registered: int, total: int, causes: Sequence[str]):
-        self.registered, self.total, self.causes = registered, total, tuple(causes)
-        lines = [f"COLMAP registered {registered} of {total} frames."]
+    def __init__(self, registered: int, total: int, causes: Sequence[str], failures: Sequence[str] = ()):
+        self.registered, self.total = registered, total
+        self.causes, self.failures = tuple(causes), tuple(failures)
+        lines = [f"COLMAP registered {registered} of {total} frames" + (": a reconstruction below its floors."
+                                                                         if failures else ".")]
+        lines += [f"  - {f}" for f in self.failures]
+        if self.failures and self.causes:
+            lines.append("What to try:")
         lines += [f"  - {c}" for c in self.causes]
         super().__init__("\n".join(lines))
 
@@ -115,12 +128,30 @@ class ColmapOptions:
     refine_distortion: bool = True
     """Refine the distortion parameters in bundle adjustment."""
     min_registered_ratio: float = 0.9
-    """Fewer registered frames than this fraction of the input raises :class:`ColmapError`."""
-    min_median_keypoints: int = 300
-    """Fewer SIFT keypoints than this in the median frame raises :class:`ColmapError` even when the
-    frames register: the built-in world with its textures off gives 169 at 320x240 (1,562
-    textured), and COLMAP still registers 22 of 24 frames into a model whose cameras are 4 cm
-    off, against 1 mm textured. 0 turns the check off."""
+    """Floor: fewer registered frames than this fraction of the input raises :class:`ColmapError`."""
+    max_reproj_px: float = 1.5
+    """Floor: a mean reprojection error above this (px) raises :class:`ColmapError` (0 = none). The
+    built-in world gives 0.2-0.4 px, the realistic room of issue 31 0.51-0.63 px; a model that does
+    not fit its own observations is off by pixels."""
+    min_points: int = 500
+    """Floor: fewer 3D points than this in the kept model raises :class:`ColmapError` (0 = none): the
+    poses and the scene box rest on them. 24 frames at 320x240 of the built-in world give 3,555 (the
+    same room without texture 355, its cameras 3.9 cm off against 0.3 cm); 100 frames of a realistic
+    room 702 at first_octave 0 (cameras 5.9 mm off) and 3,663 at -1 (3.6 mm)."""
+    min_track_length: float = 3.0
+    """Floor: a mean track length (frames that observe each 3D point) below this raises
+    :class:`ColmapError` (0 = none): points seen by two or three frames tie the poses together loosely.
+    The built-in world gives 6.4-8.1, the same room without texture 5.8."""
+    min_median_keypoints: int = 0
+    """Optional floor: fewer SIFT keypoints than this in the median frame raises :class:`ColmapError`
+    even when the reconstruction passes the floors above (0 = none, the default: a keypoint count
+    is a proxy; below ``KEYPOINT_WARNING`` it is a warning in ``ColmapResult.warnings``)."""
+    retry_first_octave: bool = True
+    """When a floor fails at ``first_octave = 0``, extract, match and map once more at -1 (SIFT on
+    the frames upsampled 2x: more keypoints from the same frames) and judge that instead."""
+    fix_prefix: str = ""
+    """Prefix of the option names that messages print (the colmap stage passes ``colmap.``, so a
+    message names ``colmap.max_reproj_px`` and ``-s colmap.first_octave=-1``)."""
     num_threads: int = 2
     """Threads for extraction, matching and mapping (fixed, so reruns agree)."""
     seed: int = 0
@@ -158,6 +189,10 @@ class ColmapOptions:
                              f"got {self.init_min_tri_angle_deg!r}")
         if self.num_threads < 1:
             raise ValueError(f"ColmapOptions.num_threads must be >= 1, got {self.num_threads!r}")
+        if self.max_reproj_px < 0 or self.min_points < 0 or self.min_track_length < 0 or self.min_median_keypoints < 0:
+            raise ValueError(f"ColmapOptions.max_reproj_px, min_points, min_track_length and min_median_keypoints "
+                             f"must be >= 0, got {self.max_reproj_px!r}, {self.min_points!r}, "
+                             f"{self.min_track_length!r}, {self.min_median_keypoints!r}")
 
 
 @dataclass(frozen=True)
@@ -187,6 +222,16 @@ class ColmapResult:
     """The raw COLMAP camera parameters of ``options.camera_model``."""
     image_files: tuple[str, ...] = ()
     """Every input frame's image file, relative to ``workdir`` (``images/000000.png`` ...)."""
+    mean_track_length: float = 0.0
+    """Mean observations per 3D point of the kept model."""
+    median_keypoints: float = 0.0
+    """SIFT keypoints of the median input frame."""
+    first_octave_used: int = -1
+    """SIFT's first octave of the kept model (-1 after a retry of ``first_octave = 0``)."""
+    retried: bool = False
+    """The first attempt failed a floor and this model is the retry's (``retry_first_octave``)."""
+    warnings: tuple[str, ...] = ()
+    """What passed the floors but deserves a look (few keypoints; a retry and why)."""
 
     @property
     def registered(self) -> list[int]:
@@ -211,6 +256,11 @@ class ColmapResult:
             "total": self.total,
             "reprojection_px": self.reprojection_px,
             "num_points": int(len(self.points_xyz)),
+            "mean_track_length": self.mean_track_length,
+            "median_keypoints": self.median_keypoints,
+            "first_octave_used": self.first_octave_used,
+            "retried": self.retried,
+            "warnings": list(self.warnings),
             "model_sizes": list(self.model_sizes),
             "sparse_dir": SPARSE_DIR,
             "points_file": POINTS_NPZ,
@@ -229,6 +279,9 @@ def load_result(workdir: str | os.PathLike) -> ColmapResult:
         points_xyz=pts["xyz"], points_rgb=pts["rgb"], timings_s={},
         model_sizes=tuple(d["model_sizes"]), workdir=workdir,
         colmap_params=tuple(d["colmap_camera"]["params"]), image_files=tuple(d["image_files"]),
+        mean_track_length=float(d.get("mean_track_length", 0.0)), median_keypoints=float(d.get("median_keypoints", 0.0)),
+        first_octave_used=int(d.get("first_octave_used", -1)), retried=bool(d.get("retried", False)),
+        warnings=tuple(d.get("warnings", ())),
     )
 
 
@@ -372,17 +425,25 @@ def _median_keypoints(db_path: Path) -> float:
         db.close()
 
 
-def _texture_cause(median_kps: float, min_median_keypoints: int) -> str | None:
-    if median_kps >= min_median_keypoints:
+def _setting(o: ColmapOptions, key: str, value) -> str:
+    """How a user sets option ``key``: ``-s colmap.key=value`` through the stage, ``key=value`` here."""
+    return f"-s {o.fix_prefix}{key}={value}" if o.fix_prefix else f"{key}={value}"
+
+
+def _texture_cause(median_kps: float, o: ColmapOptions) -> str | None:
+    if median_kps >= KEYPOINT_WARNING:
         return None
-    return (f"too little texture: median {median_kps:.0f} SIFT keypoints per frame, below min_median_keypoints = "
-            f"{min_median_keypoints} (COLMAP wants hundreds); add texture to the scene or raise the resolution "
-            "(or lower min_median_keypoints, a param of the colmap stage, to accept it)")
+    return (f"too little texture: median {median_kps:.0f} SIFT keypoints a frame (COLMAP wants hundreds): add "
+            "texture to the scene (posters, rugs, patterned surfaces) or raise the image resolution"
+            + (f"; {_octave_hint(o)}" if o.first_octave == 0 else ""))
 
 
-def _diagnose(db_path: Path, names: list[str], registered: int, min_median_keypoints: int) -> list[str]:
-    """Likely causes of a failed reconstruction, from keypoint and inlier counts."""
-    texture = _texture_cause(_median_keypoints(db_path), min_median_keypoints)
+def _octave_hint(o: ColmapOptions) -> str:
+    return f"SIFT on the frames upsampled 2x finds more keypoints in the same frames: {_setting(o, 'first_octave', -1)}"
+
+
+def _diagnose(db_path: Path, names: list[str], registered: int, o: ColmapOptions) -> list[str]:
+    """Likely causes of too few registered frames, from the inlier counts of consecutive pairs."""
     db = pycolmap.Database.open(db_path)
     try:
         images = {im.image_id: im.name for im in db.read_all_images()}
@@ -399,16 +460,72 @@ def _diagnose(db_path: Path, names: list[str], registered: int, min_median_keypo
     n_pairs = max(len(names) - 1, 1)
     cons = np.array([consecutive.get(k, 0) for k in range(n_pairs)])
     weak = int(np.sum(cons < 30))
-    causes = [texture] if texture else []
+    causes = []
     if weak:
         causes.append(f"too little overlap between consecutive frames: {weak} of {n_pairs} consecutive "
                       f"pairs have < 30 verified matches (median {np.median(cons):.0f}); record "
-                      "frames closer together, move slower, or raise sequential_overlap")
+                      f"frames closer together, move slower, or raise {o.fix_prefix}overlap")
     causes.append("motion blur or exposure changes also starve matching: use shorter exposure or "
                   "drop blurred frames")
-    if registered:
-        causes.append("if only the frame ratio is short, lower ColmapOptions.min_registered_ratio")
     return causes
+
+
+def floor_failures(rec: pycolmap.Reconstruction | None, total: int, median_kps: float,
+                   o: ColmapOptions) -> list[str]:
+    """Each floor of ``o`` that the model ``rec`` (None: no model) of ``total`` input frames, whose median
+    frame has ``median_kps`` SIFT keypoints, fails: one line each, naming the figure, the floor and the
+    option (empty: the model passes)."""
+    p, n_reg = o.fix_prefix, rec.num_reg_images() if rec is not None else 0
+    out = []
+    if n_reg < o.min_registered_ratio * total:
+        out.append(f"{n_reg} of {total} frames registered ({n_reg / total:.0%}), below the floor "
+                   f"{p}min_registered_ratio = {o.min_registered_ratio:g}")
+    if n_reg:
+        reproj, points = rec.compute_mean_reprojection_error(), rec.num_points3D()
+        track = rec.compute_mean_track_length() if points else 0.0
+        if o.max_reproj_px and not reproj <= o.max_reproj_px:
+            out.append(f"mean reprojection error {reproj:.2f} px, above the floor {p}max_reproj_px = "
+                       f"{o.max_reproj_px:g} px")
+        if points < o.min_points:
+            out.append(f"{points} 3D points, below the floor {p}min_points = {o.min_points}")
+        if o.min_track_length and not track >= o.min_track_length:
+            out.append(f"mean track length {track:.2f} frames a point, below the floor {p}min_track_length = "
+                       f"{o.min_track_length:g}")
+    if median_kps < o.min_median_keypoints:
+        out.append(f"median {median_kps:.0f} SIFT keypoints a frame, below the floor {p}min_median_keypoints = "
+                   f"{o.min_median_keypoints}")
+    return out
+
+
+@dataclass
+class _Attempt:
+    """One extraction, matching and mapping, and its judgement."""
+
+    options: ColmapOptions
+    models: dict[int, pycolmap.Reconstruction]
+    rec: pycolmap.Reconstruction | None
+    timings: dict[str, float]
+    median_kps: float
+    failures: list[str]
+
+
+def _attempt(db: Path, image_dir: Path, mapper_dir: Path, names: list[str], size: tuple[int, int],
+             prior: Camera | None, options: ColmapOptions) -> _Attempt:
+    pycolmap.set_random_seed(options.seed)
+    db.unlink(missing_ok=True)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    _extract(db, image_dir, names, size, prior, options)
+    timings["extraction"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _match(db, options)
+    timings["matching"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    models = _map(db, image_dir, mapper_dir, options)
+    timings["mapping"] = time.perf_counter() - t0
+    shutil.rmtree(mapper_dir, ignore_errors=True)
+    rec, kps = _largest(models), _median_keypoints(db)
+    return _Attempt(options, models, rec, timings, kps, floor_failures(rec, len(names), kps, options))
 
 
 def _largest(models: dict[int, pycolmap.Reconstruction]) -> pycolmap.Reconstruction | None:
@@ -430,7 +547,11 @@ def reconstruct(images: Sequence[ImageInput], workdir: str | os.PathLike, prior:
 
     Raises:
         ColmapInputError: unreadable images, mixed sizes, a prior of another resolution.
-        ColmapError: no model, or fewer than ``min_registered_ratio`` of the frames registered.
+        ColmapError: no model, or one below a floor of ``options`` (``min_registered_ratio``,
+            ``max_reproj_px``, ``min_points``, ``min_track_length``, ``min_median_keypoints``), after
+            the one retry at ``first_octave = -1`` that ``retry_first_octave`` allows from 0.
+
+    The result is the same for the same inputs: the retry is decided by the first attempt's figures.
     """
     level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 3  # COLMAP's own failures come back as ColmapError instead
@@ -442,7 +563,6 @@ def reconstruct(images: Sequence[ImageInput], workdir: str | os.PathLike, prior:
 
 def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | None,
                  options: ColmapOptions) -> ColmapResult:
-    pycolmap.set_random_seed(options.seed)
     workdir.mkdir(parents=True, exist_ok=True)
     image_dir, db, mapper_dir = workdir / IMAGES_DIR, workdir / DATABASE, workdir / "_mapper"
     for stale in (db, mapper_dir, workdir / "sparse", workdir / RESULT_JSON, workdir / POINTS_NPZ):
@@ -453,33 +573,26 @@ def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | No
     names, (width, height) = _stage_images(images, image_dir)
     index_of = {name: i for i, name in enumerate(names)}
 
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    _extract(db, image_dir, names, (width, height), prior, options)
-    timings["extraction"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    _match(db, options)
-    timings["matching"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    models = _map(db, image_dir, mapper_dir, options)
-    timings["mapping"] = time.perf_counter() - t0
+    run = _attempt(db, image_dir, mapper_dir, names, (width, height), prior, options)
+    first = None
+    if run.failures and options.first_octave == 0 and options.retry_first_octave:
+        first = run  # thin at the frames' resolution: SIFT on them upsampled 2x finds more
+        run = _attempt(db, image_dir, mapper_dir, names, (width, height), prior, replace(options, first_octave=-1))
+    if run.failures:
+        _refuse(run, first, db, names, options)
+    rec, models, timings = run.rec, run.models, dict(run.timings)
+    warnings = [w for w in [_texture_cause(run.median_kps, run.options)] if w]
+    if first is not None:
+        timings["first_attempt"] = sum(first.timings.values())
+        warnings.append(f"at {options.fix_prefix}first_octave = 0 the reconstruction failed its floors "
+                        f"({'; '.join(first.failures)}); kept the retry at first_octave = -1, which passed them "
+                        f"({_setting(options, 'first_octave', -1)} skips the first attempt)")
 
-    rec = _largest(models)
-    shutil.rmtree(mapper_dir, ignore_errors=True)
-    n_reg = rec.num_reg_images() if rec is not None else 0
-    causes = None
-    if rec is None or n_reg < options.min_registered_ratio * len(names):
-        causes = _diagnose(db, names, n_reg, options.min_median_keypoints)
-    elif texture := _texture_cause(_median_keypoints(db), options.min_median_keypoints):
-        causes = [texture]  # registered, but a model from so few features cannot be trusted
-    if causes is not None:
-        if not options.keep_database:
-            db.unlink(missing_ok=True)
-        raise ColmapError(n_reg, len(names), causes)
-
-    result = _result_from_model(rec, index_of, len(names), timings,
-                                tuple(sorted((m.num_reg_images() for m in models.values()), reverse=True)),
-                                options.camera_model, workdir)
+    result = replace(_result_from_model(rec, index_of, len(names), timings,
+                                        tuple(sorted((m.num_reg_images() for m in models.values()), reverse=True)),
+                                        options.camera_model, workdir),
+                     median_keypoints=run.median_kps, first_octave_used=run.options.first_octave,
+                     retried=first is not None, warnings=tuple(warnings))
     sparse = workdir / SPARSE_DIR
     sparse.mkdir(parents=True)
     rec.write_binary(sparse)
@@ -489,6 +602,24 @@ def _reconstruct(images: Sequence[ImageInput], workdir: Path, prior: Camera | No
     if not options.keep_database:
         db.unlink(missing_ok=True)
     return result
+
+
+def _refuse(run: _Attempt, first: _Attempt | None, db: Path, names: list[str], o: ColmapOptions) -> None:
+    """Raise the :class:`ColmapError` of a model below its floors: each failed floor, then what to try."""
+    n_reg = run.rec.num_reg_images() if run.rec is not None else 0
+    failures = list(run.failures)
+    if first is not None:
+        failures = [f"at first_octave = 0: {'; '.join(first.failures)}; retried at first_octave = -1 (SIFT on "
+                    "the frames upsampled 2x):", *failures]
+    texture = _texture_cause(run.median_kps, run.options)
+    causes = [texture] if texture else [_octave_hint(o)] if run.options.first_octave == 0 else []
+    if n_reg < o.min_registered_ratio * len(names):
+        causes += _diagnose(db, names, n_reg, o)
+    causes.append("a longer or slower flight (more frames of the room), or, if the reconstruction is good enough "
+                  "for you, lower the floor that failed")
+    if not o.keep_database:
+        db.unlink(missing_ok=True)
+    raise ColmapError(n_reg, len(names), causes, failures)
 
 
 def _result_from_model(rec: pycolmap.Reconstruction, index_of: dict[str, int], total: int,
@@ -508,6 +639,7 @@ def _result_from_model(rec: pycolmap.Reconstruction, index_of: dict[str, int], t
     return ColmapResult(
         camera=camera_from_colmap(model, cam.params, cam.width, cam.height), T_wc=T_wc, total=total,
         reprojection_px=float(rec.compute_mean_reprojection_error()), points_xyz=xyz, points_rgb=rgb,
+        mean_track_length=float(rec.compute_mean_track_length()) if len(pts) else 0.0,
         timings_s=timings, model_sizes=model_sizes, workdir=workdir,
         colmap_params=tuple(float(v) for v in cam.params),
         image_files=tuple(f"{IMAGES_DIR}/{name}" for name in sorted(index_of, key=index_of.get)))
