@@ -16,7 +16,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from tubenerf_flow.flow.paths import PathError, check_user_path
+from tubenerf_flow.flow.paths import PathError, check_user_path, working_folder
 
 EPILOG = """examples:
   tubenerf-flow run train                      build everything up to a trained policy (quick profile)
@@ -189,7 +189,7 @@ def locate(args) -> Project:
         if not (root / "stages").is_dir():
             raise UsageError(f"--project {args.project}: no stages/ folder there")
         return Project(root, config or root / "pipeline.toml", root)
-    here = Path.cwd()
+    here = working_folder("--project")
     found = next((d for d in (here, *here.parents) if os.path.lexists(d / "pipeline.toml")), None)
     if found is not None and (found / "stages").is_dir():
         return Project(found, config or found / "pipeline.toml", found)
@@ -790,8 +790,14 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except OSError as e:  # a store changed under us (permissions, a read-only remount): name it, no traceback
-        if args.debug or e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT):
+        in_the_way = (errno.ENOTDIR, errno.EISDIR, errno.EEXIST, errno.ELOOP, errno.ENAMETOOLONG)
+        if args.debug or e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT, *in_the_way):
             raise
+        if e.errno in in_the_way:  # a file where the store keeps a folder, or the reverse
+            print(f"error: {e.strerror}: {e.filename}; something is in the way there (a file where a folder should be, "
+                  "or the reverse): move it (tubenerf-flow verify names what a store holds that it did not write)",
+                  file=sys.stderr)
+            return 2
         if e.errno in (errno.ENOSPC, errno.EDQUOT):
             from tubenerf_flow.flow.paths import no_space_message
 

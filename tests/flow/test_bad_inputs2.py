@@ -10,6 +10,7 @@ elsewhere they skip, saying why.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -254,3 +255,115 @@ def test_a_full_disk_under_the_runners_own_writes(small_disk):
     assert any("/locks/" in line for line in lines) and any("/staging/" not in line for line in lines[1:]), lines
     filler.unlink()
     assert small_disk.cli("verify").rc == 0
+
+
+# --- more bad inputs, of kinds nobody had listed ------------------------------------------------
+@pytest.mark.parametrize("args, words", [
+    (("run", "i", "-s", "a.n=1", "-s", "a.n=2"), ("-s a.n is given twice (1 and 2)",)),
+    (("run", "i", "-s", "a.n=1,2", "-s", "a.n=3"), ("-s a.n is given twice (1,2 and 3)",)),
+    (("status", "-s", "a.n=" + ",".join(map(str, range(40))), "-s", "b.n=" + ",".join(map(str, range(40)))),
+     ("a sweep of 1,600 variants (a.n 40 x b.n 40)", "at most 1,000")),
+    (("run", "i", "-s", "a.sleep_s=nan"), ("'nan': expected float",)),
+    (("run", "i", "-s", "a.sleep_s=1e400"), ("'1e400': expected float",)),
+    (("run", "i", "-s", "a.n=1,"), ("-s a.n = '': expected int",)),
+    (("run", "i", "-s", ".n=1"), ("unknown stage ``",)),
+    (("run", "i", "-s", "a.ñ=1"), ("unknown key `a.ñ`",)),
+    (("run", "i", "--force", "nosuch"), ("unknown stage `nosuch`",)),
+    (("run", "nosuch"), ("unknown stage `nosuch`",)),
+])
+def test_bad_selections_are_one_line(complete, args, words):
+    before = listing(complete.store)
+    _refused(complete.cli(*args), *words)
+    assert listing(complete.store) == before
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[profiles."../../evil".a]\nsize = 3\n[profiles.quick.a]\nsize = 1\n', ("profile name '../../evil'",)),
+    ('default_profile = ""\n', ("[default_profile]", "profile name ''")),  # no profiles: it names the scope
+    ('default_profile = "  "\n', ("[default_profile]", "profile name '  '")),
+])
+def test_a_profile_name_that_is_no_folder_name(toy, text, words):
+    """A profile names folders in the store (refs/<profile>/): '../..' would write outside it."""
+    (toy.root / "pipeline.toml").write_text(text)
+    _refused(toy.cli("run", "i", *(["--profile", "../../evil"] if "evil" in text else [])), *words)
+    assert listing(toy.store) == ["absent"] and not (toy.store.parent.parent / "evil").exists()
+
+
+def test_a_config_with_a_byte_order_mark_is_read(toy):
+    (toy.root / "pipeline.toml").write_bytes(b"\xef\xbb\xbf" + (toy.root / "pipeline.toml").read_bytes())
+    r = toy.cli("run", "i", "--profile", "tiny", "--json")
+    assert r.rc == 0 and len(r.ran()) == 9, r.stderr
+
+
+@pytest.mark.parametrize("value, words", [
+    ("{store}\n", ("a control character or blanks at an end",)),
+    (" {store}", ("a control character or blanks at an end",)),
+    ("{base}/" + "x" * 300, ("longer than the file system allows",)),
+    ("~nosuchuser/store", ("~nosuchuser names no home folder",)),
+])
+def test_a_store_path_that_cannot_be_meant(toy, value, words):
+    value = value.format(store=toy.store, base=toy.store.parent)
+    for flag, env in (("--store", None), ("TUBENERF_STORE", {"TUBENERF_STORE": value})):
+        r = _cli(toy, "status", env=env, store=False) if env else _cli(Toy(toy.root, value), "status")
+        _refused(r, flag, *words)
+    assert sorted(os.listdir(toy.store.parent)) == ["proj"]
+
+
+def test_a_deleted_working_folder(toy, tmp_path):
+    """A shell left in a folder that was removed: a path found from it is refused, not a traceback."""
+    gone = tmp_path / "gone"
+    script = (f"import os, sys; os.mkdir({str(gone)!r}); os.chdir({str(gone)!r}); os.rmdir({str(gone)!r}); "
+              "from tubenerf_flow.cli import main; sys.exit(main(sys.argv[1:]))")
+    for args, flag in ((["status", "--store", str(toy.store)], "--project"),
+                       (["status", "--project", str(toy.root), "--store", "rel"], "--store")):
+        p = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=60,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+        _refused(Result(p.returncode, p.stdout, p.stderr), "the working folder no longer exists", flag)
+
+
+def _key(toy: Toy, stage: str, *sel: str) -> str:
+    return next(e["key"] for e in toy.cli("run", "i", "--dry-run", "--json", *sel).events if e["stage"] == stage)
+
+
+@pytest.mark.parametrize("what", ["refs/ a file", "a lock that is a folder", "logs/<stage> a file"])
+def test_something_in_the_way_inside_the_store(complete, what):
+    """Not the store's own shape: refused with one error line, exit 2, nothing half-built left."""
+    store = complete.store
+    if what == "refs/ a file":
+        shutil.rmtree(store / "refs")
+        (store / "refs").write_text("mine")
+    elif what == "a lock that is a folder":
+        (store / "locks" / f"{_key(complete, 'e', '-s', 'e.n=4')}.lock").mkdir()
+    else:
+        shutil.rmtree(store / "logs" / "e")
+        (store / "logs" / "e").write_text("mine")
+    before = {p for p in store.rglob("*") if "locks" not in p.parts}
+    r = complete.cli("run", "i", "-s", "e.n=4")
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
+    assert r.rc == 2 and len(errors) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "refs is not a folder" in errors[0] if what == "refs/ a file" else "something is in the way" in errors[0]
+    assert not any((store / "staging").iterdir())
+    assert {p for p in store.rglob("*") if "locks" not in p.parts} == before
+
+
+def test_a_cache_that_is_a_folder_only_costs_time(complete):
+    cache = complete.store / "cache" / "code.json"
+    cache.unlink()
+    cache.mkdir()
+    r = complete.cli("run", "i", "--json", "-s", "e.n=5")
+    assert r.rc == 0 and r.ran() == {"e", "f", "g", "h", "i"}, r.stderr
+    assert cache.is_dir() and not list((complete.store / "cache").glob(".*.tmp"))
+
+
+def test_a_helper_with_a_null_byte_is_named(toy):
+    (toy.root / "helpers" / "util.py").write_bytes(b"x = 1\x00\n")
+    line = _refused(toy.cli("status"), "helpers/util.py", "null bytes")
+    assert ":None" not in line
+
+
+def test_a_reader_that_leaves_ends_the_command_quietly(complete):
+    """``tubenerf-flow status | head -1``: exit 141, no traceback, no 'Exception ignored'."""
+    p = subprocess.run(" ".join(f"'{a}'" for a in complete.cmd("status")) + " | head -c 1 >/dev/null; "
+                       "echo ${PIPESTATUS[0]}", shell=True, executable="/bin/bash", capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
+    assert p.stdout.strip() in ("0", "141") and "Traceback" not in p.stderr and "Exception" not in p.stderr, p.stderr

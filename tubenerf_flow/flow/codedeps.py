@@ -128,8 +128,11 @@ class CodeIndex:
         try:
             sha, imports = _digest_source((self.root / rel).read_bytes(), rel, stage)
         except SyntaxError as e:
-            raise GraphError(f"{rel}:{e.lineno}: {e.msg}; fix the syntax (every module a stage imports is parsed)"
-                             ) from None
+            raise GraphError(f"{rel}{f':{e.lineno}' if e.lineno else ''}: {e.msg}; fix the syntax (every module a "
+                             "stage imports is parsed)") from None
+        except OSError as e:
+            raise GraphError(f"{rel}: cannot be read ({e.strerror}); every module a stage imports is hashed: fix "
+                             "its permissions") from None
         entry = {"sig": sig, "sha": sha, "imports": imports}
         self.cache["files"][ckey] = entry
         self.dirty = True

@@ -78,6 +78,9 @@ class PipelineConfig:
 
 
 TOP_KEYS = ("default_profile", "profiles", "presets", "executor")
+_PROFILE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
+MAX_VARIANTS = 1000
+"""Most variants one sweep (``-s`` comma lists, their product) may make."""
 EXECUTOR_KINDS = ("local", "serial", "ray")
 
 
@@ -193,6 +196,10 @@ def check_config(config: PipelineConfig, specs: dict[str, StageSpec]) -> None:
         raise ConfigError(f"{config.where('default_profile')}: default_profile = {default!r} names no "
                           f"[profiles.<name>]; profiles: {', '.join(sorted(profiles)) or '(none)'}")
     resolver = Resolver(specs, config, checked=True)
+    for name in [*profiles, default]:
+        if not _PROFILE_NAME.fullmatch(name):  # a profile names folders in the store (refs/<profile>/)
+            raise ConfigError(f"{config.where('profiles', name) if name in profiles else config.where('default_profile')}: "
+                              f"profile name {name!r}: use letters, digits, '_', '-' and '.', not first")
     for name, stages in profiles.items():
         if not isinstance(stages, dict):
             raise ConfigError(f"{config.where('profiles', name)}: expected a table of stages, got {stages!r}")
@@ -328,6 +335,10 @@ def parse_overrides(items: list[str]) -> list[tuple[str, str, list[str]]]:
             raise ConfigError(f"-s {item!r}: expected stage.key=value, e.g. -s render.n_samples=50")
         lhs, rhs = item.split("=", 1)
         stage, key = lhs.strip().split(".", 1)
+        twice = next((o for o in out if o[:2] == (stage, key)), None)
+        if twice is not None:  # the last would silently win, or a sweep be cut to one value
+            raise ConfigError(f"-s {stage}.{key} is given twice ({','.join(twice[2])} and {rhs}); give it once "
+                              "(a comma list makes a sweep: -s stage.key=v1,v2)")
         out.append((stage, key, _split_top(rhs)))
     return out
 
@@ -397,6 +408,10 @@ class Resolver:
             f = self._field(stage, key, f"-s {stage}.{key}")
             axes.append([(stage, key, coerce(v, f.type, f"-s {stage}.{key}")) for v in vals])
         swept = [a for a in axes if len(a) > 1]
+        n = math.prod(len(a) for a in swept)
+        if n > MAX_VARIANTS:  # planning them all would take minutes and fill the store's refs
+            raise ConfigError(f"-s: a sweep of {n:,} variants ({' x '.join(f'{a[0][0]}.{a[0][1]} {len(a)}' for a in swept)}); "
+                              f"at most {MAX_VARIANTS:,} in one run: split it into smaller sweeps")
         out = []
         for combo in itertools.product(*axes) if axes else [()]:
             values = {s: dict(kv) for s, kv in base.items()}

@@ -22,12 +22,30 @@ def check_blank(value: str, what: str) -> str:
     return value
 
 
+def working_folder(what: str) -> Path:
+    """The working folder, or a refusal where it was deleted under this shell (``what``: the option
+    that could be given as an absolute path instead)."""
+    try:
+        return Path.cwd()
+    except FileNotFoundError:
+        raise PathError(f"the working folder no longer exists (it was deleted while this shell was in it), so "
+                        f"{what} cannot be found from it; cd into an existing folder, or give {what} as an absolute "
+                        "path") from None
+
+
 def check_user_path(value: str | os.PathLike, what: str) -> Path:
     """The absolute, resolved path ``value`` names (it need not exist yet), after refusing a blank
-    value and any link on the way that loops or leads nowhere (``what`` names the option in messages)."""
+    value, a name with a control character or blanks at either end (a pasted newline), and any link
+    on the way that loops or leads nowhere (``what`` names the option in messages)."""
     text = check_blank(os.fspath(value), what)
-    p = Path(text).expanduser()
-    p = p if p.is_absolute() else Path.cwd() / p
+    if text != text.strip() or any(ord(c) < 32 or c == "\x7f" for c in text):
+        raise PathError(f"{what} {text!r}: a path with a control character or blanks at an end (a pasted "
+                        "newline?); give it without them")
+    try:
+        p = Path(text).expanduser()
+    except RuntimeError:  # ~user of no such user, or no home at all
+        raise PathError(f"{what} {text}: {text.split('/')[0]} names no home folder here; give the path without it") from None
+    p = p if p.is_absolute() else working_folder(what) / p
     try:
         return Path(os.path.realpath(p, strict=True))
     except OSError:
@@ -37,7 +55,10 @@ def check_user_path(value: str | os.PathLike, what: str) -> Path:
         cur = cur / part
         try:
             st = os.lstat(cur)
-        except OSError:
+        except OSError as e:
+            if e.errno == errno.ENAMETOOLONG:
+                raise PathError(f"{what} {text}: a name of {len(part)} characters, longer than the file system "
+                                "allows (255 bytes a name); give a shorter path") from None
             break  # missing (a new path), below a file, or not searchable: the caller's checks say which
         if stat.S_ISLNK(st.st_mode):
             _check_link(cur, text, what)

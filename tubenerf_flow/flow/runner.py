@@ -138,9 +138,8 @@ class Pipeline:
                 atomic_write_json(self.cache_path, {"files": self.code.cache, "env": self._env_sig,
                                                     "versions": self._versions_cache})
             self._files.save()
-        except OSError as e:  # a full disk: the caches only save time (the next run works them out again)
-            if e.errno not in NO_SPACE:
-                raise
+        except OSError:  # a full disk, a folder in the way: the caches only save time (the next run works them out again)
+            pass
         self.config.save_cache()
 
     _versions_dirty = False

@@ -476,6 +476,10 @@ def ensure_writable(store: LocalStore) -> None:
             root.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise StoreError(f"{where}: cannot create it ({e.strerror}); pass --store DIR in a writable place") from None
+    in_the_way = next((p for p in (root / f for f in FOLDERS) if (p.exists() or p.is_symlink()) and not p.is_dir()), None)
+    if in_the_way is not None:
+        raise StoreError(f"{where}: {in_the_way.name} is not a folder, and the store writes in it; move it out of the "
+                         "store (tubenerf-flow verify lists what the store did not write)")
     problem = writability_problem(root)
     if problem:
         raise StoreError(f"{where}: {problem}, and this verb writes there; make it writable "
