@@ -41,6 +41,7 @@ class FlightReport:
     time_span_s: list[float] | None = None
     problems: list[Problem] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    texture: dict[str, Any] | None = None
 
     @property
     def usable(self) -> bool:
@@ -51,7 +52,7 @@ class FlightReport:
                 "images": self.images, "calibration": self.calibration, "tf_chain": self.tf_chain,
                 "estimator": self.estimator, "expert": self.expert, "time_span_s": self.time_span_s,
                 "problems": [{"topic": p.topic, "problem": p.problem, "fix": p.fix} for p in self.problems],
-                "notes": self.notes}
+                "notes": self.notes, "texture": self.texture}
 
     def render(self) -> str:
         return "\n".join(_render_lines(self))
@@ -130,6 +131,7 @@ def _ros2_facts(report: FlightReport, scan: ros2.Ros2Scan) -> None:
     if scan.images_jpeg is not None:
         report.images = {"topic": m.image_topic, "count": len(scan.images_jpeg), "kind": scan.image_kind,
                          "size": list(scan.image_size) if scan.image_size else None, "frame_id": scan.image_frame}
+        _texture(report, scan.images_jpeg)
     if scan.camera is not None:
         report.calibration = _camera_json(scan.camera, scan.distortion_model, m.camera_info_topic)
     if scan.T_BC is not None:
@@ -147,6 +149,19 @@ def _ros2_facts(report: FlightReport, scan: ros2.Ros2Scan) -> None:
         report.expert = _expert_json(m.expert_topic, scan.step_ns, scan.steps["x_des"].shape[1] - 1,
                                      scan.steps["x_true"] is not None)
     report.time_span_s = _span(scan.image_ns, scan.est_ns, scan.step_ns)
+
+
+def _texture(report: FlightReport, encoded: list[bytes]) -> None:
+    """The median SIFT keypoint count of a few frames; a note (never a problem) when texture is thin."""
+    from tubenerf_flow.vision.texture import KEYPOINT_WARNING, SAMPLED_FRAMES, median_keypoints
+
+    n, frames = median_keypoints(encoded), min(SAMPLED_FRAMES, len(encoded))
+    report.texture = {"sift_keypoints_median": n, "frames": frames}
+    if n is not None and n < KEYPOINT_WARNING:
+        report.notes.append(f"{report.images['topic']}: a median of {n:.0f} SIFT keypoints in {frames} "
+                            f"sampled frames, below {KEYPOINT_WARNING}: texture is thin (COLMAP wants hundreds). The colmap "
+                            "stage judges the reconstruction by its outcome floors and warns; more texture in the room, or "
+                            "-s colmap.first_octave=-1 (SIFT on the frames upsampled 2x), gives it more to work with")
 
 
 def _expert_json(topic: str, step_ns: list[int], horizon: int, truth: bool) -> dict[str, Any]:
@@ -174,6 +189,7 @@ def _foxglove_facts(report: FlightReport, path: Path, c: Any, config: io.DemoRea
         size = ros2._jpeg_size(images[0][2])
         report.images = {"topic": io.TOPIC_IMAGE, "count": len(images), "kind": "foxglove.CompressedImage",
                          "size": list(size) if size else None, "frame_id": io.CAMERA_FRAME}
+        _texture(report, [data for _, _, data, _ in images])
     if calib:
         cam = calib[0][2]
         report.calibration = _camera_json(cam, "plumb_bob", io.TOPIC_CALIBRATION)
@@ -255,7 +271,9 @@ def _render_lines(r: FlightReport) -> list[str]:
             lines.append(f"  {t['topic']:<{w}}  {t['count']:6d}  {rate}  {t['type']} ({t['encoding']})")
     if r.images:
         size = "x".join(map(str, r.images["size"])) if r.images["size"] else "?"
-        lines.append(f"images:      {r.images['count']} of {size} ({r.images['kind']}) in frame '{r.images['frame_id']}'")
+        kps = (r.texture or {}).get("sift_keypoints_median")
+        lines.append(f"images:      {r.images['count']} of {size} ({r.images['kind']}) in frame '{r.images['frame_id']}'"
+                     + (f", median {kps:.0f} SIFT keypoints" if kps is not None else ""))
     if r.calibration:
         k = r.calibration
         lines.append(f"calibration: {k['model']} {k['width']}x{k['height']}, fx {k['fx']:.3f} fy {k['fy']:.3f} "

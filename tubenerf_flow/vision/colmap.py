@@ -45,6 +45,7 @@ import pycolmap
 
 from tubenerf_flow.logs.npz import save_npz
 from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.vision.texture import KEYPOINT_WARNING
 
 RESULT_JSON = "colmap.json"
 POINTS_NPZ = "points3d.npz"
@@ -54,10 +55,6 @@ DATABASE = "database.db"
 
 SUPPORTED_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
 """COLMAP camera models that are special cases of OPENCV, so they convert to a :class:`Camera`."""
-KEYPOINT_WARNING = 300
-"""A median below this many SIFT keypoints a frame is a warning (texture is thin), not a refusal: a
-realistic room gave 102 and still registered 100 of 100 frames at 0.63 px, its cameras 5.9 mm from
-the truth."""
 
 ImageInput = np.ndarray | str | os.PathLike
 
