@@ -50,7 +50,7 @@ from tubenerf_flow.frames import T_IB, camera_extrinsic, perturb_pose  # noqa: E
 from tubenerf_flow.nerf.field import SceneBox, ray_box, scene_box  # noqa: E402
 from tubenerf_flow.nerf.io import save  # noqa: E402
 from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays  # noqa: E402
-from tubenerf_flow.nerf.render import psnr, render, ssim  # noqa: E402
+from tubenerf_flow.nerf.render import detail_ratio, psnr, render, ssim  # noqa: E402
 from tubenerf_flow.nerf.train import NerfConfig, fit, prepare_data  # noqa: E402
 from tubenerf_flow.world.renderer import (GL_FROM_CV, RenderSettings, default_camera,  # noqa: E402
                                         opengl_projection, render as world_render)
@@ -190,6 +190,7 @@ def evaluate(render_fn, hold_poses, gt_small, gt_train, small, train_cam, tube_T
     return {"psnr_holdout_128_db": round(psnr(pred_small, gt_small), 2),
             "psnr_holdout_train_res_db": round(psnr(pred_train, gt_train), 2),
             "ssim_holdout_128": round(ssim(pred_small, gt_small), 4),
+            "detail_ratio_holdout_128": round(detail_ratio(pred_small, gt_small), 4),
             "psnr_tube_128_db": round(psnr(pred_tube, tube_gt), 2),
             "psnr_tube_direct_128_db": round(psnr(pred_tube, tube_direct), 2),
             "render_images_per_s_128": round(fps, 1)}
@@ -262,8 +263,8 @@ def main(argv: list[str] | None = None) -> dict:
         base["model_mb"] = round(dense.grid.numel() * 4 / 1e6, 2)
         results["dense_grid_sample"] = base
 
-    keys = ["psnr_holdout_128_db", "psnr_holdout_train_res_db", "ssim_holdout_128", "psnr_tube_128_db",
-            "psnr_tube_direct_128_db", "train_s", "render_images_per_s_128", "model_mb"]
+    keys = ["psnr_holdout_128_db", "psnr_holdout_train_res_db", "ssim_holdout_128", "detail_ratio_holdout_128",
+            "psnr_tube_128_db", "psnr_tube_direct_128_db", "train_s", "render_images_per_s_128", "model_mb"]
     print(f"world T1: {results['frames']} frames 640x480 ({results['held_out']} held out), box {results['box_lo']}"
           f" .. {results['box_hi']}, train width {args.train_width}, {args.threads} threads, device {args.device}")
     print(f"{'metric':28s} {'sparse voxel':>14s} {'dense grid':>12s} {'ratio':>8s}")
