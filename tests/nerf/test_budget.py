@@ -50,12 +50,17 @@ def test_a_wall_clock_cap_is_opt_in_and_its_report_says_what_ran(flight):
 def test_the_nerf_stage_refuses_a_field_below_its_floor():
     import pytest
 
-    from stages.nerf import Params, _check_floor
+    from stages.nerf import Params, _check_floors
     from tubenerf_flow.flow import QualityError
 
-    _check_floor(26.4, Params(), [300, 1200, 4000])  # the quick field passes the default 20 dB
+    def held_out(psnr_db: float) -> dict:  # the quick field's SSIM (README), the built-in room's blurred truth
+        return {"psnr_holdout_db": psnr_db, "ssim_holdout": 0.941, "detail_ratio_holdout": 0.8,
+                "ssim_holdout_blur2px": 0.44, "detail_ratio_holdout_blur2px": 0.21}
+
+    _check_floors(held_out(26.4), Params(), [300, 1200, 4000])  # the quick field passes the default 20 dB
     with pytest.raises(QualityError) as e:
-        _check_floor(13.4, Params(), [300, 0])  # the loaded machine's coarse-level field of the issue
+        _check_floors(held_out(13.4), Params(), [300, 0])  # the loaded machine's coarse-level field of the issue
     msg = str(e.value)
     assert "\n" not in msg and "13.40 dB" in msg and "nerf.min_psnr_db = 20 dB" in msg and "[300, 0]" in msg
-    _check_floor(13.4, Params(min_psnr_db=0), [300])  # 0: no floor
+    assert "nerf.min_ssim" not in msg  # only the floor that failed is named
+    _check_floors(held_out(13.4), Params(min_psnr_db=0), [300])  # 0: no floor
