@@ -3,6 +3,11 @@
 CPU SIFT, sequential matching, incremental mapping, one OPENCV (radial-tangential) camera
 seeded with the MCAP calibration; the largest reconstruction is kept. Writes the standard
 sparse model (``sparse/0``, opens in the COLMAP GUI), ``colmap.json`` and ``frames.json``.
+
+The floors judge the reconstruction, not its inputs: frames registered, reprojection error, 3D
+points, track length (exit 2, naming the figure, the floor and the parameter). A thin model at
+``first_octave = 0`` is rebuilt once at -1 before it is refused; a low SIFT keypoint count is a
+warning (``median_keypoints``, ``warnings``), not a refusal.
 """
 
 from __future__ import annotations
