@@ -21,7 +21,8 @@ def test_sigkill_at_random_moments_leaves_a_consistent_store(toy):
         os.killpg(p.pid, signal.SIGKILL)  # the runner and its stage process, mid-flight
         p.wait()
         v = toy.cli("verify")
-        assert v.rc == 0, v.stdout
+        before_any_write = not (toy.store / "tubenerf-store.json").exists()  # killed before the store was made
+        assert v.rc == 0 or (before_any_write and v.rc == 2 and "there is no store there" in v.stderr), v.stdout + v.stderr
     r = toy.cli("run", "i", "--json", *slow)
     assert r.rc == 0, r.stderr
     assert toy.output("i", *slow).startswith("i+h+f+e+d+b+a")
