@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_bad_inputs import _as, needs_unprivileged, shared_toy  # noqa: F401 - the fixture, for the unreadable config
 from toykit import REPO, Result, Toy, listing
 
 VERBS = [("run", "i"), ("status",), ("verify",), ("gc",)]
@@ -367,3 +368,16 @@ def test_a_reader_that_leaves_ends_the_command_quietly(complete):
                        "echo ${PIPESTATUS[0]}", shell=True, executable="/bin/bash", capture_output=True, text=True,
                        env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
     assert p.stdout.strip() in ("0", "141") and "Traceback" not in p.stderr and "Exception" not in p.stderr, p.stderr
+
+
+@needs_unprivileged
+def test_a_config_that_cannot_be_read_is_refused(shared_toy):
+    """As a user whom the file mode binds (see test_bad_inputs: nobody, or root without CAP_DAC_OVERRIDE)."""
+    path = shared_toy.root / "pipeline.toml"
+    path.chmod(0)
+    try:
+        before = listing(shared_toy.store)
+        _refused(_as(shared_toy, "run", "i"), str(path), "cannot read it")
+        assert listing(shared_toy.store) == before
+    finally:
+        path.chmod(0o644)
