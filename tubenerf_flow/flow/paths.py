@@ -1,6 +1,7 @@
 """Paths the user gives (``--store``, ``--project``, a config file, a flight), checked before anything
 follows them: a blank value, a symbolic link loop or a link to nothing anywhere on the way is refused
-with one line naming the path, never resolved into a traceback or followed into a folder made for it."""
+with one line naming the path, never resolved into a traceback or followed into a folder made for it.
+Also what a full disk (ENOSPC) is reported with: the path not written, the free space, the fix."""
 
 from __future__ import annotations
 
@@ -95,23 +96,31 @@ def entry_kind(path: str) -> str | None:
             stat.S_IFBLK: "a device"}.get(stat.S_IFMT(mode), "not a regular file")
 
 
-def free_space(path: str | os.PathLike) -> str:
-    """``'812 kB free'``: the free space of the file system that holds ``path`` (or its nearest parent)."""
+def _free_bytes(path: str | os.PathLike) -> int | None:
+    """Free bytes on the file system that holds ``path`` (or its nearest existing parent), None if unknown."""
     import shutil
 
     p = Path(path)
     while not p.exists() and p != p.parent:
         p = p.parent
     try:
-        n = shutil.disk_usage(p).free
+        return shutil.disk_usage(p).free
     except OSError:
+        return None
+
+
+def free_space(path: str | os.PathLike) -> str:
+    """``'812.0 kB free'``: the free space of the file system that holds ``path``."""
+    n = _free_bytes(path)
+    if n is None:
         return "free space unknown"
     if n < 1000:
         return f"{n} B free"
     for unit in ("kB", "MB", "GB", "TB"):
         n /= 1000
         if n < 1000 or unit == "TB":
-            return f"{n:.1f} {unit} free"
+            break
+    return f"{n:.1f} {unit} free"
 
 
 NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
@@ -120,15 +129,8 @@ FULL_BELOW_BYTES = 1 << 20
 
 
 def nearly_full(path: str | os.PathLike) -> bool:
-    import shutil
-
-    p = Path(path)
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    try:
-        return shutil.disk_usage(p).free < FULL_BELOW_BYTES
-    except OSError:
-        return False
+    n = _free_bytes(path)
+    return n is not None and n < FULL_BELOW_BYTES
 
 
 def no_space_message(path: str | os.PathLike | None, fallback: str | os.PathLike) -> str:
