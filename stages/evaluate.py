@@ -1,11 +1,23 @@
-"""Fly the trained student in closed loop in the world (its camera is the "real" one) under
-``noise`` and ``noise+wind``, beside the expert on the same episodes (paper Sec. VI-A): success
-rate, episode length, expert gap and RMSE per method and environment, with a report.
+"""Fly the trained student in closed loop under ``noise`` and ``noise+wind``, beside the expert on
+the same episodes (paper Sec. VI-A): success rate, episode length, expert gap and RMSE per method
+and environment, with a report.
+
+Two cameras give the student its images (``camera``):
+
+- ``world``: the built-in world's own camera (the "real" one: PyBullet renders the room);
+- ``nerf``: the paper's numerical study, PyBullet dynamics with the onboard images rendered from
+  the fitted NeRF at the policy resolution. It needs no built-in world, so it is how a user's own
+  flight is evaluated. The report says, per episode, the share of frames flown farther than
+  ``far_m`` from every NeRF training view (where the simulator's images are extrapolated).
+
+``auto`` (the default) is ``world`` on the built-in world and ``nerf`` on a user's flight (``demo.source``);
+``-s evaluate.camera=world,nerf`` is a sweep whose table gives both and their difference.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from tubenerf_flow.flow import Artifact, Context
 from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, check_envs
@@ -30,44 +42,97 @@ class Params:
     """Seed of the episodes (kept apart from the demonstration's seeds)."""
     untrained_baseline: bool = False
     """Also fly an untrained student of the same architecture (a sanity floor for the tests)."""
+    camera: Literal["auto", "world", "nerf"] = "auto"
+    """The student's images: "world" (the built-in world's camera), "nerf" (rendered from the fitted
+    NeRF, the paper's numerical study; the only one for a user's flight), "auto" (world on the
+    built-in world, nerf on a user's flight: demo.source set)."""
+    far_m: float = 0.3
+    """NeRF camera: a frame is "far" when its camera centre is farther than this from every NeRF
+    training view; the report gives the share of far frames per episode."""
+    nerf_supersample: int = 1
+    """NeRF camera: render at this multiple of the policy resolution and area-average down (as render.supersample)."""
 
     def __post_init__(self):
         check_envs(self.envs, "envs")
         if self.episodes < 1 or not 1 <= self.steps <= 300:
             raise ValueError(f"episodes >= 1 and steps in [1, 300] required, got {self.episodes}, {self.steps}")
+        if not self.far_m > 0 or not 1 <= self.nerf_supersample <= 8:
+            raise ValueError(f"far_m > 0 and nerf_supersample in [1, 8] required, got {self.far_m}, {self.nerf_supersample}")
         if self.noise_scale < 0 or self.seed < 0:
             raise ValueError(f"noise_scale and seed must be >= 0, got {self.noise_scale}, {self.seed}")
         if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
             raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
 
 
-def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Artifact, task: Artifact) -> None:
+def camera(params: Params, selection: dict) -> str:
+    """The camera a variant flies: ``auto`` is the NeRF's for a user's flight (``demo.source`` set)."""
+    if params.camera != "auto":
+        return params.camera
+    return "nerf" if getattr(selection.get("demo"), "source", "") else "world"
+
+
+def check(selection: dict) -> None:
+    """The world camera needs the built-in world, which a user's flight does not have."""
+    if camera(selection["evaluate"], selection) == "world" and selection["demo"].source:
+        raise ValueError(f"evaluate.camera = world flies the built-in world's camera, but demo.source = "
+                         f"{selection['demo'].source} is a user's flight without one: use -s evaluate.camera=nerf "
+                         "(the default, auto, picks it for a user's flight)")
+
+
+def inputs(params: Params, selection: dict) -> list[str]:
+    """The NeRF (and the aligned training views) only where the student sees NeRF images."""
+    base = ["train", "tube", "demo", "task"]
+    return [*base, "nerf", "align"] if camera(params, selection) == "nerf" else base
+
+
+def run(ctx: Context, params: Params, train: Artifact, tube: Artifact, demo: Artifact, task: Artifact,
+        nerf: Artifact | None = None, align: Artifact | None = None) -> None:
+    import numpy as np
+
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.flow import StageError
-    from tubenerf_flow.imitation.evaluation import EpisodeWorker, episode, plan_episodes, summarize
+    from tubenerf_flow.imitation.evaluation import (EpisodeWorker, episode, evaluation_reference, plan_episodes,
+                                                    summarize, training_views)
     from tubenerf_flow.imitation.plots import evaluation_report
-    from tubenerf_flow.imitation.world_sim import task_reference
     from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
 
-    world = builtin_world(read_demo_mcap(demo.path / "demo.mcap"))
-    if world is None:
-        raise StageError("evaluate flies the built-in world, but this demo is a user's flight without one; "
-                         "evaluate your policy on the robot (the ONNX export is in the train artifact)")
+    log = read_demo_mcap(demo.path / "demo.mcap")
+    world = builtin_world(log)
+    camera = "nerf" if nerf is not None else "world"  # what inputs() chose
+    if camera == "world" and world is None:
+        raise StageError("evaluate.camera=world flies the built-in world's camera, but this demo is a user's flight "
+                         "without one: use -s evaluate.camera=nerf")
     design = TubeDesign.from_json(tube.json("tube.json"))
     trajectory = task.json("task.json")["trajectory"]
-    x_des = task_reference(design, trajectory, steps=params.steps)
-    eps = plan_episodes(params.envs, params.episodes, params.steps, x_des, params.noise_scale,
+    x_des, steps = evaluation_reference(design, trajectory, np.load(task.path / "task.npz")["x_des"], params.steps)
+    eps = plan_episodes(params.envs, params.episodes, steps, x_des, params.noise_scale,
                         tuple(params.wind_weight_frac), params.seed)
-    job = {"world": world, "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
+    job = {"camera": camera, "world": world, "student": str(train.path / "student.pt"), "design": tube.json("tube.json"),
            "device": ctx.device, "untrained": params.untrained_baseline}
+    if camera == "nerf":
+        job.update(nerf=str(nerf.path), T_BC=log.T_BC.tolist(), supersample=params.nerf_supersample, far_m=params.far_m,
+                   views_xyz=training_views(align.json("align.json"), nerf.params["holdout_every"]).tolist())
+    ctx.log.info("%d episodes of %d steps in the %s camera", len(eps), steps, camera)
     rows = ctx.executor.map(episode, eps, setup=EpisodeWorker, setup_args=(job,))
-    results = [dict(summarize(rows, env, params.steps), method=train.metrics.get("method", "?"),
+    nerf_scores = {k: nerf.metrics[k] for k in ("psnr_holdout_db", "psnr_tube_db") if k in nerf.metrics} \
+        if camera == "nerf" else {}
+    results = [dict(summarize(rows, env, steps), camera=camera, method=train.metrics.get("method", "?"),
                     n_samples=train.metrics.get("n_samples"), trajectory=trajectory,
-                    task_source=task.metrics.get("source")) for env in params.envs]
+                    task_source=task.metrics.get("source"), **nerf_scores) for env in params.envs]
     ctx.write_json("episodes.json", rows)
     ctx.write_json("results.json", results)
     evaluation_report(ctx.out, results, rows, x_des, design)
     ctx.metrics["results"] = results
+
+
+def summary(variants: list[tuple[str, Artifact]]) -> dict:
+    """The results table a run prints: a row per variant and environment, and for a sweep over
+    ``evaluate.camera`` the NeRF camera's difference from the world camera's."""
+    from tubenerf_flow.imitation.plots import camera_differences, result_rows
+
+    rows = [row for label, art in variants for row in result_rows(art.metrics["results"], label)]
+    rows += camera_differences([(label, art.metrics["results"]) for label, art in variants])
+    return {"rows": rows, "reports": [str(art.path / "report.md") for _, art in variants]}
 
 
 def sweep_report(variants: list[tuple[str, Artifact]]) -> str:

@@ -306,7 +306,7 @@ def cmd_run(args) -> int:
             report(Event(n.stage, "cached", n.key, 0.0))
     if not todo:
         pipe.save_caches()
-        _sweep_reports(pipe, order, args.targets, profile)
+        _results(pipe, order, args.targets, profile, args.json)
         return 0
     with ui:
         events = pipe.execute(order, jobs=args.jobs, force=force, report=report, on_progress=ui.progress,
@@ -314,7 +314,7 @@ def cmd_run(args) -> int:
     failed = [e for e in events if e.status == "failed"]
     if failed:
         return _failed(failed[0], f"stage {failed[0].stage} failed")
-    _sweep_reports(pipe, order, args.targets, profile)
+    _results(pipe, order, args.targets, profile, args.json)
     return 0
 
 
@@ -333,15 +333,45 @@ def _rerun_hook(addr: str | None) -> dict | None:
     return {"call": "tubenerf_flow.logs.rerun_view:stream_artifact", "arg": addr} if addr else None
 
 
-def _sweep_reports(pipe, order, targets, profile) -> None:
-    """A sweep's combined report per target stage that has one (a failing report never fails the run)."""
+def _results(pipe, order, targets, profile, as_json: bool) -> None:
+    """What a run ends with: a sweep's combined report per target stage that has one, and the
+    results table of each target stage with a ``summary`` hook, on stdout (``--json``: one line
+    ``{"stage", "status": "summary", "rows", "reports"}``). A failing report never fails the run:
+    the artifacts are stored, only the summary is missing."""
     try:
         paths = pipe.sweep_reports(order, targets, profile)
-    except Exception as e:  # the artifacts are stored; only the summary is missing
-        print(f"warning: the sweep report failed: {type(e).__name__}: {e}", file=sys.stderr)
+        summaries = pipe.summaries(order, targets)
+    except Exception as e:
+        print(f"warning: the results summary failed: {type(e).__name__}: {e}", file=sys.stderr)
         return
     for path in paths:
         print(f"sweep report: {path}", file=sys.stderr)
+    for stage, s in summaries:
+        reports = [*s.get("reports", []), *map(str, paths)]
+        if as_json:
+            print(json.dumps({"stage": stage, "status": "summary", "rows": s["rows"], "reports": reports}), flush=True)
+            continue
+        print("\n".join(format_table(s["rows"])))
+        for r in reports:
+            print(f"report: {r}")
+
+
+def format_table(rows: list[dict]) -> list[str]:
+    """Plain-text columns of ``rows`` (the first row's keys; floats to 4 significant digits, lists joined by /)."""
+    def cell(v) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if isinstance(v, (list, tuple)):
+            return "/".join(cell(x) for x in v)
+        return "" if v is None else str(v)
+
+    if not rows:
+        return []
+    cols = list(rows[0])
+    body = [[cell(r.get(c)) for c in cols] for r in rows]
+    widths = [max(len(c), *(len(b[i]) for b in body)) for i, c in enumerate(cols)]
+    line = lambda cells: "  ".join(x.rjust(w) if i else x.ljust(w) for i, (x, w) in enumerate(zip(cells, widths)))
+    return [line(cols), line(["-" * w for w in widths]), *map(line, body)]
 
 
 class _PlainUI:
@@ -361,6 +391,8 @@ class _PlainUI:
         else:
             mark = {"cached": "·", "ran": "✓", "failed": "✗"}[ev.status]
             print(f"{mark} {ev.stage:<10} {ev.status:<7} {ev.seconds:7.1f} s", file=sys.stderr, flush=True)
+            for w in _warnings(ev.metrics):
+                print(f"  warning: {w}", file=sys.stderr, flush=True)
 
     def progress(self, event: dict) -> None:
         pass
@@ -390,6 +422,8 @@ class _RichUI(_PlainUI):
             self.bar.advance(self.stages)
         mark = {"cached": "[dim]·[/]", "ran": "[green]✓[/]", "failed": "[red]✗[/]"}[ev.status]
         self.bar.console.print(f"{mark} {ev.stage:<10} {ev.status:<7} {ev.seconds:7.1f} s")
+        for w in _warnings(ev.metrics):
+            self.bar.console.print(f"  [yellow]warning:[/] {w}", markup=True, highlight=False)
         for k in [k for k in self.inner if k[0] == ev.stage]:
             self.bar.remove_task(self.inner.pop(k))
 
@@ -400,6 +434,12 @@ class _RichUI(_PlainUI):
         if k not in self.inner:
             self.inner[k] = self.bar.add_task(f"  {event['stage']}: {event.get('desc', '')}", total=event.get("total"))
         self.bar.update(self.inner[k], completed=event.get("done", 0), total=event.get("total"))
+
+
+def _warnings(metrics: dict) -> list[str]:
+    """A stage's ``warnings`` metric: what passed its floors but deserves a look (colmap's few keypoints)."""
+    w = metrics.get("warnings") if isinstance(metrics, dict) else None
+    return [str(x) for x in w] if isinstance(w, list) else []
 
 
 def _make_ui(as_json: bool, todo):
@@ -445,7 +485,8 @@ def cmd_show(args) -> int:
             print(json.dumps(m))
         else:
             print(f"{m['stage']}  {n.state}  key {m['key'][:16]}  {m['seconds']} s\n  output {m['output_path']}\n"
-                  f"  log    {m['log_path']}\n  params {json.dumps(m['params'])}\n  metrics {json.dumps(m['metrics'])}")
+                  f"  log    {m['log_path']}\n  params {json.dumps(m['params'])}\n  metrics {json.dumps(m['metrics'])}"
+                  + "".join(f"\n  warning {w}" for w in _warnings(m['metrics'])))
     _note_config(pipe.config.path)
     return 0
 

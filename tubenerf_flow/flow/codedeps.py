@@ -9,7 +9,7 @@ code reruns nothing. The tree is written out as ``ast.dump`` writes it without a
 without empty fields (Python 3.13's default), so it reads the same on every Python the
 project supports.
 
-A stage module's presentation hooks (``view`` and ``sweep_report``: top-level functions that
+A stage module's presentation hooks (``view``, ``sweep_report`` and ``summary``: top-level functions that
 only read finished artifacts) are left out of its digest, with the imports inside them, so
 restyling a Rerun view or a report never reruns a stage; so is ``preflight``, which only checks
 an input before the stage runs and never changes an output.
@@ -30,7 +30,7 @@ from tubenerf_flow.flow.graph import GraphError
 from tubenerf_flow.flow.hashing import hash_bytes
 from tubenerf_flow.flow.paths import entry_kind
 
-PRESENTATION_HOOKS = ("view", "sweep_report", "preflight")
+PRESENTATION_HOOKS = ("view", "sweep_report", "summary", "preflight")
 CACHE_FORMAT = "codedeps/2"
 
 

@@ -53,15 +53,19 @@ class StageSpec:
     uses_device: bool
     select_inputs: Callable[[Any], list[str]] | None
     sweep_report: Callable[[list], str] | None = None
+    summary: Callable[[list], dict] | None = None
     check: Callable[[dict[str, Any]], None] | None = None
     preflight: Callable[[Any], None] | None = None
     """``preflight(params)``: checks the stage's external inputs (an imported file) once a run knows it
     will build the stage, before any stage starts; raises ``ValueError`` with the one-line refusal."""
 
-    def used_inputs(self, params: Any) -> tuple[str, ...]:
+    def used_inputs(self, params: Any, selection: dict[str, Any] | None = None) -> tuple[str, ...]:
+        """The inputs ``inputs(params)`` picks; ``inputs(params, selection)`` also sees every stage's
+        Params of the variant (an input that only another stage's setting can call for)."""
         if self.select_inputs is None:
             return self.inputs
-        chosen = set(self.select_inputs(params))
+        fn = self.select_inputs
+        chosen = set(fn(params, selection or {}) if len(inspect.signature(fn).parameters) == 2 else fn(params))
         bad = chosen - set(self.inputs)
         if bad:
             raise GraphError(f"stages/{self.name}.py: inputs() names {sorted(bad)}, not parameters of run()")
@@ -156,6 +160,7 @@ def load_stage(name: str, file: Path) -> StageSpec:
         optional=frozenset(optional), versions=tuple(getattr(mod, "VERSIONS", ())),
         uses_device=bool(getattr(mod, "USES_DEVICE", False)),
         select_inputs=getattr(mod, "inputs", None), sweep_report=getattr(mod, "sweep_report", None),
+        summary=getattr(mod, "summary", None),
         check=getattr(mod, "check", None), preflight=getattr(mod, "preflight", None),
     )
 

@@ -165,7 +165,7 @@ class Pipeline:
         return order
 
     def _plan_variant(self, v: Variant, targets, scope, nodes, order) -> None:
-        used = lambda n: self.specs[n].used_inputs(v.params[n])  # noqa: E731
+        used = lambda n: self.specs[n].used_inputs(v.params[n], v.params)  # noqa: E731
         local: dict[str, Node] = {}
         for name in topo_order(self.specs, targets, used):
             spec, params = self.specs[name], v.params[name]
@@ -320,20 +320,35 @@ class Pipeline:
     def sweep_reports(self, order: list[Node], targets: list[str], profile: str) -> list[Path]:
         """For a sweep, one report per target stage that defines ``sweep_report(variants)``:
         the built variants as (label, Artifact), written to ``<store>/reports/``."""
-        from tubenerf_flow.flow.api import Artifact
-
         out = []
         for t in targets:
             nodes = [n for n in order if n.stage == t and n.manifest is not None]
             fn = self.specs[t].sweep_report
             if fn is None or len(nodes) < 2:
                 continue
-            variants = [(", ".join(n.labels), Artifact(t, Path(n.manifest["output_path"]), n.manifest["output_digest"],
-                                                        n.manifest["params"], n.manifest["metrics"])) for n in nodes]
+            variants = [(", ".join(n.labels), self._artifact(n)) for n in nodes]
             path = self.store.root / "reports" / f"{t}-{profile}-{hash_struct([n.key for n in nodes])[:12]}.md"
             atomic_write_text(path, fn(variants))
             out.append(path)
         return out
+
+    def summaries(self, order: list[Node], targets: list[str]) -> list[tuple[str, dict]]:
+        """Per target stage that defines ``summary(variants)``: ``(stage, {"rows": [...], "reports": [...]})``
+        over its built variants (one, or a sweep's), for the command line to print."""
+        out = []
+        for t in targets:
+            fn = self.specs[t].summary
+            nodes = [n for n in order if n.stage == t and n.manifest is not None]
+            if fn is None or not nodes:
+                continue
+            out.append((t, fn([(", ".join(n.labels), self._artifact(n)) for n in nodes])))
+        return out
+
+    def _artifact(self, n: Node):
+        from tubenerf_flow.flow.api import Artifact
+
+        m = n.manifest
+        return Artifact(n.stage, Path(m["output_path"]), m["output_digest"], m["params"], m["metrics"])
 
     def _build(self, node: Node, forced: bool, on_progress, stop, after_stage) -> Event:
         """:meth:`_build_one`; a full disk met by the runner's own writes (staging, the stage's spec, the

@@ -1,7 +1,8 @@
 """Closed-loop evaluation of a student against the expert (paper Sec. VI-A).
 
 Each episode flies the task reference for ``steps`` control steps from x0 ~ x^des_0 + U(−0.1, 0.1)^8
-in the PyBullet world, whose camera is the "real" one, with sensing noise and optionally a constant
+in PyBullet dynamics, the student seeing the built-in world's camera (the "real" one) or images
+rendered from the NeRF (the paper's numerical study), with sensing noise and optionally a constant
 wind force drawn from W_T. The same episode (same x0, noise and wind draws) is flown by the expert,
 so the expert gap compares like with like:
 
@@ -60,37 +61,100 @@ def plan_episodes(envs, episodes: int, steps: int, x_des: np.ndarray, noise_scal
     return eps
 
 
+def evaluation_reference(design, trajectory: str | None, x_des_windows: np.ndarray, steps: int) -> tuple[np.ndarray, int]:
+    """The reference ``x_des`` (≥ steps + 1 + N, 8) the episodes fly, and their step count.
+
+    A named trajectory (the built-in world's) is rebuilt exactly and checked inside X̄
+    (:func:`~tubenerf_flow.imitation.world_sim.task_reference`); any other (a user's flight) is the
+    task's own windows X^des_t (T, N+1, 8), cut to at most T steps and its end held.
+    """
+    from tubenerf_flow.control.trajectories import TRAJECTORIES, extend_reference
+    from tubenerf_flow.imitation.nerf_sim import reference_from_windows
+    from tubenerf_flow.imitation.world_sim import task_reference
+
+    if trajectory in TRAJECTORIES:
+        return task_reference(design, trajectory, steps=steps), steps
+    windows = np.asarray(x_des_windows, dtype=float)
+    steps = min(steps, len(windows))
+    return extend_reference(reference_from_windows(windows)[:steps + 1], windows.shape[1] - 1), steps
+
+
+def training_views(align_json: dict, holdout_every: int) -> np.ndarray:
+    """(M, 3) centres of the cameras the NeRF was fitted on (the nerf stage's held-out frames left out)."""
+    from tubenerf_flow.nerf.evaluate import holdout_mask
+
+    T = np.asarray(align_json["T_IC"], dtype=float)
+    return T[~holdout_mask(len(T), holdout_every), :3, 3]
+
+
 class EpisodeWorker:
-    """Once per executor worker: the world (PyBullet client and room), the trained student and,
-    optionally, an untrained one of the same architecture. The world is disconnected when the
-    worker is dropped or its process exits."""
+    """Once per executor worker: the vehicle and the student's camera, the trained student and,
+    optionally, an untrained one of the same architecture.
+
+    ``job["camera"]`` "world": the built-in world (PyBullet client and room) renders the images;
+    "nerf": the NeRF-camera simulator (:mod:`.nerf_sim`) does, at the student's resolution. The
+    clients are disconnected when the worker is dropped or its process exits."""
 
     def __init__(self, job: dict):
         import torch
 
         from tubenerf_flow.control.tube import TubeDesign
-        from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
         from tubenerf_flow.policy.controller import StudentController
         from tubenerf_flow.policy.net import load_student, untrained_like
 
         torch.set_num_threads(1)
         stack = contextlib.ExitStack()
-        self.sim = stack.enter_context(open_world(WorldSpec.from_json(job["world"])))
         weakref.finalize(self, stack.close)
         trained = load_student(job["student"])
         self.policy = StudentController(trained, job["device"])
         self.untrained = StudentController(untrained_like(trained), job["device"]) if job["untrained"] else None
         self.design = TubeDesign.from_json(job["design"])
+        self.views_xyz, self.far_m = None, None
+        if job["camera"] == "world":
+            from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
+
+            sim = stack.enter_context(open_world(WorldSpec.from_json(job["world"])))
+            self.camera = sim.spec.policy_camera()
+            self.world, self.T_BC, self.render_fn = sim.world, sim.spec.T_BC, sim.renderer(self.camera)
+        else:
+            from tubenerf_flow.imitation.nerf_sim import load_field, open_nerf_sim
+            from tubenerf_flow.nerf.io import load_camera
+
+            sim = stack.enter_context(open_nerf_sim(load_field(job["nerf"], job["device"]), load_camera(job["nerf"]),
+                                                    np.array(job["T_BC"]), trained.config.image_hw,
+                                                    supersample=job["supersample"]))
+            self.camera, self.world, self.T_BC, self.render_fn = sim.camera, sim.world, sim.T_BC, sim.render
+            self.views_xyz, self.far_m = np.array(job["views_xyz"]), float(job["far_m"])
 
     def fly_student(self, policy, ep: dict):
         from tubenerf_flow.imitation.collect import student_controller
+
+        return self._fly(student_controller(policy, np.array(ep["x_des"])), ep, render=True)
+
+    def fly_expert(self, ep: dict):
+        from tubenerf_flow.control.expert import Expert
+        from tubenerf_flow.world.rollout import expert_controller
+
+        return self._fly(expert_controller(Expert(self.design, np.array(ep["x_des"]))), ep, render=False)
+
+    def _fly(self, controller, ep: dict, render: bool):
+        from tubenerf_flow.control.errors import InfeasibleMPCError
         from tubenerf_flow.world.rollout import fly
 
-        sim, design, x_des = self.sim, self.design, np.array(ep["x_des"])
-        cam = sim.spec.policy_camera()
-        return fly(sim.world, student_controller(policy, x_des), x_des, ep["steps"], np.random.default_rng(ep["seed"]),
-                   noise_scale=ep["noise_scale"], wind_force_n=_wind(ep), render_fn=sim.renderer(cam),
-                   T_BC=sim.spec.T_BC, state_lo=design.x.lo, state_hi=design.x.hi, camera=cam)
+        design = self.design
+        return fly(self.world, controller, np.array(ep["x_des"]), ep["steps"], np.random.default_rng(ep["seed"]),
+                   noise_scale=ep["noise_scale"], wind_force_n=_wind(ep), render_fn=self.render_fn if render else None,
+                   T_BC=self.T_BC, state_lo=design.x.lo, state_hi=design.x.hi, camera=self.camera if render else None,
+                   stop_on=() if render else (InfeasibleMPCError,))
+
+    def far_share(self, rollout) -> dict:
+        """NeRF camera: the share of the rendered frames whose camera centre is farther than ``far_m``
+        from every training view, and the farthest distance (m)."""
+        if self.views_xyz is None or not len(rollout.T_ICs):
+            return {}
+        centres = rollout.T_ICs[:, :3, 3]
+        d = np.min(np.linalg.norm(centres[:, None] - self.views_xyz[None], axis=2), axis=1)
+        return {"nerf_far_share": round(float(np.mean(d > self.far_m)), 4), "nerf_far_max_m": round(float(d.max()), 3)}
 
 
 def _wind(ep: dict) -> np.ndarray | None:
@@ -99,16 +163,13 @@ def _wind(ep: dict) -> np.ndarray | None:
 
 def episode(worker: EpisodeWorker, ep: dict) -> dict:
     """One episode flown by the student and by the expert (and the untrained student, if any)."""
-    from tubenerf_flow.imitation.world_sim import fly_expert
-
     design, x_des = worker.design, np.array(ep["x_des"])
     r = worker.fly_student(worker.policy, ep)
-    e = fly_expert(worker.sim, design, x_des, ep["steps"], np.random.default_rng(ep["seed"]), ep["noise_scale"],
-                   _wind(ep))
+    e = worker.fly_expert(ep)
     n = min(r.episode_length, e.episode_length)
     j_s = stage_cost(r.xs[:n + 1], r.us[:n], x_des, design.q, design.r)
     j_e = stage_cost(e.xs[:n + 1], e.us[:n], x_des, design.q, design.r)
-    extra = {}
+    extra = worker.far_share(r)
     if worker.untrained is not None:
         r0 = worker.fly_student(worker.untrained, ep)
         extra["untrained_episode_length"] = int(r0.episode_length)
@@ -137,6 +198,10 @@ def summarize(rows: list[dict], env: str, steps: int) -> dict:
         **({"untrained_episode_length_mean": float(np.mean([r["untrained_episode_length"] for r in mine])),
             "untrained_rmse_m": np.mean([r["untrained_rmse_m"] for r in mine], axis=0).round(4).tolist()}
            if mine and "untrained_episode_length" in mine[0] else {}),
+        **({"nerf_far_share_mean": round(float(np.mean([r["nerf_far_share"] for r in mine])), 4),
+            "nerf_far_share_max": float(max(r["nerf_far_share"] for r in mine)),
+            "nerf_far_max_m": float(max(r["nerf_far_max_m"] for r in mine))}
+           if mine and "nerf_far_share" in mine[0] else {}),
     }
 
 

@@ -105,24 +105,75 @@ def evaluation_report(out: Path, results: list[dict], rows: list[dict], x_des: n
     ax[1].set(ylabel="mean episode length (steps)", ylim=(0, results[0]["steps"] * 1.05))
     fig.tight_layout()
     fig.savefig(out / "bars.png")
-    lines = ["# Closed-loop evaluation", "", *results_table(results), "", "![rollouts](rollouts.png)", "",
-             "![success and episode length](bars.png)", ""]
+    lines = ["# Closed-loop evaluation", "", *results_table(results), "", *nerf_coverage(results, rows),
+             "![rollouts](rollouts.png)", "", "![success and episode length](bars.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
+
+
+def nerf_coverage(results: list[dict], rows: list[dict]) -> list[str]:
+    """Markdown: in the NeRF camera, per episode, the share of frames rendered far from every
+    training view, beside what the NeRF scores held out and inside the tube (nothing otherwise)."""
+    if not rows or "nerf_far_share" not in rows[0]:
+        return []
+    r0 = results[0]
+    scores = ", ".join(f"{name} {r0[k]:.2f} dB" for k, name in (("psnr_holdout_db", "held out"),
+                                                                 ("psnr_tube_db", "inside the tube")) if k in r0)
+    lines = ["## Where the NeRF camera leaves what it has seen", "",
+             f"The student's images are rendered from the NeRF ({scores or 'no PSNR recorded'}). A frame is far "
+             "when its camera centre is farther than `evaluate.far_m` from every training view: there the "
+             "images are extrapolated, and the simulator's verdict is weaker.", "",
+             "| env | seed | success | far frames | farthest (m) |", "|---|---|---|---|---|"]
+    lines += [f"| {r['env']} | {r['seed']} | {'yes' if r['success'] else 'no'} | {100 * r['nerf_far_share']:.0f} % | "
+              f"{r['nerf_far_max_m']:.2f} |" for r in rows]
+    return lines + [""]
 
 
 def results_table(results: list[dict], label: str = "") -> list[str]:
     """Markdown rows of evaluation results (with a leading variant column when ``label`` is given)."""
-    cols = ["method", "N_samples", "task", "env", "success", "episode length", "expert gap", "RMSE x/y/z (m)",
+    cols = ["method", "N_samples", "task", "env", "camera", "success", "episode length", "expert gap", "RMSE x/y/z (m)",
             "expert success"]
     cols = ["variant"] * bool(label) + cols
     lines = ["| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
     for r in results:
         lines.append((f"| {label} " if label else "") +
-                     f"| {r['method']} | {r.get('n_samples', '?')} | {r.get('trajectory', '?')} | {r['env']} | "
+                     f"| {r['method']} | {r.get('n_samples', '?')} | {r.get('trajectory', '?')} | {r['env']} | {r.get('camera', 'world')} | "
                      f"{100 * r['success_rate']:.0f} % | "
                      f"{r['episode_length_mean']:.0f} | {100 * r['expert_gap']:.1f} % | "
                      f"{' / '.join(f'{v:.2f}' for v in r['rmse_m'])} | {100 * r['expert_success_rate']:.0f} % |")
     return lines
+
+
+def result_rows(results: list[dict], label: str = "") -> list[dict]:
+    """The rows a run prints (and ``--json`` carries): per environment, the camera, success and the
+    expert's, the expert gap and the position RMSE (m, the norm over x, y, z)."""
+    return [{"variant": label or "(base)", "method": r["method"], "env": r["env"], "camera": r.get("camera", "world"),
+             "episodes": r["episodes"], "success_pct": round(100 * r["success_rate"], 1),
+             "expert_success_pct": round(100 * r["expert_success_rate"], 1),
+             "gap_pct": round(100 * r["expert_gap"], 1), "rmse_m": round(float(np.linalg.norm(r["rmse_m"])), 4),
+             "far_pct": round(100 * r["nerf_far_share_mean"], 1) if "nerf_far_share_mean" in r else None}
+            for r in results]
+
+
+def camera_differences(variants: list[tuple[str, list[dict]]]) -> list[dict]:
+    """For variants that differ only in ``evaluate.camera``: the NeRF camera's rows minus the world
+    camera's, per environment (how far the NeRF simulator's verdict stands in for the real camera)."""
+    import re
+
+    def base(label: str) -> str:
+        return re.sub(r"(^|[ ,]+)evaluate\.camera=\w+", "", label).strip(", ")
+
+    by = {(base(label), r["env"], r.get("camera", "world")): r for label, results in variants for r in results}
+    out = []
+    for (b, env, cam), nerf in by.items():
+        world = by.get((b, env, "world"))
+        if cam != "nerf" or world is None:
+            continue
+        w, n = result_rows([world])[0], result_rows([nerf])[0]
+        out.append({"variant": f"{b or '(base)'}: nerf - world", "method": n["method"], "env": env, "camera": "difference",
+                    "episodes": n["episodes"],
+                    **{k: round(n[k] - w[k], 4 if k == "rmse_m" else 1)
+                       for k in ("success_pct", "expert_success_pct", "gap_pct", "rmse_m")}, "far_pct": None})
+    return out
 
 
 def sweep_table(variants: list[tuple[str, list[dict], Path]]) -> str:
@@ -131,6 +182,13 @@ def sweep_table(variants: list[tuple[str, list[dict], Path]]) -> str:
     for i, (label, results, _) in enumerate(variants):
         rows = results_table(results, label or "(base)")
         lines += rows if i == 0 else rows[2:]
+    diffs = camera_differences([(label, results) for label, results, _ in variants])
+    if diffs:
+        lines += ["", "## The NeRF camera against the world camera (same episodes)", "",
+                  "| variant | env | success (pp) | expert success (pp) | expert gap (pp) | RMSE (m) |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {d['variant']} | {d['env']} | {d['success_pct']:+.1f} | {d['expert_success_pct']:+.1f} | "
+                  f"{d['gap_pct']:+.1f} | {d['rmse_m']:+.4f} |" for d in diffs]
     lines += ["", "Per-variant reports, rollouts and plots:", ""]
     lines += [f"- {label or '(base)'}: {folder / 'report.md'}" for label, _, folder in variants]
     return "\n".join(lines) + "\n"
