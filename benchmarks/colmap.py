@@ -28,7 +28,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "benchmarks")]
 
-from tubenerf_flow.vision.camera import Camera  # noqa: E402
+from tubenerf_flow.camera import Camera  # noqa: E402
 from tubenerf_flow.frames import T_IB, camera_extrinsic  # noqa: E402
 from tubenerf_flow.vision.align import align_poses, ate_rmse_m, rotation_rmse_deg  # noqa: E402
 from tubenerf_flow.vision.colmap import ColmapOptions, reconstruct  # noqa: E402

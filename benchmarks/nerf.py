@@ -44,7 +44,7 @@ from torch import nn
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tubenerf_flow.vision.camera import Camera  # noqa: E402
+from tubenerf_flow.camera import Camera  # noqa: E402
 from tubenerf_flow.control.trajectories import reference  # noqa: E402
 from tubenerf_flow.frames import T_IB, camera_extrinsic, perturb_pose  # noqa: E402
 from tubenerf_flow.nerf.field import SceneBox, ray_box, scene_box  # noqa: E402

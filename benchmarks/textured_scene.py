@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 
 # OpenCV camera (x right, y down, z forward) -> OpenGL camera (x right, y up, z backward).
 CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])

@@ -101,7 +101,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     from tubenerf_flow.nerf.field import scene_box
     from tubenerf_flow.nerf.io import save
     from tubenerf_flow.nerf.train import NerfConfig, fit
-    from tubenerf_flow.vision.camera import Camera
+    from tubenerf_flow.camera import Camera
 
     torch.set_num_threads(params.threads)
     a = align.json("align.json")
@@ -164,8 +164,8 @@ def _check_floors(m: dict, params: Params, ran: list[int]) -> None:
 def _tube_psnr(ctx, params, field, cam, demo: Artifact, tube: Artifact) -> dict:
     """psnr_tube_db at states sampled inside the tube along the demo (built-in world only)."""
     from tubenerf_flow.control.tube import TubeDesign
+    from tubenerf_flow.imitation.tube_views import tube_psnr
     from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_mcap
-    from tubenerf_flow.nerf.evaluate import tube_psnr
 
     log = read_demo_mcap(demo.path / "demo.mcap")
     world = builtin_world(log)

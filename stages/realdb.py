@@ -32,7 +32,7 @@ class Params:
 def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, task: Artifact) -> None:
     import numpy as np
 
-    from tubenerf_flow.logs.npz import save_npz
+    from tubenerf_flow.npz import save_npz
     from tubenerf_flow.imitation.augment import policy_images, real_candidates
     from tubenerf_flow.imitation.plots import plot_inside_counts
     from tubenerf_flow.control.tube import TubeDesign

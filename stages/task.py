@@ -48,7 +48,7 @@ def inputs(params: Params) -> list[str]:
 def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, nerf: Artifact | None = None) -> None:
     import numpy as np
 
-    from tubenerf_flow.logs.npz import save_npz
+    from tubenerf_flow.npz import save_npz
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.imitation.augment import policy_images
     from tubenerf_flow.logs.mcap_io import read_demo_mcap

@@ -189,7 +189,7 @@ def test_round_one_is_the_same_bytes_through_the_stages_and_through_write_trains
 
     import stages.randomize as randomize_stage
     import stages.render as render_stage
-    from tubenerf_flow.logs.npz import save_npz
+    from tubenerf_flow.npz import save_npz
     from tubenerf_flow.flow import Artifact, Context
     from tubenerf_flow.flow.executors import SerialExecutor
     from tubenerf_flow.imitation.nerf_sim import load_field

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tubenerf_flow.logs.npz import save_npz
+from tubenerf_flow.npz import save_npz
 
 SPEC = importlib.util.spec_from_file_location("same_outputs", Path(__file__).parents[1] / "benchmarks" / "same_outputs.py")
 same_outputs = importlib.util.module_from_spec(SPEC)

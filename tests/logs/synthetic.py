@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import T_IB_batch, camera_extrinsic
 from tubenerf_flow.logs.demo_log import DemoLog
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.nerf.field import Field, scene_box
 from tubenerf_flow.nerf.train import NerfConfig, fit
 

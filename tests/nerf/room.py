@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import GRAVITY_MS2, T_IB, camera_extrinsic
 
 CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -47,7 +47,7 @@ class Room:
         w, h = camera.width, camera.height
         near, far = 0.05, 40.0
         # TinyRenderer samples pixel i at NDC 2i/W - 1 (its corner): shift the principal point half
-        # a pixel so that pixel centres sit at +0.5 as in tubenerf_flow.vision.camera.
+        # a pixel so that pixel centres sit at +0.5 as in tubenerf_flow.camera.
         cx, cy = camera.cx - 0.5, camera.cy + 0.5
         proj = np.array([[2 * camera.fx / w, 0, 1 - 2 * cx / w, 0], [0, 2 * camera.fy / h, 2 * cy / h - 1, 0],
                          [0, 0, -(far + near) / (far - near), -2 * far * near / (far - near)], [0, 0, -1, 0]])

@@ -9,7 +9,7 @@ import pytest
 from tubenerf_flow.flow import QualityError
 from tubenerf_flow.nerf.evaluate import detail_metrics
 from tubenerf_flow.nerf.render import blurred, detail_ratio, gradient_energy, psnr
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.nerf.rays import (UndistortionError, camera_directions, pixel_centers, project, unproject,
                                      world_rays)
 

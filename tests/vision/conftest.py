@@ -15,7 +15,7 @@ from types import ModuleType
 import numpy as np
 import pytest
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 
 SCENE_FILE = Path(__file__).resolve().parents[2] / "benchmarks" / "textured_scene.py"
 TRUE_CAMERA = Camera(320, 240, 260.0, 260.0, 160.0, 120.0)

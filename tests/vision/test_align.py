@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import rot_rpy
 from tubenerf_flow.vision.align import (AlignmentError, Sim3, align_poses, align_sim3_robust,
                                         apply_sim3_to_poses, ate_rmse_m, read_transforms_json,

@@ -13,7 +13,7 @@ import pybullet as p
 import pycolmap
 import pytest
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.vision.align import align_poses, ate_rmse_m, rotation_rmse_deg
 from tubenerf_flow.vision.colmap import (SUPPORTED_MODELS, ColmapError, ColmapInputError, ColmapOptions,
                                          camera_from_colmap, colmap_params_from_camera, floor_failures,

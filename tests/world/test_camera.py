@@ -6,7 +6,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import T_IB, camera_extrinsic
 from tubenerf_flow.world.renderer import (RenderSettings, default_camera, opengl_projection, opengl_view,
                                         render, render_batch, render_with_mask)

@@ -10,6 +10,7 @@ One module per role:
 - :mod:`.trainset`   the one writer of augmented, randomized training shards (every round);
 - :mod:`.rounds`     the multi-round loop (collect, write, update the policy, score);
 - :mod:`.evaluation` closed-loop episodes against the expert, and their summary;
+- :mod:`.tube_views` the NeRF camera against the world's at states inside the tube (nerf's psnr_tube_db);
 - :mod:`.plots`      the PNG and Markdown reports.
 
 Importing the package or :mod:`.methods` is cheap (no numpy): stage modules read names from it.

@@ -74,10 +74,10 @@ def render_jpegs(spec: WorldSpec, T_ICs: np.ndarray, jpeg_quality: int, executor
     if not chunks:
         return []
     if executor is None:
-        from tubenerf_flow.flow.executors import SerialExecutor
-
-        executor = SerialExecutor()
-    done = executor.map(_render_chunk, chunks, setup=_FrameWorker, setup_args=(spec.to_json(),))
+        worker = _FrameWorker(spec.to_json())
+        done = [_render_chunk(worker, chunk) for chunk in chunks]
+    else:
+        done = executor.map(_render_chunk, chunks, setup=_FrameWorker, setup_args=(spec.to_json(),))
     return [jpeg for chunk in done for jpeg in chunk]
 
 

@@ -14,7 +14,7 @@ from typing import Iterator
 import numpy as np
 import pybullet as p
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.control.errors import InfeasibleMPCError
 from tubenerf_flow.control.tube import TubeDesign
 from tubenerf_flow.frames import NX

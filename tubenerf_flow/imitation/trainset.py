@@ -247,8 +247,8 @@ def render_shard(field, job: dict) -> dict:
     """The render stage's unit of fan-out: the augmented rows of one shard's steps of the task
     demonstration in ``job["realdb"]``, rendered by ``field``, written to ``job["out"]``.
     Returns the shard's file name, sample counts and seconds."""
-    from tubenerf_flow.logs.npz import save_npz
-    from tubenerf_flow.vision.camera import Camera
+    from tubenerf_flow.camera import Camera
+    from tubenerf_flow.npz import save_npz
     from tubenerf_flow.control.tube import TubeDesign
     from tubenerf_flow.nerf.render import render
 

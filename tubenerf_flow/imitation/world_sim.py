@@ -13,7 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import camera_extrinsic
 
 

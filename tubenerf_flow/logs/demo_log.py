@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import NU, NX
 
 JPEG_SOI = b"\xff\xd8"
@@ -144,7 +144,7 @@ class DemoLog:
         """Raise :class:`DemoLogValidationError` unless every array has the documented shape,
         is finite, and every time axis strictly increases (and is ≥ 0, as MCAP times are)."""
         if not isinstance(self.camera, Camera):
-            raise DemoLogValidationError("camera", f"is a {type(self.camera).__name__}, expected tubenerf_flow.vision.camera.Camera")
+            raise DemoLogValidationError("camera", f"is a {type(self.camera).__name__}, expected tubenerf_flow.camera.Camera")
         _check_pose("T_BC", self.T_BC, batch=False)
         m = _check_times("image_t_s", self.image_t_s)
         if not isinstance(self.images_jpeg, list) or len(self.images_jpeg) != m:

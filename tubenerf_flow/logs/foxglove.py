@@ -8,7 +8,7 @@ every channel embeds its schema and the file opens in Foxglove without a schema 
 Encoding rules (Foxglove JSON): times are ``{"sec", "nsec"}`` objects, bytes are base64 strings,
 quaternions are ``{x, y, z, w}``. A ``FrameTransform`` from parent P to child C carries the pose of
 C in P, i.e. ``T_PC``. Camera intrinsics in ``CameraCalibration.K`` follow ROS/OpenCV, where the
-centre of the top-left pixel is (0, 0); :class:`tubenerf_flow.vision.camera.Camera` puts it at
+centre of the top-left pixel is (0, 0); :class:`tubenerf_flow.camera.Camera` puts it at
 (0.5, 0.5) (COLMAP), so ``K.cx = camera.cx − 0.5`` and ``K.cy = camera.cy − 0.5``.
 
 Each ``parse_*`` function takes one decoded JSON message and raises :class:`MessageFieldError`
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import INPUT_NAMES, NU, NX, STATE_NAMES
 
 NS_PER_S = 1_000_000_000

@@ -29,7 +29,7 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Callable, Iterable, Iterator, Literal
+from typing import IO, Any, Callable, Iterator, Literal
 
 import numpy as np
 import zstandard
@@ -39,16 +39,14 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import INPUT_NAMES, STATE_NAMES
 from tubenerf_flow.logs import foxglove as fx
 from tubenerf_flow.logs.demo_log import (JPEG_SOI, DemoLog, DemoLogValidationError, check_image_sizes, drop_images,
                                          images_outside_poses, pose_span_s)
+from tubenerf_flow.logs.contract import (CONTRACT_DOC, CONTRACT_VERSION, METADATA_NAME, DemoLogError, json_or_none,
+                                         read_metadata, time_ns, time_s)
 
-CONTRACT_VERSION = "1.1"
-"""Major.minor of the file contract; a reader accepts any minor of its own major (1.0 files included)."""
-CONTRACT_DOC = "README 'Bring your own flight'"
-METADATA_NAME = "tubenerf"
 BUILTIN_WRITER = "tubenerf_flow.logs.mcap_io"
 """How :func:`write_demo_mcap` starts the MCAP header's ``library``; :func:`builtin_world` trusts only it."""
 
@@ -77,18 +75,6 @@ _MAGIC_LEN = 8
 _FOOTER_RECORD_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 _FIX_CORRUPT = "re-copy the file, or re-record the flight if the source is damaged too"
 _FIX_CONTRACT = f"the file must follow the contract in {CONTRACT_DOC}"
-
-
-class DemoLogError(Exception):
-    """A demonstration MCAP that cannot be used: which file, which topic, what is wrong, what to do.
-
-    ``topic`` is None where the problem is the whole file (truncated, corrupt, unreadable).
-    """
-
-    def __init__(self, path: str | os.PathLike, topic: str | None, problem: str, fix: str):
-        self.path, self.topic, self.problem, self.fix = str(path), topic, problem, fix
-        where = f"topic {topic}: " if topic else ""
-        super().__init__(f"{self.path}: {where}{problem}: {fix}")
 
 
 @dataclass(frozen=True)
@@ -231,19 +217,6 @@ def write_demo_mcap(path: str | os.PathLike, log: DemoLog, *, imported: bool = F
     finally:
         tmp.unlink(missing_ok=True)
     return path
-
-
-def time_ns(name: str, t_s: np.ndarray) -> np.ndarray:
-    """Seconds (n,) -> integer nanoseconds (n,), refusing times that collide at 1 ns."""
-    t_ns = np.rint(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
-    if np.any(np.diff(t_ns) <= 0):
-        raise DemoLogValidationError(name, "has two times closer than 1 ns: MCAP stores integer nanoseconds")
-    return t_ns
-
-
-def time_s(t_ns: Iterable[int]) -> np.ndarray:
-    """Integer nanoseconds (n,) -> seconds (n,) float64 (exact inverse of :func:`time_ns` on the ns grid)."""
-    return np.asarray(list(t_ns), dtype=np.int64) / 1e9
 
 
 def _register_channels(writer: Writer, with_ground_truth: bool) -> dict[str, int]:
@@ -516,7 +489,7 @@ def _json_log(path: Path, c: _Container, config: DemoReadConfig) -> DemoLog:
     return DemoLog(
         camera=camera, T_BC=T_BC, image_t_s=time_s(image_ns), images_jpeg=jpegs,
         est_t_s=time_s(est_ns), est_T_IB=est_T, step_t_s=time_s(step_ns), **_step_arrays(path, steps),
-        gt_t_s=None if gt_ns is None else time_s(gt_ns), gt_T_IB=gt_T, meta=_read_metadata(path, c), writer=c.library,
+        gt_t_s=None if gt_ns is None else time_s(gt_ns), gt_T_IB=gt_T, meta=read_metadata(path, c.metadata), writer=c.library,
     )
 
 
@@ -574,7 +547,7 @@ def _topic_messages(c: _Container, path: Path, topic: str, required: bool) -> li
         if schema.encoding != SchemaEncoding.JSONSchema or ch.message_encoding != MessageEncoding.JSON:
             raise DemoLogError(path, topic, f"is encoded as '{ch.message_encoding}' with a '{schema.encoding}' schema, "
                                             f"expected 'json' with a 'jsonschema' schema", fix)
-        if not isinstance(_json_or_none(schema.data), dict):
+        if not isinstance(json_or_none(schema.data), dict):
             raise DemoLogError(path, topic, f"schema '{schema.name}' embeds no JSON Schema (its data is "
                                             f"{'empty' if not schema.data else 'not a JSON object'})", fix)
     records = sorted((m for ch in channels for m in c.messages.pop(ch.id, [])), key=lambda m: m.log_time)  # pop: free as we go
@@ -693,34 +666,3 @@ def _check_counts(path: Path, config: DemoReadConfig, log: DemoLog) -> None:
             raise DemoLogError(path, TOPIC_EXPERT, f"steps come every {dt_s:.4g} s (median) but the expert runs every "
                                                    f"{config.step_dt_s:.4g} s (±{config.step_dt_rel_tol:.0%})",
                                f"log one message per MPC step, or widen {config.fix_prefix}step_dt_rel_tol")
-
-
-def _read_metadata(path: Path, c: _Container) -> dict[str, Any]:
-    """``meta`` from the optional 'tubenerf' metadata record, after checking its version and layouts.
-
-    Every key is optional; a record without ``contract_version`` is read as this reader's major.
-    """
-    md = c.metadata.get(METADATA_NAME)
-    if md is None:
-        return {}
-    fix = f"write the '{METADATA_NAME}' metadata record as in {CONTRACT_DOC}, or leave it out"
-    major = CONTRACT_VERSION.split(".")[0]
-    version = md.get("contract_version", CONTRACT_VERSION)
-    if version.split(".")[0] != major or not version.partition(".")[2].isdigit():
-        raise DemoLogError(path, None, f"metadata '{METADATA_NAME}' has contract_version {version!r}, this reader reads "
-                                       f"{major}.x (e.g. '{CONTRACT_VERSION}')", fix)
-    for key, names in (("state_layout", STATE_NAMES), ("input_layout", INPUT_NAMES), ("o_bar_layout", STATE_NAMES)):
-        if key in md and _json_or_none(md[key]) != list(names):
-            raise DemoLogError(path, None, f"metadata '{METADATA_NAME}' has {key} {md[key]}, expected {list(names)}",
-                               "reorder the logged vectors to the layouts of tubenerf_flow.frames")
-    meta = _json_or_none(md.get("meta", "{}"))
-    if not isinstance(meta, dict):
-        raise DemoLogError(path, None, f"metadata '{METADATA_NAME}' key 'meta' is not a JSON object", fix)
-    return meta
-
-
-def _json_or_none(s: str | bytes) -> Any:
-    try:
-        return json.loads(s)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return None

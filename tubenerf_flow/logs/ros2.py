@@ -35,8 +35,9 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.records import Channel, Schema
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import NX, rpy_from_rot
+from tubenerf_flow.logs.contract import DemoLogError, read_metadata, time_s
 from tubenerf_flow.logs.demo_log import JPEG_SOI, DemoLog, DemoLogValidationError, encode_jpeg
 from tubenerf_flow.logs.foxglove import PIXEL_CENTRE_OFFSET, QUATERNION_NORM_TOL, rot_from_quat_xyzw
 
@@ -134,8 +135,6 @@ def read_ros2_demo(path: Path, container: Any, config: Any, mapping: Ros2Mapping
 
     Raises DemoLogError for the first problem, saying how many more ``tubenerf-flow inspect`` lists.
     """
-    from tubenerf_flow.logs.mcap_io import DemoLogError
-
     scan = scan_ros2(path, container, config, mapping or Ros2Mapping())
     if scan.problems:
         first, more = scan.problems[0], len(scan.problems) - 1
@@ -596,18 +595,14 @@ def _check_together(scan: Ros2Scan, config: Any) -> None:
 
 def _read_meta(scan: Ros2Scan, path: Path, c: Any) -> None:
     """The optional 'tubenerf' metadata record, read as on the Foxglove path."""
-    from tubenerf_flow.logs.mcap_io import DemoLogError, _read_metadata
-
     try:
-        scan.meta = _read_metadata(path, c)
+        scan.meta = read_metadata(path, c.metadata)
     except DemoLogError as e:
         scan.add(None, e.problem, e.fix)
 
 
 def _build_log(scan: Ros2Scan) -> None:
     """The DemoLog of a scan without problems, checked by the same ``DemoLog.validate`` as the Foxglove path."""
-    from tubenerf_flow.logs.mcap_io import time_s
-
     log = DemoLog(
         camera=scan.camera, T_BC=scan.T_BC, image_t_s=time_s(scan.image_ns), images_jpeg=scan.images_jpeg,
         est_t_s=time_s(scan.est_ns), est_T_IB=scan.est_T_IB, step_t_s=time_s(scan.step_ns), **scan.steps,

@@ -4,8 +4,6 @@
 - :func:`evaluate_holdout` PSNR / SSIM / detail ratio of the held-out frames at 128×96 (beside what the
   truth blurred by 2 px scores, the reference a field must beat), PSNR at the training resolution, and the render speed at each policy resolution (held-out views per second, after the
   one-time render cache): ``render_fps`` at 128×96, ``render_fps_64x48`` at 64×48;
-- :func:`tube_psnr` NeRF renders against world renders at states sampled inside the tube around
-  a demonstration (the views the augmentation will ask for; built-in world only);
 - :func:`side_by_side` a PNG of real | rendered rows.
 """
 
@@ -17,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.nerf.field import Field
 from tubenerf_flow.nerf.render import blurred, detail_ratio, psnr, render, ssim
 
@@ -114,30 +112,6 @@ def render_fps(field: Field, poses: np.ndarray, camera: Camera) -> tuple[float, 
         imgs = render(field, poses, camera)
         best = min(best, time.perf_counter() - t)
     return round(len(poses) / best, 2), imgs
-
-
-def tube_psnr(field: Field, camera: Camera, log, design, world: dict, n_views: int, seed: int,
-              png: str | Path | None = None) -> float:
-    """PSNR (dB) of NeRF vs world renders at ``n_views`` states x ~ U(x̄*_t ⊕ Z) along the demo ``log``
-    (a :class:`~tubenerf_flow.logs.mcap_io` demonstration; ``design`` its
-    :class:`~tubenerf_flow.control.tube.TubeDesign`, ``world`` its built-in world's JSON), rendered by
-    ``camera``. ``png``: the first six pairs side by side."""
-    from tubenerf_flow.frames import T_IB
-    from tubenerf_flow.imitation.augment import sample_tube_states
-    from tubenerf_flow.imitation.world_sim import WorldSpec, open_world
-
-    spec = WorldSpec.from_json(world)
-    rng = np.random.default_rng(seed)
-    steps = rng.integers(0, log.n_steps, n_views)
-    xs = np.stack([sample_tube_states(rng, log.x_bar[t], design, 1)[0] for t in steps])
-    poses = np.stack([T_IB(x) @ log.T_BC for x in xs])
-    with open_world(spec) as sim:
-        render_world = sim.renderer(spec.policy_camera())
-        truth = np.stack([render_world(T) for T in poses])
-    pred = render(field, poses, camera)
-    if png is not None:
-        side_by_side(png, truth[:6], pred[:6])
-    return psnr(pred, truth)
 
 
 def side_by_side(path: str | Path, real: np.ndarray, pred: np.ndarray) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.nerf.field import Field, NerfError
 from tubenerf_flow.nerf.train import NerfConfig
 

@@ -1,4 +1,4 @@
-"""Camera rays in torch, through the OPENCV radial-tangential model of :mod:`tubenerf_flow.vision.camera`.
+"""Camera rays in torch, through the OPENCV radial-tangential model of :mod:`tubenerf_flow.camera`.
 
 A NeRF render must line up pixel for pixel with the real frame, so rays are cast through the
 same distortion model COLMAP estimated (k1, k2, p1, p2), with the COLMAP pixel convention:
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 
 
 class UndistortionError(ValueError):

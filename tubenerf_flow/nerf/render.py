@@ -8,7 +8,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.nerf.field import Field, NerfError
 from tubenerf_flow.nerf.march import MarchSettings, render_rays
 from tubenerf_flow.nerf.rays import camera_directions, world_rays

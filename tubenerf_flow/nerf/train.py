@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 import torch
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.nerf.field import Field, GradSink, NerfError, SceneBox
 from tubenerf_flow.nerf.march import (MarchSettings, composite_samples, distortion_loss, render_rays,
                                       train_samples)

@@ -51,7 +51,7 @@ import numpy as np
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
-from tubenerf_flow.logs.npz import save_npz
+from tubenerf_flow.npz import save_npz
 from tubenerf_flow.frames import NU, NX, O_OTHER_IDX
 
 FORMAT = "tubenerf-trainset/1"

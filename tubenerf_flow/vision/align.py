@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 
 # OpenCV camera axes -> OpenGL camera axes (x right, y up, z backward): flip y and z.
 CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])

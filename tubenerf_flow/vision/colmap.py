@@ -3,7 +3,7 @@
 The paper's Section V-A (ii): "the extrinsic and intrinsic parameters of the camera are
 estimated from the dataset using structure-from-motion (COLMAP, RADTAN camera model)".
 RADTAN is COLMAP's ``OPENCV`` model (k1, k2, p1, p2), the model of
-:class:`tubenerf_flow.vision.camera.Camera`.
+:class:`tubenerf_flow.camera.Camera`.
 
 Pipeline: CPU SIFT extraction into one shared camera (with the intrinsics prior when one is
 known), sequential matching (images ordered by frame index), incremental mapping with
@@ -43,8 +43,8 @@ import cv2
 import numpy as np
 import pycolmap
 
-from tubenerf_flow.logs.npz import save_npz
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
+from tubenerf_flow.npz import save_npz
 from tubenerf_flow.vision.texture import KEYPOINT_WARNING
 
 RESULT_JSON = "colmap.json"

@@ -1,7 +1,7 @@
 """The onboard camera: PyBullet TinyRenderer images from an OpenCV camera pose and intrinsics.
 
 ``render(client, camera, T_IC)`` returns exactly the image that
-:class:`tubenerf_flow.vision.camera.Camera` describes: a world point X lands at pixel
+:class:`tubenerf_flow.camera.Camera` describes: a world point X lands at pixel
 ``camera.project(T_CI X)`` (pixel centres at +0.5), including an off-centre principal point
 and OpenCV radial-tangential distortion.
 
@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.world.errors import RenderError, WorldConfigError
 
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])

@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tubenerf_flow.vision.camera import Camera
+from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import NU, NX, STATE_NAMES, camera_extrinsic
 from tubenerf_flow.world.disturbances import SensingNoise, sample_initial_state
 from tubenerf_flow.world.errors import WorldConfigError
