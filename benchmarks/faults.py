@@ -1,6 +1,7 @@
 """Fault benchmark: kills, corruptions and concurrent runs on the tiny profile, in a fresh store.
 
     python benchmarks/faults.py [--kills 11] [--corruptions 5] [--concurrent 2] [--max-delay-s S]
+                                [--disk-full tube:0,demo,render,train] [--disk-left-kb 256] [--no-bad-inputs]
                                 [--target evaluate] [--seed 0] [--from-store DIR] [--keep] [--json]
 
 1. Builds ``--target`` (default ``evaluate``) on the tiny profile in a temp store and takes each
@@ -17,6 +18,15 @@
    ``run TARGET`` succeeds and ``verify`` passes after it.
 4. Concurrency: ``--concurrent`` runs of one new variant (``--concurrent-variant``) at once; each must succeed and the
    stage must be built exactly once.
+5. A full disk: for each of ``--disk-full``'s stages, a copy of the store on a tmpfs filled but
+   ``--disk-left-kb`` (or the stage's own ``:KB``; 0 leaves no room for the runner's own lock), then
+   ``run TARGET --force STAGE``. Handled when it exits 2 with one line naming a path there, the free
+   space and the fix, leaves no ``.tmp`` and nothing in ``staging/``, and, the filler removed, ``verify``
+   passes and the next run succeeds (an output that fitted is reported apart; skipped, saying why, where
+   mount is refused).
+6. Bad inputs (issue 35's classes: links, empty values, a config with no profiles or that is a folder, a
+   flight that is not one, ``verify`` where there is no store): each refused with exit 2 and one line, no
+   traceback, the store and the folder of the bad paths unchanged.
 
 Every run gets a private TMPDIR: "leaked" is what is new in it (bytes) after each fault. Whatever
 ``staging/`` holds at the end (``gc``'s to remove) is reported apart. Prints one table.
@@ -191,6 +201,100 @@ def concurrent(s: Store, n: int, variant: str) -> dict:
     return {"runs": n, "rcs": rcs, "built": ran, "ok": all(rc == 0 for rc in rcs) and ran == 1}
 
 
+def _listing(path: Path) -> list:
+    """Every entry under ``path`` with its size and mtime: the same before and after = untouched."""
+    if not (path.exists() or path.is_symlink()):
+        return []
+    return sorted((str(p.relative_to(path)), p.lstat().st_size, p.lstat().st_mtime_ns) for p in path.rglob("*"))
+
+
+def _bad_input_cases(s: Store, base: Path) -> list[tuple[str, list[str], dict]]:
+    """(name, argv, extra environment) of each class of issue 35, on the built store."""
+    (base / "loop").symlink_to("loop")
+    (base / "nowhere").symlink_to(base / "gone" / "deep")
+    (base / "empty.toml").write_text("")
+    (base / "config-folder").mkdir()
+    (base / "climbs.toml").write_text('[profiles."../../x".tube]\n[profiles.tiny.tube]\n')
+    (base / "empty.mcap").write_bytes(b"")
+    (base / "stray").mkdir()
+    (base / "stray" / "loop").symlink_to("loop")
+    t = s.target
+    return [
+        ("--store: a link loop", ["status", "--store", str(base / "loop")], {}),
+        ("--store: below a link loop", ["run", t, "--store", str(base / "loop" / "store")], {}),
+        ("--store: a link to nothing", ["run", t, "--store", str(base / "nowhere")], {}),
+        ("--project: a link loop", ["status", "--project", str(base / "loop")], {}),
+        ("--config: a folder", ["status", "--config", str(base / "config-folder")], {}),
+        ("--config: no profiles, --profile tiny", ["run", t, "--config", str(base / "empty.toml")], {}),
+        ("--config: a profile named ../../x", ["run", t, "--config", str(base / "climbs.toml")], {}),
+        ("--profile ''", ["run", t, "--profile", ""], {}),
+        ("--store ''", ["status", "--store", ""], {}),
+        ("TUBENERF_STORE of blanks", ["status"], {"TUBENERF_STORE": "   "}),
+        ("TUBENERF_STORE with a newline", ["status"], {"TUBENERF_STORE": f"{s.store}\n"}),
+        ("-s of one key twice", ["run", t, "-s", "demo.seed=1", "-s", "demo.seed=2"], {}),
+        ("demo.source: a README", ["run", t, "-s", f"demo.source={ROOT / 'README.md'}"], {}),
+        ("demo.source: an empty file", ["run", t, "-s", f"demo.source={base / 'empty.mcap'}"], {}),
+        ("demo.source: a folder", ["run", t, "-s", f"demo.source={base}"], {}),
+        ("verify: no store there", ["verify", "--store", str(base / "no-store")], {}),
+    ]
+
+
+def bad_inputs(s: Store) -> list[dict]:
+    """Each bad input of issue 35 against the built store: refused when it exits 2 with one line on
+    stderr, no traceback, and neither the store nor the folder of the bad paths changed."""
+    base = s.root / "bad"
+    base.mkdir()
+    out = []
+    for name, args, env in _bad_input_cases(s, base):
+        argv = [*args, *([] if "--profile" in args else ["--profile", "tiny"])]
+        before = (_listing(s.store), _listing(base))
+        r = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", *argv], capture_output=True, text=True,
+                           cwd=ROOT, env={**s.env, **env}, timeout=300)
+        lines = [line for line in r.stderr.splitlines() if line.strip()]
+        refused = (r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr
+                   and (_listing(s.store), _listing(base)) == before)
+        out.append({"input": name, "rc": r.returncode, "lines": len(lines), "message": lines[-1] if lines else "",
+                    "refused": refused})
+    return out
+
+
+def disk_full_once(s: Store, stage: str, leave_kb: int) -> dict:
+    """A copy of the store on a tmpfs filled but ``leave_kb`` kB, then ``run TARGET --force STAGE``: it
+    must exit 2 with one line naming a path there, the free space and the fix, and leave nothing but what
+    gc removes (no .tmp, no staging); once the filler is gone, verify passes and the next run succeeds."""
+    mnt = s.root / f"disk-{stage}"
+    mnt.mkdir()
+    size_kb = _du(s.store) // 1024 + 8192
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kb}k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if p.returncode != 0:
+        return {"stage": stage, "skipped": f"cannot mount a tmpfs ({(p.stderr or p.stdout).strip()})"}
+    try:
+        small = Store.__new__(Store)
+        small.root, small.store, small.tmp, small.target = s.root, mnt / "store", s.tmp, s.target
+        small.env = dict(s.env, TUBENERF_STORE=str(small.store))
+        shutil.copytree(s.store, small.store, symlinks=True)
+        filler = mnt / "filler"
+        subprocess.run(["dd", "if=/dev/zero", f"of={filler}", "bs=64k"], capture_output=True)
+        os.truncate(filler, max(0, filler.stat().st_size - leave_kb * 1024))
+        tmp0 = s.tmp_bytes()
+        r = small.cli("run", s.target, "--force", stage)
+        errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
+        line = errors[-1] if errors else ""
+        left = [str(q.relative_to(small.store)) for q in small.store.rglob("*") if q.name.endswith(".tmp")]
+        staging = list((small.store / "staging").glob("*")) if (small.store / "staging").is_dir() else []
+        filler.unlink()
+        verify, rerun = small.cli("verify"), small.cli("run", s.target)
+        named = r.returncode == 2 and len(errors) == 1 and "Traceback" not in r.stderr and "no space left" in line \
+            and str(small.store) in line and " free there" in line
+        return {"stage": stage, "leave_kb": leave_kb, "rc": r.returncode, "message": line, "tmp_left": left,
+                "fit": r.returncode == 0,  # the stage's output fitted in what was left: the fault did not land
+                "staging_left": len(staging), "leaked_bytes": max(0, s.tmp_bytes() - tmp0), "verify_rc": verify.returncode,
+                "rerun_rc": rerun.returncode, "ok": (named or r.returncode == 0) and not left and not staging
+                and verify.returncode == 0 and rerun.returncode == 0}
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
 def table(res: dict) -> str:
     kills, corr, conc = res["kills"], res["corruptions"], res["concurrent"]
     hit = [k for k in kills if not k["missed"]]
@@ -209,6 +313,19 @@ def table(res: dict) -> str:
                      f"{[c['verify_after_rc'] for c in cs]} |")
     if conc:
         lines.append(f"| {conc['runs']} concurrent runs | 1 | {int(conc['ok'])} | built {conc['built']}x, exit codes {conc['rcs']} |")
+    for d in res.get("disk_full", []):
+        if "skipped" in d:
+            lines.append(f"| full disk during {d['stage']} | 0 | 0 | skipped: {d['skipped']} |")
+            continue
+        if d["fit"]:
+            lines.append(f"| full disk during {d['stage']} ({d['leave_kb']} kB left) | 0 | 0 | its output fitted: exit 0 |")
+            continue
+        lines.append(f"| full disk during {d['stage']} ({d['leave_kb']} kB left) | 1 | {int(d['ok'])} | exit {d['rc']}, "
+                     f"{len(d['tmp_left'])} .tmp and {d['staging_left']} staging left, verify {d['verify_rc']}, rerun "
+                     f"{d['rerun_rc']}: {d['message'][:90]}… |")
+    for b in res.get("bad_inputs", []):
+        lines.append(f"| bad input: {b['input']} | 1 | {int(b['refused'])} | exit {b['rc']}, {b['lines']} line: "
+                     f"{b['message'][:100]}{'…' if len(b['message']) > 100 else ''} |")
     lines.append(f"| bytes leaked outside the store | | | {res['leaked_bytes']} B; staging left for gc: "
                  f"{res['staging_bytes']} B in {res['staging_entries']} entries |")
     return "\n".join(lines)
@@ -219,6 +336,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kills", type=int, default=11, help="SIGKILLs, spread over every stage in turn")
     ap.add_argument("--corruptions", type=int, default=len(CORRUPTIONS), help="corruptions, the kinds in turn")
     ap.add_argument("--concurrent", type=int, default=2, help="runs started at once (0: skip)")
+    ap.add_argument("--disk-full", default="tube:0,demo,render,train", metavar="STAGE[:KB],...",
+                    help="stages forced on a copy of the store on a tmpfs filled but KB (default --disk-left-kb; "
+                         "0: not even the runner's lock fits) ('' to skip; needs mount)")
+    ap.add_argument("--disk-left-kb", type=int, default=256, help="room left on the full tmpfs")
+    ap.add_argument("--no-bad-inputs", action="store_true", help="skip the bad-input rows (issue 35's classes)")
     ap.add_argument("--max-delay-s", type=float, default=0.0,
                     help="cap on a kill's delay (0: none), for a loaded machine whose stages take far longer")
     ap.add_argument("--target", default="evaluate", help="the stage whose graph is built and faulted")
@@ -250,6 +372,12 @@ def main(argv: list[str] | None = None) -> int:
             res["corruptions"].append(corrupt_once(s, CORRUPTIONS[k % len(CORRUPTIONS)], rng))
             print(json.dumps(res["corruptions"][-1]), file=sys.stderr)
         res["concurrent"] = concurrent(s, args.concurrent, args.concurrent_variant) if args.concurrent > 1 else None
+        res["disk_full"] = []
+        for item in filter(None, args.disk_full.split(",")):
+            stage, _, kb = item.partition(":")
+            res["disk_full"].append(disk_full_once(s, stage, int(kb) if kb else args.disk_left_kb))
+            print(json.dumps(res["disk_full"][-1]), file=sys.stderr)
+        res["bad_inputs"] = [] if args.no_bad_inputs else bad_inputs(s)
         res["leaked_bytes"] = s.tmp_bytes()
         staging = s.store / "staging"
         res["staging_entries"] = len(list(staging.iterdir())) if staging.is_dir() else 0
@@ -264,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
             for d, _, _ in os.walk(root):
                 os.chmod(d, 0o755)
             shutil.rmtree(root, ignore_errors=True)
-    ok = all(k["survived"] for k in res["kills"] if not k["missed"]) and all(c["repaired"] for c in res["corruptions"])
+    ok = (all(k["survived"] for k in res["kills"] if not k["missed"]) and all(c["repaired"] for c in res["corruptions"])
+          and all(d.get("ok", True) for d in res["disk_full"]) and all(b["refused"] for b in res["bad_inputs"]))
     return 0 if ok and res["leaked_bytes"] == 0 else 1
 
 

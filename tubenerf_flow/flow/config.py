@@ -192,14 +192,14 @@ def check_config(config: PipelineConfig, specs: dict[str, StageSpec]) -> None:
     if not isinstance(profiles, dict):
         raise ConfigError(f"{config.where('profiles')}: expected tables [profiles.<name>.<stage>], got {profiles!r}")
     default = data.get("default_profile", "quick")
+    for name in [*profiles, *([default] if isinstance(default, str) else [])]:
+        if not _PROFILE_NAME.fullmatch(name):  # a profile names folders in the store (refs/<profile>/)
+            raise ConfigError(f"{config.where('profiles', name) if name in profiles else config.where('default_profile')}: "
+                              f"profile name {name!r}: use letters, digits, '_', '-' and '.', not first")
     if not isinstance(default, str) or (profiles and default not in profiles):
         raise ConfigError(f"{config.where('default_profile')}: default_profile = {default!r} names no "
                           f"[profiles.<name>]; profiles: {', '.join(sorted(profiles)) or '(none)'}")
     resolver = Resolver(specs, config, checked=True)
-    for name in [*profiles, default]:
-        if not _PROFILE_NAME.fullmatch(name):  # a profile names folders in the store (refs/<profile>/)
-            raise ConfigError(f"{config.where('profiles', name) if name in profiles else config.where('default_profile')}: "
-                              f"profile name {name!r}: use letters, digits, '_', '-' and '.', not first")
     for name, stages in profiles.items():
         if not isinstance(stages, dict):
             raise ConfigError(f"{config.where('profiles', name)}: expected a table of stages, got {stages!r}")
