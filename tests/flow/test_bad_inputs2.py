@@ -292,8 +292,8 @@ def test_a_profile_name_that_is_no_folder_name(toy, text, words):
 
 def test_a_config_with_a_byte_order_mark_is_read(toy):
     (toy.root / "pipeline.toml").write_bytes(b"\xef\xbb\xbf" + (toy.root / "pipeline.toml").read_bytes())
-    r = toy.cli("run", "i", "--profile", "tiny", "--json")
-    assert r.rc == 0 and len(r.ran()) == 9, r.stderr
+    r = toy.cli("status", "--profile", "tiny", "--json")  # tiny is defined only in the file: it was read
+    assert r.rc == 0 and set(r.statuses().values()) == {"missing"} and len(r.statuses()) == 9, r.stderr
 
 
 @pytest.mark.parametrize("value, words", [

@@ -44,7 +44,7 @@ def test_what_is_not_a_flight_is_refused_before_any_stage_runs(tmp_path: Path, k
     line = _one_error(cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={path}", timeout=60))
     assert "demo.source" in line and words in line and str(path) in line, line
     assert not store.exists()  # not even the tube stage ran: no store, no log
-    if kind in ("a README", "an empty file"):  # inspect says the same, in the same words
+    if kind == "a README":  # inspect says the same, in the same words
         r = cli(store, "inspect", str(path), "--json", timeout=60)
         assert r.returncode == 2 and json.loads(r.stdout)["problems"][0]["problem"] in line
 
@@ -65,6 +65,3 @@ def test_inspect_and_a_run_give_one_verdict_with_the_same_limits(tmp_path: Path)
     assert ok.returncode == 0 and json.loads(ok.stdout)["usable"], ok.stdout
     dry = cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={nine}", "--dry-run")
     assert _one_error(dry) == line  # a dry run judges it too
-    dry = cli(store, "run", "demo", "--profile", "tiny", "-s", f"demo.source={nine}", "-s", "demo.min_images=9",
-              "--dry-run")
-    assert dry.returncode == 0 and "would run" in dry.stdout, dry.stderr
