@@ -82,7 +82,8 @@ def _selection(p: argparse.ArgumentParser) -> None:
     g.add_argument("--profile", help="profile from pipeline.toml: tiny, quick (default) or paper")
     g.add_argument("-s", "--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE",
                    help="override a parameter; a comma list makes a sweep (repeatable)")
-    g.add_argument("--store", help="store folder (default: $TUBENERF_STORE, where set and not empty, or artifacts/ in the project)")
+    g.add_argument("--store", help="store folder (default: $TUBENERF_STORE, where set and not empty, else artifacts/ "
+                   "beside the pipeline.toml found, else in the working folder)")
     g.add_argument("--project", help="project root holding pipeline.toml and stages/ (default: found from cwd)")
     g.add_argument("--config", metavar="FILE", help="the pipeline.toml to use (default: ./pipeline.toml here or in "
                    "the nearest parent folder, else the packaged default)")
