@@ -714,7 +714,7 @@ def cmd_view(args) -> int:
     built = [n for n in chosen if n.manifest is not None]
     if not built:
         raise UsageError("nothing to view: none of " + ", ".join(wanted) + " is built for this selection")
-    out = Path(args.out) if args.out else pipe.store.root / "views" / (
+    out = check_user_path(args.out, "--out") if args.out else pipe.store.root / "views" / (
         f"{profile}-{hash_struct([n.key for n in built])[:12]}.rrd")
     from tubenerf_flow.logs.rerun_view import spawn_viewer, write_recording
 

@@ -381,3 +381,11 @@ def test_a_config_that_cannot_be_read_is_refused(shared_toy):
         assert listing(shared_toy.store) == before
     finally:
         path.chmod(0o644)
+
+
+def test_view_out_through_a_link_loop_is_refused(complete, tmp_path):
+    """--out is a path the user gives too: a loop was replaced by the recording, or named only as 'File exists'."""
+    (tmp_path / "loop").symlink_to("loop")
+    for out in (tmp_path / "loop", tmp_path / "loop" / "x.rrd"):
+        _refused(complete.cli("view", "i", "--out", str(out)), f"--out {out}", "a symbolic link loop")
+    assert (tmp_path / "loop").is_symlink()
