@@ -62,6 +62,20 @@ def test_the_world_without_textures_stops_colmap_with_one_message_and_exit_2(sto
     assert {s: show(store, s)["output_digest"] for s in ("demo", "colmap")} == before
 
 
+def test_the_world_without_textures_let_through_colmap_is_refused_by_align_and_exit_1(store):
+    """Its floors lowered, colmap keeps the textureless room's model (22 of 24 frames, about 360 points,
+    169 SIFT keypoints a frame: a warning); 4 of its cameras disagree with the estimator (the others
+    4 cm off, against 0.3 cm textured), and align's outcome floor refuses it, naming colmap's warning."""
+    sel = ("-s", "demo.textured=false", "-s", "colmap.min_points=0", "-s", "colmap.min_registered_ratio=0.5")
+    r = cli(store, "run", "align", "--profile", "tiny", *sel)
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert "agree with the estimator after the alignment, below the floor align.min_inlier_ratio = 0.9" in r.stderr
+    assert "colmap warned: too little texture" in r.stderr, r.stderr
+    c = show(store, "colmap", *sel)["metrics"]
+    assert c["median_keypoints"] < 300 and c["warnings"] and not c["retried"] and c["first_octave_used"] == -1
+
+
 def test_realdb_returns_exactly_the_observations_inside_the_tube(store):
     from tubenerf_flow.control.tube import TubeDesign
 
