@@ -47,7 +47,7 @@ def test_the_camera_difference_is_nerf_minus_world_per_environment():
             _result("noise+wind", "nerf", 0.9, 0.1, [0.1, 0, 0], nerf_far_share_mean=0.0)]
     diffs = camera_differences([("evaluate.camera=world", world), ("evaluate.camera=nerf", nerf)])
     by = {d["env"]: d for d in diffs}
-    assert set(by) == {"noise", "noise+wind"} and {d["camera"] for d in diffs} == {"difference"}
+    assert set(by) == {"noise", "noise+wind"} and {d["camera"] for d in diffs} == {"nerf-world"}
     assert by["noise"]["success_pct"] == -20.0 and by["noise"]["gap_pct"] == 15.0
     assert by["noise"]["rmse_m"] == pytest.approx(0.1 - 0.05, abs=1e-4)
     assert by["noise+wind"]["success_pct"] == 0.0 and by["noise+wind"]["gap_pct"] == -10.0
@@ -56,7 +56,7 @@ def test_the_camera_difference_is_nerf_minus_world_per_environment():
     assert camera_differences([("train.seed=0 evaluate.camera=world", world),
                                ("train.seed=1 evaluate.camera=nerf", nerf)]) == []
     paired = camera_differences([("train.seed=1 evaluate.camera=world", world), ("train.seed=1 evaluate.camera=nerf", nerf)])
-    assert [d["variant"] for d in paired] == ["train.seed=1: nerf - world"] * 2
+    assert [d["variant"] for d in paired] == ["train.seed=1"] * 2
 
 
 def test_the_results_table_aligns_its_columns():

@@ -303,3 +303,68 @@ def test_ray_executor_builds_identical_artifacts(store):
     ran = {json.loads(line)["stage"] for line in r.stdout.splitlines() if '"ran"' in line}
     assert ran == {"render", "evaluate"}  # identical render output: early cutoff spares randomize and train
     assert {s: show(store, s)["output_digest"] for s in ("render", "evaluate")} == before
+
+
+def _summary(stdout: str) -> dict:
+    lines = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
+    (s,) = [x for x in lines if x.get("status") == "summary"]
+    return s
+
+
+def test_evaluate_in_both_cameras_prints_one_table_with_their_difference(store):
+    """`-s evaluate.camera=world,nerf`: the same episodes flown seeing the world's camera and the
+    NeRF's, one table on stdout with both rows and their difference; --json carries the same rows."""
+    sel = ("-s", "evaluate.camera=world,nerf")
+    r = cli(store, "run", "evaluate", "--profile", "tiny", *sel)
+    assert r.returncode == 0, r.stderr[-3000:]
+    header, rule, *body = [line for line in r.stdout.splitlines() if line and not line.startswith("report: ")]
+    assert header.split()[:4] == ["variant", "method", "env", "camera"] and set(rule) <= {"-", " "}
+    cams = [line.split()[3] for line in body]
+    assert sorted(cams) == ["nerf"] * 2 + ["nerf-world"] * 2 + ["world"] * 2, r.stdout
+    reports = [line[len("report: "):] for line in r.stdout.splitlines() if line.startswith("report: ")]
+    assert len(reports) == 3 and all(Path(p).is_file() for p in reports)  # two variants' reports and the sweep's
+    assert "The NeRF camera against the world camera" in Path(reports[-1]).read_text()
+
+    rows = _summary(cli(store, "run", "evaluate", "--profile", "tiny", "--json", *sel).stdout)["rows"]
+    by = {(x["env"], x["camera"]): x for x in rows}
+    for env in ("noise", "noise+wind"):
+        w, n, d = by[env, "world"], by[env, "nerf"], by[env, "nerf-world"]
+        assert d["success_pct"] == round(n["success_pct"] - w["success_pct"], 1)
+        assert d["rmse_m"] == round(n["rmse_m"] - w["rmse_m"], 4)
+        assert n["expert_success_pct"] == w["expert_success_pct"]  # the expert sees no image: the same flights
+        assert 0 <= n["far_pct"] <= 100 and w["far_pct"] is None
+    # camera=world is what the built-in world's default (auto) flies: the same episodes, the same outcome
+    auto = {x["env"]: x for x in show(store, "evaluate")["metrics"]["results"]}
+    world = {x["env"]: x for x in show(store, "evaluate", "-s", "evaluate.camera=world")["metrics"]["results"]}
+    for env in auto:
+        assert auto[env]["camera"] == "world"
+        assert {k: auto[env][k] for k in ("success_rate", "expert_gap", "rmse_m")} == \
+            {k: world[env][k] for k in ("success_rate", "expert_gap", "rmse_m")}
+    m = show(store, "evaluate", "-s", "evaluate.camera=nerf")
+    nerf = m["metrics"]["results"][0]
+    assert nerf["camera"] == "nerf" and "psnr_holdout_db" in nerf and 0 <= nerf["nerf_far_share_mean"] <= 1
+    assert "Where the NeRF camera leaves what it has seen" in (Path(m["output_path"]) / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_users_flight_written_with_mcap_is_evaluated_in_the_nerf_camera(store, tmp_path):
+    """A user's own flight (an MCAP written with the mcap library, no built-in world in it) runs
+    through `run evaluate` to a results table in the NeRF camera; the world camera is refused."""
+    from tubenerf_flow.logs.mcap_io import read_demo_mcap
+
+    from tests.logs.foreign import write_foreign
+
+    log = read_demo_mcap(Path(show(store, "demo")["output_path"]) / "demo.mcap")
+    flight = write_foreign(tmp_path / "flight.mcap", log, drop=("/ground_truth/pose",))
+    # a shorter training and one episode per environment: this test is about the way through, not the student
+    sel = ("-s", f"demo.source={flight}", "-s", "train.max_epochs=5", "-s", "evaluate.episodes=1")
+    r = cli(store, "run", "evaluate", "--profile", "tiny", "--json", *sel)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = _summary(r.stdout)
+    assert {x["camera"] for x in s["rows"]} == {"nerf"} and {x["env"] for x in s["rows"]} == {"noise", "noise+wind"}
+    assert all(Path(p).is_file() for p in s["reports"])
+    res = show(store, "evaluate", *sel)["metrics"]["results"]
+    assert all(np.isfinite(x["expert_gap"]) and x["expert_success_rate"] == 1.0 for x in res)
+    r = cli(store, "run", "evaluate", "--profile", "tiny", *sel, "-s", "evaluate.camera=world")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "evaluate.camera=nerf" in r.stderr and "user's flight" in r.stderr

@@ -169,7 +169,7 @@ def camera_differences(variants: list[tuple[str, list[dict]]]) -> list[dict]:
         if cam != "nerf" or world is None:
             continue
         w, n = result_rows([world])[0], result_rows([nerf])[0]
-        out.append({"variant": f"{b or '(base)'}: nerf - world", "method": n["method"], "env": env, "camera": "difference",
+        out.append({"variant": b or "(base)", "method": n["method"], "env": env, "camera": "nerf-world",
                     "episodes": n["episodes"],
                     **{k: round(n[k] - w[k], 4 if k == "rmse_m" else 1)
                        for k in ("success_pct", "expert_success_pct", "gap_pct", "rmse_m")}, "far_pct": None})
@@ -187,7 +187,7 @@ def sweep_table(variants: list[tuple[str, list[dict], Path]]) -> str:
         lines += ["", "## The NeRF camera against the world camera (same episodes)", "",
                   "| variant | env | success (pp) | expert success (pp) | expert gap (pp) | RMSE (m) |",
                   "|---|---|---|---|---|---|"]
-        lines += [f"| {d['variant']} | {d['env']} | {d['success_pct']:+.1f} | {d['expert_success_pct']:+.1f} | "
+        lines += [f"| {d['variant']}: nerf - world | {d['env']} | {d['success_pct']:+.1f} | {d['expert_success_pct']:+.1f} | "
                   f"{d['gap_pct']:+.1f} | {d['rmse_m']:+.4f} |" for d in diffs]
     lines += ["", "Per-variant reports, rollouts and plots:", ""]
     lines += [f"- {label or '(base)'}: {folder / 'report.md'}" for label, _, folder in variants]
