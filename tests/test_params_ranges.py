@@ -128,6 +128,8 @@ OUTSIDE: dict[str, list] = {
     "evaluate.wind_weight_frac": [(-0.1, 0.19), (0.1, 1.0), (0.2, 0.1)],
     "evaluate.noise_scale": [-0.1],
     "evaluate.seed": [-1],
+    "evaluate.far_m": [0.0, -0.3],
+    "evaluate.nerf_supersample": [0, 9],
 }
 
 
