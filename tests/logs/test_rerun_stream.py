@@ -67,7 +67,8 @@ def test_run_rerun_streams_each_stage_that_runs_to_the_viewer(tmp_path):
     root, port, rrd = _toy(tmp_path), _free_port(), tmp_path / "received.rrd"
     viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     proc = subprocess.Popen([viewer, "--port", str(port), "--save", str(rrd)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # a background job ignores SIGINT
     try:
         _wait_listening(port, proc)
         r = _run(root, tmp_path / "store", "c", "--rerun", f"rerun+http://127.0.0.1:{port}/proxy")
