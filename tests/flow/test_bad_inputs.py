@@ -22,18 +22,10 @@ from pathlib import Path
 
 import pytest
 from toykit import REPO, Result, copy_toy, listing
+from toykit import refused as _refused
 
 VERBS = [("run", "i"), ("status",), ("verify",), ("gc",)]
 READ_VERBS = [("status",), ("show", "e"), ("verify",), ("run", "i")]  # a no-op run reads only
-
-
-def _refused(r: Result, *words: str) -> str:
-    """Exit 2, one line on stderr, no traceback; the line holds ``words``."""
-    lines = [line for line in r.stderr.splitlines() if line.strip()]
-    assert r.rc == 2 and len(lines) == 1 and "Traceback" not in r.stderr, (r.rc, r.stderr)
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
 
 
 def _refused_untouched(toy, args, *words) -> str:

@@ -18,17 +18,9 @@ from pathlib import Path
 import pytest
 from test_bad_inputs import _as, needs_unprivileged, shared_toy  # noqa: F401 - the fixture, for the unreadable config
 from toykit import REPO, Result, Toy, listing
+from toykit import refused as _refused
 
 VERBS = [("run", "i"), ("status",), ("verify",), ("gc",)]
-
-
-def _refused(r: Result, *words: str) -> str:
-    """Exit 2, one line on stderr, no traceback; the line holds ``words``."""
-    lines = [line for line in r.stderr.splitlines() if line.strip()]
-    assert r.rc == 2 and len(lines) == 1 and "Traceback" not in r.stderr, (r.rc, r.stderr)
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
 
 
 def _cli(toy: Toy, *args: str, env: dict | None = None, store: bool = True) -> Result:

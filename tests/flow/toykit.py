@@ -60,6 +60,15 @@ class Toy:
         return (Path(m["output_path"]) / "out.txt").read_text()
 
 
+def refused(r: Result, *words: str) -> str:
+    """Exit 2, one line on stderr, no traceback; the line holds ``words``."""
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.rc == 2 and len(lines) == 1 and "Traceback" not in r.stderr, (r.rc, r.stderr)
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
 def copy_toy(src: Toy, dest: Path) -> Toy:
     """A copy of a built toy project and store (times kept, so the copy is fresh as it is)."""
     shutil.copytree(src.root, dest / "proj", symlinks=True)
