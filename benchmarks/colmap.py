@@ -115,4 +115,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import recording
+    sys.exit(recording.record("colmap", main))

@@ -288,4 +288,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import recording
+    sys.exit(recording.record("expert", main))

@@ -281,4 +281,5 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    import recording
+    recording.record("nerf", main)

@@ -175,4 +175,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import recording
+    sys.exit(recording.record("pipeline", main))

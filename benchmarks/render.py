@@ -61,4 +61,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import recording
+    sys.exit(recording.record("render", main))
