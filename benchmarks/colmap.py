@@ -91,7 +91,7 @@ def main() -> None:
         images, truth, camera, label = world_frames(args.frames) if scene == "world" else fixture_frames(args.frames, tmp)
         render_s = time.perf_counter() - t0
         res = reconstruct(images, tmp / "colmap", None if args.no_prior else camera,
-                          ColmapOptions(num_threads=args.threads))
+                          ColmapOptions(first_octave=-1, threads=args.threads))
         idx, T = res.poses_array()
         fit, aligned = align_poses(T, truth[idx])
         path_m = float(np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1)))

@@ -4,42 +4,35 @@ state estimator's camera centres (body pose ∘ extrinsic), as EVO does (paper S
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
 
 VERSIONS = ("numpy", "scipy")
 
 
 @dataclass(frozen=True)
 class Params:
-    threshold_m: float = 0.0
+    threshold_m: Annotated[float, Range(0)] = 0.0
     """RANSAC inlier threshold on camera centres (m); 0 picks it by least median of squares."""
     refine: bool = True
     """After RANSAC, refit on the inliers with the estimator's attitude and all its position
     samples (``vision.align.refine_with_trajectory``); False keeps the plain Umeyama fit."""
-    iterations: int = 300
+    iterations: Annotated[int, Range(1)] = 300
     """RANSAC iterations."""
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
     """RANSAC seed."""
-    max_ate_m: float = 0.5
+    max_ate_m: Annotated[float, Range(0)] = 0.5
     """Quality floor: the stage fails when the aligned cameras are further than this (RMSE, m) from
     the estimator's (0 = no floor). On the tiny profile they are 1.3 cm from it with the
     mocap-grade estimator (``demo.noise_scale = 0.05``), a figure that grows with the estimator's own
     error (σ = 0.2 m at ``noise_scale = 1``); a wrong alignment is off by metres, the room's size."""
-    min_inlier_ratio: float = 0.9
+    min_inlier_ratio: Annotated[float, Range(0, 1)] = 0.9
     """Quality floor: the stage fails when fewer than this fraction of COLMAP's registered cameras agree
     with the estimator after the alignment (RANSAC inliers; 0 = no floor). A frame is an outlier when it
     is far beyond the others' spread (3 robust σ), so a sound model keeps them all: the tiny built-in room
     24 of 24, the same room without texture 18 of 22 (its cameras 3.9 cm from the truth, against 0.3 cm)."""
-
-    def __post_init__(self):
-        if self.threshold_m < 0 or self.iterations < 1 or self.max_ate_m < 0:
-            raise ValueError(f"threshold_m >= 0, iterations >= 1 and max_ate_m >= 0 required, got "
-                             f"{self.threshold_m}, {self.iterations}, {self.max_ate_m}")
-        if not 0 <= self.min_inlier_ratio <= 1:
-            raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
 
 def run(ctx: Context, params: Params, colmap: Artifact, demo: Artifact) -> None:

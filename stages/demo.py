@@ -9,9 +9,11 @@ imports a real flight instead (README, "Bring your own flight").
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 from tubenerf_flow.flow import Artifact, Context, InputFile
+from tubenerf_flow.flow.ranges import Range
+from tubenerf_flow.timing import EPISODE_STEPS
 
 VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap", "mcap-ros2-support", "zstandard")
 
@@ -22,36 +24,36 @@ class Params:
     """A user's flight (MCAP following the README contract); empty: fly the built-in world."""
     trajectory: Literal["lemniscate", "circle"] = "lemniscate"
     """Trajectory flown: T1 (lemniscate, up to 3.15 m/s) or T2 (circle, up to 2 m/s), 30 s."""
-    steps: int = 300
+    steps: Annotated[int, Range(10, EPISODE_STEPS)] = EPISODE_STEPS
     """Control steps flown at 10 Hz (300 = the whole 30 s trajectory)."""
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
     """Seed of the initial state x0 ~ U(−0.1, 0.1)^8 and the sensing noise."""
-    noise_scale: float = 0.05
+    noise_scale: Annotated[float, Range(0)] = 0.05
     """Sensing noise of the demonstration's state estimator, as a multiple of the paper's σ (the
     source domain S, V_S ⊆ V_T). 0.05 (σ = 1 cm horizontally) is a motion-capture-grade estimator,
     as in the paper's real flight ("the expert localizes using a motion capture system"); the
     estimated states label the real images (realdb) and anchor the alignment, whose error is at
     least σ/√(steps) per axis. 1.0 flies the demonstration under the target's full noise."""
-    wind_weight_frac: float = 0.0
+    wind_weight_frac: Annotated[float, Range(0, 1, "[)")] = 0.0
     """Constant wind force during the demonstration, as a fraction of the weight (0: none)."""
-    image_hz: int = 30
+    image_hz: Annotated[int, Range(10, 100, step=10)] = 30
     """Onboard image rate (Hz, a multiple of the 10 Hz control rate; the paper logs about 30)."""
-    image_width: int = 640
+    image_width: Annotated[int, Range(64, 1920, step=4)] = 640
     """Mapping-frame width (px, 4:3)."""
-    jpeg_quality: int = 95
+    jpeg_quality: Annotated[int, Range(1, 100)] = 95
     """JPEG quality of the logged images."""
-    scene_seed: int = 0
+    scene_seed: Annotated[int, Range(0)] = 0
     """Seed of the procedural room."""
     textured: bool = True
     """False: the room in flat colours (COLMAP must then refuse it); the glyph room's only."""
     scene: Literal["glyphs", "office"] = "glyphs"
     """The built-in room: "glyphs" (random marks edge to edge, a best case for SIFT) or "office" (painted
     walls, a repeated plank floor, furniture and pictures from pybullet_data); both seeded by scene_seed."""
-    min_images: int = 10
+    min_images: Annotated[int, Range(1)] = 10
     """Importing a flight: fewest camera images accepted, counted after dropping those outside the poses."""
-    min_steps: int = 10
+    min_steps: Annotated[int, Range(2)] = 10
     """Importing a flight: fewest expert steps accepted."""
-    step_dt_rel_tol: float = 0.1
+    step_dt_rel_tol: Annotated[float, Range(0, 1, "()")] = 0.1
     """Importing a flight: largest relative difference between its median expert period and the tube's T_s."""
     images_outside_poses: Literal["drop", "refuse"] = "drop"
     """Importing a flight: images captured before the first or after the last pose (estimator, and
@@ -73,23 +75,8 @@ class Params:
     """ROS 2 flight: the world frame (z up, REP 105) of the estimator's poses (their header.frame_id)."""
 
     def __post_init__(self):
-        if not 10 <= self.steps <= 300:
-            raise ValueError(f"steps must be in [10, 300], got {self.steps}")
-        if self.image_hz % 10 or not 10 <= self.image_hz <= 100:
-            raise ValueError(f"image_hz must be a multiple of 10 in [10, 100], got {self.image_hz}")
-        if self.noise_scale < 0 or not 0 <= self.wind_weight_frac < 1:
-            raise ValueError(f"noise_scale >= 0 and wind_weight_frac in [0, 1) required, got {self.noise_scale}, {self.wind_weight_frac}")
-        if self.image_width % 4 or not 64 <= self.image_width <= 1920:
-            raise ValueError(f"image_width must be a multiple of 4 in [64, 1920], got {self.image_width}")
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ValueError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
-        if self.seed < 0 or self.scene_seed < 0:
-            raise ValueError(f"seed and scene_seed must be >= 0, got {self.seed}, {self.scene_seed}")
         if self.scene != "glyphs" and not self.textured:
             raise ValueError(f"textured=false is the glyph room's (its flat-colour twin); scene={self.scene} has none")
-        if self.min_images < 1 or self.min_steps < 2 or not 0 < self.step_dt_rel_tol < 1:
-            raise ValueError(f"min_images >= 1, min_steps >= 2 and step_dt_rel_tol in (0, 1) required, got "
-                             f"{self.min_images}, {self.min_steps}, {self.step_dt_rel_tol}")
 
 
 def run(ctx: Context, params: Params, tube: Artifact) -> None:

@@ -17,9 +17,11 @@ Two cameras give the student its images (``camera``):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
+from tubenerf_flow.timing import EPISODE_STEPS
 from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, check_envs
 
 VERSIONS = ("torch", "numpy", "pybullet", "osqp")
@@ -28,17 +30,17 @@ USES_DEVICE = True
 
 @dataclass(frozen=True)
 class Params:
-    episodes: int = 10
+    episodes: Annotated[int, Range(1)] = 10
     """Episodes per environment (each from its own x0, noise and wind draws)."""
-    steps: int = 300
+    steps: Annotated[int, Range(1, EPISODE_STEPS)] = EPISODE_STEPS
     """Control steps per episode (300 = the whole 30 s trajectory)."""
     envs: tuple[str, ...] = ENVS
     """Environments: "noise" (sensing noise) and "noise+wind" (plus a constant force from W_T)."""
-    wind_weight_frac: tuple[float, ...] = WIND_WEIGHT_FRAC
+    wind_weight_frac: Annotated[tuple[float, ...], Range(0, 1, "[)", n=2)] = WIND_WEIGHT_FRAC
     """W_T: wind force range as fractions of the weight (paper: 10–19 %)."""
-    noise_scale: float = 1.0
+    noise_scale: Annotated[float, Range(0)] = 1.0
     """Sensing noise as a multiple of the paper's σ."""
-    seed: int = 1000
+    seed: Annotated[int, Range(0)] = 1000
     """Seed of the episodes (kept apart from the demonstration's seeds)."""
     untrained_baseline: bool = False
     """Also fly an untrained student of the same architecture (a sanity floor for the tests)."""
@@ -46,22 +48,16 @@ class Params:
     """The student's images: "world" (the built-in world's camera), "nerf" (rendered from the fitted
     NeRF, the paper's numerical study; the only one for a user's flight), "auto" (world on the
     built-in world, nerf on a user's flight: demo.source set)."""
-    far_m: float = 0.3
+    far_m: Annotated[float, Range(0, ends="(]")] = 0.3
     """NeRF camera: a frame is "far" when its camera centre is farther than this from every NeRF
     training view; the report gives the share of far frames per episode."""
-    nerf_supersample: int = 1
+    nerf_supersample: Annotated[int, Range(1, 8)] = 1
     """NeRF camera: render at this multiple of the policy resolution and area-average down (as render.supersample)."""
 
     def __post_init__(self):
         check_envs(self.envs, "envs")
-        if self.episodes < 1 or not 1 <= self.steps <= 300:
-            raise ValueError(f"episodes >= 1 and steps in [1, 300] required, got {self.episodes}, {self.steps}")
-        if not self.far_m > 0 or not 1 <= self.nerf_supersample <= 8:
-            raise ValueError(f"far_m > 0 and nerf_supersample in [1, 8] required, got {self.far_m}, {self.nerf_supersample}")
-        if self.noise_scale < 0 or self.seed < 0:
-            raise ValueError(f"noise_scale and seed must be >= 0, got {self.noise_scale}, {self.seed}")
-        if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
-            raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
+        if self.wind_weight_frac[0] > self.wind_weight_frac[1]:
+            raise ValueError(f"wind_weight_frac must be [lo, hi] with lo <= hi, got {list(self.wind_weight_frac)}")
 
 
 def camera(params: Params, selection: dict) -> str:

@@ -23,71 +23,43 @@ blurred by 2 px scores, the reference a field must beat.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
+from tubenerf_flow.nerf.config import NerfConfig  # no torch: loading a stage stays cheap
 
 VERSIONS = ("torch", "numpy")
 USES_DEVICE = True
 
 
 @dataclass(frozen=True)
-class Params:
-    voxel_m: tuple[float, ...] = (0.128, 0.064, 0.032)
-    """Voxel size of each coarse-to-fine level (m)."""
-    steps: tuple[int, ...] = (300, 1200, 4000)
-    """Optimizer steps per level."""
-    train_width: int = 128
-    """Training resolution (px wide, the frames' aspect); rays go through COLMAP's distortion."""
-    batch_rays: int = 4096
-    """Rays per optimizer step."""
-    occ_every_first: int = 0
-    """Prune the first (dense) level's occupancy every this many steps (0: only at its end, as the finer
-    levels every 600): sooner is faster, for a little PSNR."""
-    time_budget_s: float = 0.0
+class Params(NerfConfig):
+    """The voxel levels, step schedule, losses and sampling of ``nerf.config.NerfConfig`` (documented
+    and checked there), plus:"""
+
+    time_budget_s: Annotated[float, Range(0)] = 0.0
     """Opt-in cap on the training wall time (0 = none, the default: ``steps`` alone say how long it
     trains). A capped fit depends on the machine's load (a busy machine skips levels), so its metrics
     say ``load_dependent: true``."""
-    min_psnr_db: float = 20.0
+    min_psnr_db: Annotated[float, Range(0)] = 20.0
     """Quality floor: the stage fails when the held-out PSNR at 128×96 is below it (0 = no floor)."""
-    min_ssim: float = 0.85
+    min_ssim: Annotated[float, Range(0, 1)] = 0.85
     """Quality floor: the stage fails when the held-out SSIM at 128×96 is below it (0 = no floor). PSNR
     flatters a plain room: a field that smoothed its planks away scored 31.8 dB there, SSIM 0.80 (its
     frames blurred by 2 px: 0.82); the quick glyph room's field scores 0.94, its frames blurred 0.44."""
-    min_detail_ratio: float = 0.5
+    min_detail_ratio: Annotated[float, Range(0, 2)] = 0.5
     """Quality floor: the stage fails when the held-out renders keep less than this share of the truth's fine
     detail, the mean image gradient |∇I| of the render over the truth's at 128×96 (0 = no floor). In the glyph
     room the frames blurred by 0.5 px keep 0.74 of it, by 1 px 0.40, by 2 px 0.21."""
-    holdout_every: int = 8
+    holdout_every: Annotated[int, Range(2)] = 8
     """Hold out every k-th registered frame for evaluation."""
-    box_margin_m: float = 0.3
+    box_margin_m: Annotated[float, Range(0)] = 0.3
     """Margin of the scene box around the cameras and the robust extent of the sparse points (m)."""
-    tube_views: int = 32
+    tube_views: Annotated[int, Range(0)] = 32
     """Views sampled inside the tube for psnr_tube_db (built-in world only; 0 = skip)."""
-    threads: int = 2
+    threads: Annotated[int, Range(1)] = 2
     """torch CPU threads."""
-    seed: int = 0
-    """Seed of ray sampling and of the tube views."""
-
-    def __post_init__(self):
-        if len(self.voxel_m) != len(self.steps) or not self.steps:
-            raise ValueError(f"voxel_m and steps need one entry per level, got {list(self.voxel_m)} and {list(self.steps)}")
-        if self.time_budget_s < 0 or self.min_psnr_db < 0:
-            raise ValueError(f"time_budget_s >= 0 and min_psnr_db >= 0 required, got {self.time_budget_s}, "
-                             f"{self.min_psnr_db}")
-        if not 0 <= self.min_ssim <= 1 or not 0 <= self.min_detail_ratio <= 2:
-            raise ValueError(f"min_ssim in [0, 1] and min_detail_ratio in [0, 2] required, got {self.min_ssim}, "
-                             f"{self.min_detail_ratio}")
-        if self.holdout_every < 2 or self.train_width < 16 or self.threads < 1:
-            raise ValueError(f"holdout_every >= 2, train_width >= 16, threads >= 1 required, got "
-                             f"{self.holdout_every}, {self.train_width}, {self.threads}")
-        if min(self.voxel_m) <= 0 or min(self.steps) < 1:
-            raise ValueError(f"voxel_m must be > 0 and steps >= 1 at every level, got {list(self.voxel_m)} and {list(self.steps)}")
-        if self.batch_rays < 1 or self.occ_every_first < 0:
-            raise ValueError(f"batch_rays >= 1 and occ_every_first >= 0 required, got {self.batch_rays}, "
-                             f"{self.occ_every_first}")
-        if self.time_budget_s < 0 or self.box_margin_m < 0 or self.tube_views < 0 or self.seed < 0:
-            raise ValueError(f"time_budget_s, box_margin_m, tube_views and seed must be >= 0, got {self.time_budget_s}, "
-                             f"{self.box_margin_m}, {self.tube_views}, {self.seed}")
 
 
 def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Artifact) -> None:
@@ -100,7 +72,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     from tubenerf_flow.nerf.evaluate import EVAL_WH, evaluate_holdout, holdout_mask, level_seconds, side_by_side
     from tubenerf_flow.nerf.field import scene_box
     from tubenerf_flow.nerf.io import save
-    from tubenerf_flow.nerf.train import NerfConfig, fit
+    from tubenerf_flow.nerf.train import fit
     from tubenerf_flow.camera import Camera
 
     torch.set_num_threads(params.threads)
@@ -110,8 +82,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     images = np.stack([decode_jpeg((align.path / "images" / f"{j:06d}.jpg").read_bytes()) for j in a["demo_image_index"]])
     hold = holdout_mask(len(T), params.holdout_every)
     box = scene_box(T[:, :3, 3], np.array(a["points_xyz"]), params.box_margin_m)
-    cfg = NerfConfig(voxel_m=params.voxel_m, steps=params.steps, train_width=params.train_width,
-                     batch_rays=params.batch_rays, occ_every_first=params.occ_every_first, seed=params.seed)
+    cfg = params.config()
 
     stamps: list[tuple[int, float]] = []
 
@@ -125,7 +96,7 @@ def run(ctx: Context, params: Params, align: Artifact, demo: Artifact, tube: Art
     train_s = time.perf_counter() - t0
     ran = field.fit_report["steps"]
     save(field, ctx.out, cam, cfg)
-    ev = evaluate_holdout(field, images[hold], T[hold], cam, params.train_width)
+    ev = evaluate_holdout(field, images[hold], T[hold], cam, params.train_width or cam.width)
     ctx.metrics.update(ev.metrics)
     ctx.metrics.update(train_s=round(train_s, 1), holdout_frames=int(hold.sum()), train_frames=int((~hold).sum()),
                        model_mb=round(sum(f.stat().st_size for f in ctx.out.iterdir()) / 1e6, 2), steps=sum(ran),

@@ -11,8 +11,10 @@ The shards are mixed by :func:`tubenerf_flow.imitation.trainset.mix`, as every l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
 from tubenerf_flow.vision.randomize_config import RandomizeConfig  # no numpy: loading a stage stays cheap
 
 VERSIONS = ("numpy", "opencv-python-headless")
@@ -25,13 +27,8 @@ class Params(RandomizeConfig):
 
     enabled: bool = True
     """Apply the randomizations (False writes the samples unchanged)."""
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
     """Seed of the randomizations."""
-
-    def __post_init__(self):
-        super().__post_init__()
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
 
 def run(ctx: Context, params: Params, render: Artifact, realdb: Artifact) -> None:

@@ -13,20 +13,18 @@ uniform sample, deterministic per seed, and changing N_samples or ε̄ reruns on
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
 
 VERSIONS = ("numpy", "opencv-python-headless")
 
 
 @dataclass(frozen=True)
 class Params:
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
     """Seed of the per-step random order of the observations inside the tube."""
-
-    def __post_init__(self):
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
 
 def run(ctx: Context, params: Params, demo: Artifact, tube: Artifact, task: Artifact) -> None:

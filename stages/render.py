@@ -11,41 +11,28 @@ made by :mod:`tubenerf_flow.imitation.trainset`, the same functions every later 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Annotated
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
+from tubenerf_flow.imitation.augment_config import AugmentConfig  # no numpy: loading a stage stays cheap
 
 VERSIONS = ("torch", "numpy")
 USES_DEVICE = True
 
 
 @dataclass(frozen=True)
-class Params:
-    n_samples: int = 100
-    """N_samples per step, real and synthetic together (Tube-NeRF-50 / -100 in the paper)."""
-    eps_bar: float = 0.2
-    """ε̄: at most this fraction of a step's samples are real views (0 < ε̄ ≤ 1)."""
-    rot_sigma_deg: float = 1.0
-    """Spread of the extrinsic's rotation perturbation (deg, Gaussian per axis)."""
-    trans_sigma_m: float = 0.01
-    """Spread of the extrinsic's translation perturbation (m, Gaussian per axis)."""
-    supersample: int = 1
-    """Render at this multiple of the policy resolution and area-average down (1 = off)."""
-    n_shards: int = 8
-    """Output shards (a step t goes to shard t mod n_shards); also the units of fan-out."""
-    seed: int = 0
-    """Seed of the sampled states and extrinsic perturbations."""
+class Params(AugmentConfig):
+    """N_samples, ε̄ and the extrinsic's perturbation of ``imitation.augment_config.AugmentConfig``
+    (documented and checked there), plus:"""
 
-    def __post_init__(self):
-        if self.n_samples < 0:
-            raise ValueError(f"n_samples must be >= 0, got {self.n_samples}")
-        if not 0 < self.eps_bar <= 1:
-            raise ValueError(f"eps_bar must be in (0, 1], got {self.eps_bar}")
-        if self.n_shards < 1 or not 1 <= self.supersample <= 8:
-            raise ValueError(f"n_shards >= 1 and supersample in [1, 8] required, got {self.n_shards}, {self.supersample}")
-        if self.rot_sigma_deg < 0 or self.trans_sigma_m < 0 or self.seed < 0:
-            raise ValueError(f"rot_sigma_deg, trans_sigma_m and seed must be >= 0, got {self.rot_sigma_deg}, "
-                             f"{self.trans_sigma_m}, {self.seed}")
+    supersample: Annotated[int, Range(1, 8)] = 1
+    """Render at this multiple of the policy resolution and area-average down (1 = off)."""
+    n_shards: Annotated[int, Range(1)] = 8
+    """Output shards (a step t goes to shard t mod n_shards); also the units of fan-out."""
+    seed: Annotated[int, Range(0)] = 0
+    """Seed of the sampled states and extrinsic perturbations."""
 
 
 def inputs(params: Params) -> list[str]:
@@ -71,7 +58,7 @@ def run(ctx: Context, params: Params, realdb: Artifact, tube: Artifact, nerf: Ar
     from tubenerf_flow.imitation.trainset import render_shard, shard_steps
 
     db = np.load(realdb.path / "realdb.npz")
-    aug = {k: getattr(params, k) for k in ("n_samples", "eps_bar", "rot_sigma_deg", "trans_sigma_m")}
+    aug = {f.name: getattr(params, f.name) for f in fields(AugmentConfig)}
     cam = nerf.json("field.json")["camera"] if nerf else None
     jobs = [{"shard": s, "steps": steps.tolist(), "design": tube.json("tube.json"), "realdb": str(realdb.path / "realdb.npz"),
              "augment": aug, "supersample": params.supersample, "seed": params.seed, "camera": cam,

@@ -9,9 +9,11 @@ and realdb then finds few or no real views along it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
+from tubenerf_flow.timing import EPISODE_STEPS
 
 VERSIONS = ("numpy", "opencv-python-headless", "torch", "pybullet", "osqp")
 USES_DEVICE = True
@@ -22,22 +24,14 @@ class Params:
     trajectory: Literal["demo", "lemniscate", "circle"] = "demo"
     """"demo": the demonstration's own flight; "lemniscate" (T1) or "circle" (T2): the expert
     flies that trajectory in the NeRF-camera simulator."""
-    image_width: int = 128
+    image_width: Annotated[int, Range(16, 640, step=4)] = 128
     """Width of the policy images (px, 4:3); the paper's student sees 128×96."""
-    steps: int = 300
+    steps: Annotated[int, Range(10, EPISODE_STEPS)] = EPISODE_STEPS
     """Control steps of a simulated task (300 = the whole 30 s trajectory)."""
-    noise_scale: float = 1.0
+    noise_scale: Annotated[float, Range(0)] = 1.0
     """Sensing noise of a simulated task, as a multiple of the paper's σ (the source domain)."""
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
     """Seed of a simulated task's x0 and sensing noise."""
-
-    def __post_init__(self):
-        if self.image_width % 4 or not 16 <= self.image_width <= 640:
-            raise ValueError(f"image_width must be a multiple of 4 in [16, 640], got {self.image_width}")
-        if not 10 <= self.steps <= 300 or self.noise_scale < 0:
-            raise ValueError(f"steps in [10, 300] and noise_scale >= 0 required, got {self.steps}, {self.noise_scale}")
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
 
 
 def inputs(params: Params) -> list[str]:

@@ -11,10 +11,12 @@ and updates the policy (:mod:`tubenerf_flow.imitation.rounds`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 from tubenerf_flow.flow import Artifact, Context
+from tubenerf_flow.flow.ranges import Range
 from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, MethodName, check_envs, parse_method
+from tubenerf_flow.timing import EPISODE_STEPS
 
 VERSIONS = ("torch", "numpy", "onnx", "onnxruntime", "pybullet", "osqp")
 USES_DEVICE = True
@@ -27,78 +29,60 @@ class Params:
     """Imitation method: bc, dagger, dr-bc, dr-dagger, tn50-bc, tn100-bc, tn50-dagger, tn100-dagger (a preset:
     it also sets render.n_samples and demos_per_round, see pipeline.toml), or tn<N>-bc / tn<N>-dagger at
     another N_samples. render.n_samples must be the N the name promises (0 without augmentation)."""
-    rounds: int = 1
+    rounds: Annotated[int, Range(1)] = 1
     """Training rounds: round 1 on the randomize set; each further round collects new
     demonstrations in the NeRF-camera simulator and updates the policy (needs the NeRF)."""
-    demos_per_round: int = 10
+    demos_per_round: Annotated[int, Range(1)] = 10
     """K: new demonstrations (expert flights or DAgger rollouts) per round after the first
     (paper: 10 for the baselines, 1 for Tube-NeRF)."""
-    collect_steps: int = 0
+    collect_steps: Annotated[int, Range(0, EPISODE_STEPS)] = 0
     """Control steps of each collected demonstration (0 = the demonstration's length)."""
-    collect_noise_scale: float = 1.0
+    collect_noise_scale: Annotated[float, Range(0)] = 1.0
     """Sensing noise during collection, as a multiple of the paper's σ (the source domain)."""
-    wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC
+    wind_weight_frac: Annotated[tuple[float, float], Range(0, 1, "[)", n=2)] = WIND_WEIGHT_FRAC
     """W_T for the dr-* methods: range of the wind force, fractions of the weight (paper: 10–19 %)."""
-    score_episodes: int = 3
+    score_episodes: Annotated[int, Range(0)] = 3
     """Episodes per environment of the quick closed-loop score in the NeRF-camera simulator after
     every round, from round 1 on, when rounds > 1 (0 = none; see also score_single_round)."""
     score_single_round: bool = False
     """Score a single round too (Tube-NeRF methods only, whose NeRF is built anyway; about 2 min on
     the quick profile): ``benchmarks/paper_table.py`` reads its time to full episode length from it."""
-    score_steps: int = 0
+    score_steps: Annotated[int, Range(0, EPISODE_STEPS)] = 0
     """Control steps of a score episode (0 = the demonstration's length)."""
     score_envs: tuple[str, ...] = ENVS
     """Environments of the quick score: "noise" and "noise+wind" (wind from W_T)."""
     arch: Literal["squeezenet", "small"] = "squeezenet"
     """Image encoder: the paper's SqueezeNet 1.1 (BatchNorm fire modules) or a 5-layer CNN."""
-    horizon_stride: int = 3
+    horizon_stride: Annotated[int, Range(1)] = 3
     """Give the network every k-th point of X_des (always the first and the last)."""
-    max_epochs: int = 50
+    max_epochs: Annotated[int, Range(1)] = 50
     """Epoch limit per round (paper: 50)."""
-    patience: int = 7
+    patience: Annotated[int, Range(1)] = 7
     """Stop when the validation loss has not improved for this many epochs (paper: 7)."""
-    lr: float = 1e-3
+    lr: Annotated[float, Range(0, 1, "()")] = 1e-3
     """Adam learning rate (paper: 1e-3)."""
-    batch_size: int = 32
+    batch_size: Annotated[int, Range(1)] = 32
     """Batch size (paper: 32)."""
     lr_schedule: Literal["constant", "cosine"] = "constant"
     """Learning rate over the epochs: "constant" (paper) or "cosine" (from lr down to 0 over
     max_epochs, per optimizer step)."""
-    aux_weight: float = 1.0
+    aux_weight: Annotated[float, Range(0)] = 1.0
     """λ in loss = MSE(u) + λ MSE(x): weight of the auxiliary state head."""
-    val_every: int = 10
+    val_every: Annotated[int, Range(2)] = 10
     """Hold out every k-th demonstration step (with all its augmented samples) for validation."""
-    threads: int = 2
+    threads: Annotated[int, Range(1)] = 2
     """torch CPU threads."""
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
     """Seed of the initialization, the shuffling and the collection (x0, noise, wind, tube samples)."""
-    max_val_loss_ratio: float = 0.9
+    max_val_loss_ratio: Annotated[float, Range(0)] = 0.9
     """Quality floor: the stage fails when the student's validation loss on round 1's set is above
     this fraction of an untrained student's (it learned next to nothing; 0 = no floor)."""
 
     def __post_init__(self):
-        if self.max_epochs < 1 or self.patience < 1 or self.batch_size < 1 or self.threads < 1:
-            raise ValueError(f"max_epochs, patience, batch_size, threads must be >= 1, got "
-                             f"{self.max_epochs}, {self.patience}, {self.batch_size}, {self.threads}")
-        if not 0 < self.lr < 1 or self.aux_weight < 0 or self.horizon_stride < 1:
-            raise ValueError(f"lr in (0, 1), aux_weight >= 0, horizon_stride >= 1 required, got "
-                             f"{self.lr}, {self.aux_weight}, {self.horizon_stride}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
-        if self.max_val_loss_ratio < 0:
-            raise ValueError(f"max_val_loss_ratio must be >= 0, got {self.max_val_loss_ratio}")
-        if self.rounds < 1 or self.demos_per_round < 1:
-            raise ValueError(f"rounds and demos_per_round must be >= 1, got {self.rounds}, {self.demos_per_round}")
-        if self.collect_steps < 0 or self.score_steps < 0 or self.score_episodes < 0 or self.collect_noise_scale < 0:
-            raise ValueError(f"collect_steps, score_steps, score_episodes, collect_noise_scale must be >= 0, got "
-                             f"{self.collect_steps}, {self.score_steps}, {self.score_episodes}, {self.collect_noise_scale}")
-        if self.collect_steps > 300 or self.score_steps > 300:
-            raise ValueError(f"collect_steps and score_steps must be <= 300 (the whole trajectory), got "
-                             f"{self.collect_steps}, {self.score_steps}")
-        if self.val_every < 2 or self.seed < 0:
-            raise ValueError(f"val_every >= 2 and seed >= 0 required, got {self.val_every}, {self.seed}")
-        if len(self.wind_weight_frac) != 2 or not 0 <= self.wind_weight_frac[0] <= self.wind_weight_frac[1] < 1:
-            raise ValueError(f"wind_weight_frac must be [lo, hi] with 0 <= lo <= hi < 1, got {list(self.wind_weight_frac)}")
+        if self.wind_weight_frac[0] > self.wind_weight_frac[1]:
+            raise ValueError(f"wind_weight_frac must be [lo, hi] with lo <= hi, got {list(self.wind_weight_frac)}")
         check_envs(self.score_envs, "score_envs", allow_empty=True)
         parse_method(self.method)
 

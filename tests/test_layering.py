@@ -13,10 +13,13 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PKG = REPO / "tubenerf_flow"
 
-BASE = {"frames", "camera", "npz"}
+BASE = {"frames", "camera", "npz", "timing"}
 """The shared vocabulary (``tubenerf_flow/<name>.py``): every layer may import it; it imports no other layer."""
 LIBRARIES = {"control": set(), "world": set(), "vision": set(), "nerf": set(), "policy": set(), "logs": {"vision"}}
 """Each library and the libraries it may import (logs: inspect counts a flight's SIFT keypoints)."""
+SETTINGS = {"flow.ranges"}
+"""The engine's settings vocabulary (a field's ``Range``, standard library only): every layer may import it,
+so that a library's config declares its ranges once; it imports nothing of the package."""
 PRESENTATION = {"logs.rerun_view"}
 """The Rerun views: they may import the engine (a stage module's ``view`` hook, its Artifact)."""
 ALLOWED = {
@@ -29,6 +32,7 @@ ALLOWED = {
     "cli": {"cli", "root", "base", "engine", "presentation"},
 }
 """Layer -> the layers its modules may import. stages/ may import anything; nothing here imports stages."""
+ALLOWED = {name: {*may, "settings"} for name, may in ALLOWED.items()} | {"settings": set()}
 
 
 def layer(module: str) -> str:
@@ -41,6 +45,8 @@ def layer(module: str) -> str:
         return "root"
     if ".".join(rest[:2]) in PRESENTATION:
         return "presentation"
+    if ".".join(rest[:2]) in SETTINGS:
+        return "settings"
     top = rest[0]
     return ("base" if top in BASE else "engine" if top == "flow" else top if top in ALLOWED
             else f"unknown ({top}: add it to a layer of README 'How the code is laid out' and here)")
@@ -129,6 +135,7 @@ def test_the_readme_draws_the_same_layers():
     assert {w.rstrip("/") for w in alone.split()} == {lib for lib, deps in LIBRARIES.items() if not deps}
     assert {w.removesuffix(".py") for w in rows["every layer but flow/"].split() if w.endswith(".py")} == BASE
     assert {f"{m.replace('.', '/')}.py" for m in PRESENTATION} <= set(rows) and rows["flow/"].startswith("no domain")
+    assert {w for w in rows["every layer"].split() if w.endswith(".py")} == {f"{m.replace('.', '/')}.py" for m in SETTINGS}
     assert {p.name for p in PKG.iterdir() if (p / "__init__.py").is_file()} == {*LIBRARIES, "flow", "imitation"}
 
 
@@ -140,6 +147,7 @@ def test_the_readme_draws_the_same_layers():
     ("tubenerf_flow.vision.colmap", "from tubenerf_flow.logs.npz import save_npz\n"),
     ("tubenerf_flow.world.renderer", "from tubenerf_flow.vision.camera import Camera\n"),
     ("tubenerf_flow.logs.mcap_io", "from tubenerf_flow.flow.graph import load_module\n"),
+    ("tubenerf_flow.flow.ranges", "from tubenerf_flow.flow.paths import entry_kind\n"),
     # the engine and the rest of the rules
     ("tubenerf_flow.flow.runner", "import tubenerf_flow.control.model\n"),
     ("tubenerf_flow.flow.graph", "def f():\n    from tubenerf_flow.frames import NX\n"),
@@ -159,6 +167,7 @@ def test_the_checker_refuses_each_wrong_way_import(module, source):
     ("tubenerf_flow.imitation.augment", "from tubenerf_flow.control.rtmpc import ancillary\n"),
     ("tubenerf_flow.nerf.render", "from tubenerf_flow.camera import Camera\n"),
     ("tubenerf_flow.flow.worker", "from . import executors\n"),
+    ("tubenerf_flow.vision.colmap_config", "from tubenerf_flow.flow.ranges import Range\n"),
 ])
 def test_the_checker_accepts_what_the_picture_allows(module, source):
     assert violations(module, source) == []

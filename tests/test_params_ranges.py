@@ -1,9 +1,12 @@
-"""Every numeric stage parameter has a range, checked in its Params: a value just outside it is
-refused by ``Params(...)`` with a message naming the field, and by the CLI at validation, before
-any stage runs (exit 2, one line)."""
+"""Every numeric stage parameter declares its range beside its field (``Annotated[int, Range(1, 300)]``).
+The cases are generated from those declarations: each bound, just inside and just outside it (and a
+value off the step, a tuple of the wrong length); the engine accepts the ones inside and refuses the
+others naming the key and the range, and the CLI refuses them at validation, before any stage runs
+(exit 2, one line). The checks a range cannot state (one value against another) have their own rows."""
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -12,153 +15,95 @@ from pathlib import Path
 
 import pytest
 
+from tubenerf_flow.flow.config import ConfigError, PipelineConfig, Resolver
 from tubenerf_flow.flow.graph import discover
+from tubenerf_flow.flow.ranges import check_ranges
 
 REPO = Path(__file__).resolve().parents[1]
 SPECS = discover(REPO)
-
-# stage.key -> values just outside its range (each end where there is an upper one). A new numeric
-# parameter without a row here fails test_every_numeric_parameter_has_a_row.
-OUTSIDE: dict[str, list] = {
-    "tube.w_bar_weight_frac": [-0.01, 1.0],
-    "tube.v_3sigma": [(0.6, 0.6, 0.4, 0.2, 0.2, 0.2, 0.05, -0.01), (0.6,) * 7],
-    "tube.q_diag": [(4.0, 4.0, 8.0, 1.0, 1.0, 1.0, 5.0, -1.0), (1.0,) * 7],
-    "tube.r_diag": [(40.0, 40.0, 0.0), (40.0, 40.0)],
-    "tube.observer_pole_rad_s": [0.0, -30.0],
-    "tube.flight_lo_m": [(6.2, -5.0, 0.3), (-6.2, -5.0)],
-    "tube.flight_hi_m": [(6.2, 5.0, 0.3), (6.2, 5.0, 4.5, 1.0)],
-    "tube.w_hold_steps_mean": [0.99],
-    "tube.vel_max_ms": [(4.5, 4.5, 0.0), (4.5, 4.5)],
-    "tube.tilt_max_rad": [0.0, 1.5],
-    "tube.mc_trajectories": [9],
-    "tube.mc_steps": [9],
-    "tube.seed": [-1],
-    "demo.steps": [9, 301],
-    "demo.seed": [-1],
-    "demo.noise_scale": [-0.01],
-    "demo.wind_weight_frac": [-0.01, 1.0],
-    "demo.image_hz": [0, 15, 110],
-    "demo.image_width": [60, 1924, 642],
-    "demo.jpeg_quality": [0, 101],
-    "demo.scene_seed": [-1],
-    "demo.min_images": [0],
-    "demo.min_steps": [1],
-    "demo.step_dt_rel_tol": [0.0, 1.0],
-    "colmap.frames": [2],
-    "colmap.overlap": [0],
-    "colmap.max_features": [63],
-    "colmap.first_octave": [-2, 1],
-    "colmap.ba_global_ratio": [1.0, 10.01],
-    "colmap.ba_global_iterations": [0],
-    "colmap.init_min_tri_angle_deg": [0.0, 90.0],
-    "colmap.min_registered_ratio": [0.0, 1.01],
-    "colmap.min_median_keypoints": [-1],
-    "colmap.max_reproj_px": [-0.01, 100.01],
-    "colmap.min_points": [-1],
-    "colmap.min_track_length": [-0.1, 1000.1],
-    "colmap.threads": [0],
-    "colmap.seed": [-1],
-    "align.threshold_m": [-0.01],
-    "align.iterations": [0],
-    "align.seed": [-1],
-    "align.max_ate_m": [-0.01],
-    "align.min_inlier_ratio": [-0.01, 1.01],
-    "nerf.voxel_m": [(0.128, 0.064, 0.0), (0.128, 0.064)],
-    "nerf.steps": [(300, 1200, 0), (300, 1200)],
-    "nerf.train_width": [15],
-    "nerf.batch_rays": [0, -1],
-    "nerf.occ_every_first": [-1],
-    "nerf.time_budget_s": [-1.0],
-    "nerf.holdout_every": [1],
-    "nerf.box_margin_m": [-0.1],
-    "nerf.tube_views": [-1],
-    "nerf.threads": [0],
-    "nerf.seed": [-1],
-    "nerf.min_psnr_db": [-1.0],
-    "nerf.min_ssim": [-0.01, 1.01],
-    "nerf.min_detail_ratio": [-0.01, 2.01],
-    "task.image_width": [12, 644, 130],
-    "task.steps": [9, 301],
-    "task.noise_scale": [-0.1],
-    "task.seed": [-1],
-    "realdb.seed": [-1],
-    "render.n_samples": [-1],
-    "render.eps_bar": [0.0, 1.01],
-    "render.rot_sigma_deg": [-0.1],
-    "render.trans_sigma_m": [-0.01],
-    "render.supersample": [0, 9],
-    "render.n_shards": [0],
-    "render.seed": [-1],
-    "randomize.solarize_p": [-0.1, 1.1],
-    "randomize.solarize_threshold": [(0.6, 1.1), (0.7, 0.6)],
-    "randomize.sharpness_p": [-0.1, 1.1],
-    "randomize.sharpness_factor": [(-0.1, 2.0), (0.0, 10.5)],
-    "randomize.brightness_p": [-0.1, 1.1],
-    "randomize.brightness_factor": [(-0.1, 1.4), (0.6, 10.5)],
-    "randomize.gamma_p": [-0.1, 1.1],
-    "randomize.gamma": [(0.0, 1.5), (0.7, 10.5)],
-    "randomize.noise_p": [-0.1, 1.1],
-    "randomize.noise_std": [(-0.01, 0.06), (0.01, 1.1)],
-    "randomize.blur_p": [-0.1, 1.1],
-    "randomize.blur_sigma_px": [(0.0, 1.5), (0.3, 101.0)],
-    "randomize.blur_kernel_px": [1, 8],
-    "randomize.erase_p": [-0.1, 1.1],
-    "randomize.erase_area": [(-0.1, 0.15), (0.02, 1.1)],
-    "randomize.erase_aspect": [(0.0, 3.3), (0.3, 1001.0)],
-    "randomize.seed": [-1],
-    "train.rounds": [0],
-    "train.demos_per_round": [0],
-    "train.collect_steps": [-1, 301],
-    "train.collect_noise_scale": [-0.1],
-    "train.wind_weight_frac": [(-0.1, 0.19), (0.1, 1.0), (0.2, 0.1)],
-    "train.score_episodes": [-1],
-    "train.score_steps": [-1, 301],
-    "train.horizon_stride": [0],
-    "train.max_epochs": [0],
-    "train.max_val_loss_ratio": [-0.1],
-    "train.patience": [0],
-    "train.lr": [0.0, 1.0],
-    "train.batch_size": [0],
-    "train.aux_weight": [-0.1],
-    "train.val_every": [1],
-    "train.threads": [0],
-    "train.seed": [-1],
-    "evaluate.episodes": [0],
-    "evaluate.steps": [0, 301],
-    "evaluate.wind_weight_frac": [(-0.1, 0.19), (0.1, 1.0), (0.2, 0.1)],
-    "evaluate.noise_scale": [-0.1],
-    "evaluate.seed": [-1],
-    "evaluate.far_m": [0.0, -0.3],
-    "evaluate.nerf_supersample": [0, 9],
-}
+RESOLVER = Resolver(SPECS, PipelineConfig(REPO / "no-such-pipeline.toml", {}))
+"""The stages' own defaults, no profile: each case sets one key."""
 
 
 def _numeric(t) -> bool:
-    if t in (int, float):
-        return True
-    return typing.get_origin(t) is tuple and typing.get_args(t)[0] in (int, float)
+    t = next((a for a in typing.get_args(t) if a is not type(None)), t) if type(None) in typing.get_args(t) else t
+    return t in (int, float) or (typing.get_origin(t) is tuple and typing.get_args(t)[0] in (int, float))
 
 
-NUMERIC = [f"{s.name}.{f.name}" for s in SPECS.values() for f in s.fields if _numeric(f.type)]
-CASES = [(name, v) for name in NUMERIC for v in OUTSIDE.get(name, [])]
+NUMERIC = [(s.name, f) for s in SPECS.values() for f in s.fields if _numeric(f.type)]
 
 
-def test_every_numeric_parameter_has_a_row():
-    assert [n for n in NUMERIC if n not in OUTSIDE] == []
-    assert [n for n in OUTSIDE if n not in NUMERIC] == []  # no stale rows
+def _cases(f) -> list[tuple[object, bool]]:
+    """(value, inside its range) at and beside each bound of the field ``f``."""
+    r, default = f.range, f.default
+    is_tuple = isinstance(default, tuple)
+    integer = (type(default[0]) if is_tuple else type(default)) is int
+    nudge = (lambda x, d: x + d) if integer else (lambda x, d: math.nextafter(x, d * math.inf))
+    out = []
+    for bound, is_open, d in ((r.lo, r.open_lo, -1), (r.hi, r.open_hi, 1)):
+        if bound is not None:
+            out += [(bound, not is_open), (nudge(bound, d), False), (nudge(bound, -d * (r.step or 1)), True)]
+    if r.step and r.step > 1:
+        out.append((r.lo + 1, False))
+    out = [(type(default[0] if is_tuple else default)(v), ok) for v, ok in out]
+    if is_tuple:  # every item at the value (the checks between items still hold)
+        out = [((v,) * len(default), ok) for v, ok in out]
+        if r.n is not None:
+            out += [(default[:-1], False), (default + default[-1:], False)]
+    return out
+
+
+CASES = [(f"{stage}.{f.name}", v, ok) for stage, f in NUMERIC if f.range for v, ok in _cases(f)]
+
+
+def _set(name: str, value) -> str:
+    shown = f"[{', '.join(map(repr, value))}]" if isinstance(value, tuple) else repr(value)
+    return f"{name}={shown}"
+
+
+def test_every_numeric_parameter_declares_its_range():
+    assert [f"{stage}.{f.name}" for stage, f in NUMERIC if f.range is None] == []
 
 
 def test_the_defaults_are_inside_every_range():
-    for s in SPECS.values():
-        s.params_cls()
+    assert RESOLVER.variants("quick", [])
+    for stage, f in NUMERIC:
+        assert f.range.refusal(f.name, f.default) is None, f"{stage}.{f.name}"
 
 
-@pytest.mark.parametrize("name, value", CASES, ids=[f"{n}={v}" for n, v in CASES])
-def test_a_value_outside_the_range_is_refused_naming_the_field(name, value):
+@pytest.mark.parametrize("name, value, inside", CASES, ids=[f"{_set(n, v)}-{'in' if ok else 'out'}" for n, v, ok in CASES])
+def test_each_bound_is_accepted_inside_and_refused_outside_naming_key_and_range(name, value, inside):
     stage, key = name.split(".")
-    with pytest.raises(ValueError) as e:
-        SPECS[stage].params_cls(**{key: value})
-    assert key in str(e.value)
+    rng = str(next(f.range for f in SPECS[stage].fields if f.name == key))
+    if inside:  # as the stage's Params (a key that another stage's setting derives cannot be set with -s)
+        check_ranges(SPECS[stage].params_cls(**{key: value}))
+        return
+    with pytest.raises(ConfigError) as e:
+        RESOLVER.variants("quick", [_set(name, value)])
+    assert f"{key} must be {rng}, got " in str(e.value)
+
+
+# What a range cannot say: one value against another (stage.key -> values refused, each on its own).
+BETWEEN: dict[str, list] = {
+    "tube.flight_lo_m": [(6.2, -5.0, 0.3)],
+    "tube.flight_hi_m": [(-6.2, 5.0, 4.5)],
+    "nerf.steps": [(300, 1200)],
+    "nerf.voxel_m": [(0.032, 0.064, 0.128)],
+    "colmap.loop_detection": [True],
+    "colmap.refine_intrinsics": [False],
+    "randomize.solarize_threshold": [(0.7, 0.6)],
+    "train.wind_weight_frac": [(0.2, 0.1)],
+    "evaluate.wind_weight_frac": [(0.2, 0.1)],
+}
+BETWEEN_CASES = [(n, v) for n, vs in BETWEEN.items() for v in vs]
+
+
+@pytest.mark.parametrize("name, value", BETWEEN_CASES, ids=[_set(n, v) for n, v in BETWEEN_CASES])
+def test_a_check_between_values_refuses_naming_the_key(name, value):
+    overrides = [_set(name, value)] + (["colmap.use_calibration_prior=false"] if name == "colmap.refine_intrinsics" else [])
+    with pytest.raises(ConfigError) as e:
+        RESOLVER.variants("quick", overrides)
+    assert name.split(".")[1] in str(e.value)
 
 
 @pytest.mark.parametrize("override", ["nerf.batch_rays=-1", "demo.jpeg_quality=0", "tube.seed=-1",

@@ -682,19 +682,20 @@ def cmd_params(args) -> int:
         docs = field_docs(s)
         if args.json:
             print(json.dumps({"stage": s.name, "doc": s.doc, "params": [
-                {"key": f.name, "type": _type_name(f.type), "default": f.default, "doc": " ".join(docs[f.name].split())}
+                {"key": f.name, "type": _type_name(f.type), "default": f.default,
+                 "range": str(f.range) if f.range else None, "doc": " ".join(docs[f.name].split())}
                 for f in s.fields]}, default=str))
             continue
         if args.markdown:
-            print(f"\n### `{s.name}` — {s.doc}\n\n| key | type | default | meaning |\n|---|---|---|---|")
+            print(f"\n### `{s.name}` — {s.doc}\n\n| key | type | default | range | meaning |\n|---|---|---|---|---|")
         else:
             print(f"\n{s.name}: {s.doc}")
         for f in s.fields:
             doc = " ".join(docs[f.name].split())
             if args.markdown:
-                print(f"| `{s.name}.{f.name}` | {_type_name(f.type)} | `{f.default!r}` | {doc} |")
+                print(f"| `{s.name}.{f.name}` | {_type_name(f.type)} | `{f.default!r}` | {f.range or ''} | {doc} |")
             else:
-                print(f"  {s.name}.{f.name} = {f.default!r}  ({_type_name(f.type)})  {doc}")
+                print(f"  {s.name}.{f.name} = {f.default!r}  ({_type_name(f.type)}{f', {f.range}' if f.range else ''})  {doc}")
     return 0
 
 

@@ -20,11 +20,20 @@ from tubenerf_flow.vision.colmap import (SUPPORTED_MODELS, ColmapError, ColmapIn
                                          load_result, reconstruct)
 from tubenerf_flow.vision.texture import KEYPOINT_WARNING
 
+AT_MINUS_1 = ColmapOptions(first_octave=-1)
+"""These 320x240 frames want SIFT on the frames upsampled 2x (the default 0 suits 640x480)."""
+
+
+class StageOptions(ColmapOptions):
+    """As the colmap stage's Params: messages name ``colmap.<key>``."""
+
+    fix_prefix = "colmap."
+
 
 @pytest.fixture(scope="module")
 def result(textured_frames, tmp_path_factory):
     """One reconstruction without an intrinsics prior (starts from f = 1.2 x 320 = 384 px)."""
-    return reconstruct(textured_frames.images, tmp_path_factory.mktemp("colmap"), None, ColmapOptions())
+    return reconstruct(textured_frames.images, tmp_path_factory.mktemp("colmap"), None, AT_MINUS_1)
 
 
 def test_fixture_renders_the_camera_it_claims(scene):
@@ -96,7 +105,7 @@ def test_writes_a_standard_sparse_model_and_json(result):
 
 def test_rerun_agrees_within_tolerance(result, textured_frames, tmp_path):
     """Fixed threads and seeds: a second run gives the same camera and poses up to Sim(3) noise."""
-    again = reconstruct(textured_frames.images, tmp_path, None, ColmapOptions())
+    again = reconstruct(textured_frames.images, tmp_path, None, AT_MINUS_1)
     assert again.registered == result.registered
     # self-calibrated from 24 frames, multi-threaded matching: reruns differed by up to 0.16 % in fx
     assert abs(again.camera.fx / result.camera.fx - 1) < 5e-3
@@ -122,7 +131,7 @@ def test_each_floor_passes_the_model_and_refuses_it_above_its_figure(result):
                "min_track_length": (dict(min_track_length=1.1 * track), n, 1000.0, f"track length {track:.2f}"),
                "min_median_keypoints": (dict(min_median_keypoints=300), n, 299.0, "median 299 SIFT keypoints")}
     for option, (kw, total, kps, figure) in refused.items():
-        got = floor_failures(rec, total, kps, ColmapOptions(fix_prefix="colmap.", **kw))
+        got = floor_failures(rec, total, kps, StageOptions(**kw))
         assert len(got) == 1 and figure in got[0] and f"floor colmap.{option} = " in got[0], (option, got)
     assert floor_failures(None, n, 1000.0, ColmapOptions()) == [f"0 of {n} frames registered (0%), below the floor "
                                                                  "min_registered_ratio = 0.9"]
@@ -131,7 +140,7 @@ def test_each_floor_passes_the_model_and_refuses_it_above_its_figure(result):
 def test_a_low_keypoint_count_is_a_warning_when_the_model_holds(textured_frames, tmp_path):
     """128 SIFT features a frame: about 210 in the median frame, yet 12 of 12 frames register at 0.4 px.
     That passes (a warning says so); the optional keypoint floor refuses the same frames."""
-    opts = ColmapOptions(first_octave=0, max_num_features=128, min_points=200, num_threads=1)
+    opts = ColmapOptions(first_octave=0, max_features=128, min_points=200, threads=1)
     res = reconstruct(textured_frames.images[::2], tmp_path / "a", None, opts)
     assert len(res.registered) == 12 and res.reprojection_px < 1.0 and res.median_keypoints < KEYPOINT_WARNING
     assert not res.retried and res.first_octave_used == 0
@@ -147,7 +156,7 @@ def test_a_thin_model_at_first_octave_0_is_retried_at_minus_1(textured_frames, t
     direct run at -1 (the same inputs, the same output), and no file holds a timing; without the
     retry the error names the figure, the floor and the setting that fixes it."""
     frames = textured_frames.images[::2]
-    opts = ColmapOptions(first_octave=0, min_points=1000, num_threads=1, fix_prefix="colmap.")
+    opts = StageOptions(first_octave=0, min_points=1000, threads=1)
     retried = reconstruct(frames, tmp_path / "retried", None, opts)
     direct = reconstruct(frames, tmp_path / "direct", None, replace(opts, first_octave=-1))
     assert retried.retried and retried.first_octave_used == -1 and not direct.retried
@@ -173,7 +182,7 @@ def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_pa
         cv2.imwrite(str(paths[-1]), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     prior = Camera(320, 240, *np.float64([250.0, 250.0, 160.0, 120.0]))  # NumPy scalars, as computed intrinsics are
     res = reconstruct(paths, tmp_path / "work", prior,
-                      ColmapOptions(camera_model="PINHOLE", refine_focal_length=False))
+                      replace(AT_MINUS_1, camera_model="PINHOLE", refine_intrinsics=False, keep_database=True))
     assert len(res.registered) >= 13
     assert (res.camera.fx, res.camera.fy) == (250.0, 250.0)
     db = pycolmap.Database.open(tmp_path / "work" / "database.db")
@@ -185,7 +194,7 @@ def test_prior_from_image_paths_is_kept_when_not_refined(textured_frames, tmp_pa
 
 def test_textureless_scene_raises_with_counts(flat_frames, tmp_path):
     with pytest.raises(ColmapError) as err:
-        reconstruct(flat_frames.images, tmp_path, None, ColmapOptions())
+        reconstruct(flat_frames.images, tmp_path, None, AT_MINUS_1)
     e = err.value
     assert e.total == 10 and e.registered < 9
     assert f"registered {e.registered} of 10 frames" in str(e)
@@ -201,8 +210,10 @@ def test_bad_inputs_raise_typed_errors(textured_frames, tmp_path):
         ColmapOptions(first_octave=-2)
     with pytest.raises(ValueError, match="ba_global_ratio"):
         ColmapOptions(ba_global_ratio=1.0)
-    with pytest.raises(ValueError, match="ba_global_max_num_iterations"):
-        ColmapOptions(ba_global_max_num_iterations=0)
+    with pytest.raises(ValueError, match="ba_global_iterations"):
+        ColmapOptions(ba_global_iterations=0)
+    with pytest.raises(ValueError, match=r"first_octave must be in \[-1, 0\], got 1"):
+        ColmapOptions(first_octave=1)
     with pytest.raises(ColmapInputError, match="scaled"):
         reconstruct(textured_frames.images[:3], tmp_path, Camera.from_fov(640, 480, 90.0))
     with pytest.raises(ColmapInputError, match="uint8"):

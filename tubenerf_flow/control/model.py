@@ -28,6 +28,7 @@ import numpy as np
 import scipy.linalg
 
 from tubenerf_flow.frames import GRAVITY_MS2, NU, NX
+from tubenerf_flow.timing import TS_S
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ class MultirotorModel:
     """Mass-normalized linear drag per world axis (1/s): a_drag = -drag * v."""
     gravity_ms2: float = GRAVITY_MS2
     """Gravity (m/s²)."""
-    ts_s: float = 0.1
+    ts_s: float = TS_S
     """Sampling time of the MPC and estimator (s), the paper's 10 Hz."""
 
     def __post_init__(self) -> None:

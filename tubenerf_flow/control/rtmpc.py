@@ -37,6 +37,7 @@ from tubenerf_flow.control.errors import InfeasibleMPCError
 from tubenerf_flow.control.sets import Box
 from tubenerf_flow.control.tube import TubeDesign
 from tubenerf_flow.frames import INPUT_NAMES, NU, NX, STATE_NAMES
+from tubenerf_flow.timing import HORIZON
 
 _UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "rad", "rad")
 _INPUT_UNITS = ("rad", "rad", "m/s²")
@@ -46,7 +47,7 @@ _INPUT_UNITS = ("rad", "rad", "m/s²")
 class MPCConfig:
     """Horizon and OSQP settings of the RTMPC."""
 
-    horizon: int = 30
+    horizon: int = HORIZON
     """N: prediction steps (the paper's 30 at Ts = 0.1 s, i.e. 3 s)."""
     eps_abs: float = 1e-6
     """OSQP absolute tolerance."""
@@ -345,7 +346,7 @@ class CvxpyRTMPC:
     same QP, and CVXPY takes ~9× longer to canonicalize it.
     """
 
-    def __init__(self, design: TubeDesign, horizon: int = 30, parametric: bool = True, solver: str = "CLARABEL",
+    def __init__(self, design: TubeDesign, horizon: int = HORIZON, parametric: bool = True, solver: str = "CLARABEL",
                  solver_options: dict | None = None, per_step: bool = False):
         self.design, self.n, self.parametric, self.per_step = design, horizon, parametric, per_step
         self.solver, self.solver_options = solver, dict(solver_options or {})

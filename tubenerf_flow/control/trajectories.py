@@ -27,6 +27,7 @@ import numpy as np
 from tubenerf_flow.control.errors import ReferenceOutsideError
 from tubenerf_flow.control.sets import Box
 from tubenerf_flow.frames import GRAVITY_MS2, NX, STATE_NAMES
+from tubenerf_flow.timing import EPISODE_S, TS_S
 
 
 def _smoothstep(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -56,8 +57,8 @@ def _states(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, gravity_ms2: floa
 
 
 def lemniscate(
-    duration_s: float = 30.0,
-    ts_s: float = 0.1,
+    duration_s: float = EPISODE_S,
+    ts_s: float = TS_S,
     peak_speed_ms: float = 3.15,
     half_size_xy_m: tuple[float, float] = (3.5, 0.9),
     centre_xy_m: tuple[float, float] = (0.0, 0.0),
@@ -84,8 +85,8 @@ def lemniscate(
 
 
 def circle(
-    duration_s: float = 30.0,
-    ts_s: float = 0.1,
+    duration_s: float = EPISODE_S,
+    ts_s: float = TS_S,
     peak_speed_ms: float = 2.0,
     radius_m: float = 2.0,
     centre_xy_m: tuple[float, float] = (0.0, 0.0),

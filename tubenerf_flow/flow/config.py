@@ -13,6 +13,7 @@ import dataclasses
 import itertools
 import math
 import re
+import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -267,7 +268,7 @@ def _type_name(t: Any) -> str:
 def coerce(value: Any, t: Any, where: str) -> Any:
     """Check (TOML values) or parse (``-s`` strings) ``value`` as type ``t``."""
     origin = typing.get_origin(t)
-    if origin is typing.Union:
+    if origin is typing.Union or origin is types.UnionType:  # Optional[int], int | None
         args = [a for a in typing.get_args(t) if a is not type(None)]
         if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "")):
             return None
@@ -439,7 +440,11 @@ class Resolver:
         params = {}
         for name, spec in self.specs.items():
             kv = values.get(name, {})
+            ranges = {f.name: f.range for f in spec.fields if f.range is not None}
             try:
+                refused = next((m for k, v in kv.items() if k in ranges and (m := ranges[k].refusal(k, v))), None)
+                if refused:  # the declared range first: its message names the key and the range
+                    raise ValueError(refused)
                 params[name] = spec.params_cls(**kv)
             except (ValueError, TypeError) as e:
                 keys = ", ".join(f"{name}.{k}={v!r}" for k, v in kv.items()) or "defaults"

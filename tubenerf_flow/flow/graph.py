@@ -26,6 +26,7 @@ from typing import Any, Callable
 
 from tubenerf_flow.flow.api import Artifact
 from tubenerf_flow.flow.paths import entry_kind
+from tubenerf_flow.flow.ranges import Range, field_ranges
 
 
 class GraphError(Exception):
@@ -37,6 +38,8 @@ class FieldInfo:
     name: str
     type: Any
     default: Any
+    range: Range | None = None
+    """Declared beside the field (``Annotated[int, Range(1, 300)]``); the engine checks values against it."""
 
 
 @dataclass(frozen=True)
@@ -149,11 +152,11 @@ def load_stage(name: str, file: Path) -> StageSpec:
         inputs.append(pname)
         if type(None) in args:
             optional.add(pname)
-    ftypes = typing.get_type_hints(params_cls)
+    ftypes, ranges = typing.get_type_hints(params_cls), field_ranges(params_cls)
     fields = []
     for f in dataclasses.fields(params_cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        fields.append(FieldInfo(f.name, ftypes[f.name], default))
+        fields.append(FieldInfo(f.name, ftypes[f.name], default, ranges.get(f.name)))
     return StageSpec(
         name=name, file=file, doc=inspect.cleandoc(mod.__doc__ or name).split("\n\n")[0],
         params_cls=params_cls, fields=tuple(fields), run=run, inputs=tuple(inputs),

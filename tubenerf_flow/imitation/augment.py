@@ -10,31 +10,10 @@ from the ancillary controller, real views selected by the tube, camera poses for
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from tubenerf_flow.frames import O_OTHER_IDX, T_IB, perturb_pose
-from tubenerf_flow.imitation.methods import ImitationError
-
-
-@dataclass(frozen=True)
-class AugmentConfig:
-    """Tube-guided augmentation settings (the render stage's, applied to every collected rollout)."""
-
-    n_samples: int
-    """N_samples per step, real and synthetic together."""
-    eps_bar: float = 0.2
-    """ε̄: at most this fraction of a step's samples are real views."""
-    rot_sigma_deg: float = 1.0
-    """Spread of the extrinsic's rotation perturbation (deg, Gaussian per axis)."""
-    trans_sigma_m: float = 0.01
-    """Spread of the extrinsic's translation perturbation (m, Gaussian per axis)."""
-
-    def __post_init__(self):
-        if self.n_samples < 0 or not 0 < self.eps_bar <= 1 or self.rot_sigma_deg < 0 or self.trans_sigma_m < 0:
-            raise ImitationError(f"AugmentConfig n_samples={self.n_samples!r} >= 0, eps_bar={self.eps_bar!r} in (0, 1], "
-                                 f"sigmas >= 0 ({self.rot_sigma_deg!r}, {self.trans_sigma_m!r}) required")
+from tubenerf_flow.imitation.augment_config import AugmentConfig  # noqa: F401 - trainset and rounds import it from here
 
 
 def policy_images(log, width: int) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import camera_extrinsic
+from tubenerf_flow.timing import HORIZON, TS_S
 
 
 SCENES = ("glyphs", "office")
@@ -133,7 +134,7 @@ def open_world(spec: WorldSpec, room: bool = True) -> Iterator[SimWorld]:
             p.disconnect(physics)
 
 
-def task_reference(design, trajectory: str, horizon: int = 30, steps: int | None = None) -> np.ndarray:
+def task_reference(design, trajectory: str, horizon: int = HORIZON, steps: int | None = None) -> np.ndarray:
     """The reference x_des (T+N+1, 8) for a named trajectory, checked inside X̄ (raises
     ``ReferenceOutsideError`` otherwise), optionally cut to ``steps`` control steps."""
     from tubenerf_flow.control.trajectories import extend_reference, reference
@@ -172,7 +173,7 @@ def _grid(t) -> np.ndarray:
 
 def step_times(n: int) -> np.ndarray:
     """The log's times of n control steps, 0 … (n − 1) Ts (s)."""
-    return _grid(np.arange(n) * 0.1)
+    return _grid(np.arange(n) * TS_S)
 
 
 def logged_frames(rollout) -> np.ndarray:

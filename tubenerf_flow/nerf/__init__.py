@@ -7,7 +7,8 @@ density and colour with an occupancy grid for empty-space skipping.
 - :mod:`.rays` camera rays through the OPENCV distortion model (pixel centres at +0.5);
 - :mod:`.field` the field, the scene box, the occupancy and distance grids;
 - :mod:`.march` ray marching (jumps through free space, windows of occupied samples), compositing;
-- :mod:`.train` ``NerfConfig`` and ``fit``;
+- :mod:`.config` ``NerfConfig`` and ``NerfError`` (no torch: the nerf stage's Params extends it);
+- :mod:`.train` ``fit``;
 - :mod:`.render` ``render`` (uint8 images at any resolution), ``psnr``, ``ssim``;
 - :mod:`.io` ``save`` / ``load`` (a state dict and JSON).
 

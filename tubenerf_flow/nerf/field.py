@@ -41,15 +41,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tubenerf_flow.nerf.config import NerfError
 from tubenerf_flow.nerf.rays import Rays
 
 DIST_MAX = 255
 """Distances are stored in cells as uint8, clipped here (a longer free run takes more jumps)."""
 N_CHANNELS = 4  # raw density + RGB logits
-
-
-class NerfError(ValueError):
-    """Bad input to the NeRF library (shapes, box, configuration); the message names the fix."""
 
 
 @dataclass(frozen=True)

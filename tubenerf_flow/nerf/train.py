@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from tubenerf_flow.camera import Camera
+from tubenerf_flow.nerf.config import NerfConfig
 from tubenerf_flow.nerf.field import Field, GradSink, NerfError, SceneBox
 from tubenerf_flow.nerf.march import (MarchSettings, composite_samples, distortion_loss, render_rays,
                                       train_samples)
@@ -42,113 +43,6 @@ from tubenerf_flow.nerf.rays import Rays, camera_directions, world_rays
 ProgressFn = Callable[[int, int, float], None]
 EARLY_LEVEL_SHARE = 0.15
 """Under a time budget, level l < last must end by (l + 1) * 15 % of it; the last level gets the rest."""
-
-
-@dataclass(frozen=True)
-class NerfConfig:
-    """How the field is fitted (every field is checked in ``__post_init__``)."""
-
-    voxel_m: tuple[float, ...] = (0.128, 0.064, 0.032)
-    """Voxel size of each coarse-to-fine level, m (decreasing)."""
-    steps: tuple[int, ...] = (300, 1200, 4000)
-    """Optimizer steps of each level (same length as voxel_m)."""
-    occ_cell_m: float = 0.064
-    """Occupancy-grid cell size, m (empty-space skipping granularity); levels with smaller voxels
-    use cells of their voxel size, and the distance grid for jumps keeps this cell size while
-    training (the fitted field's distance grid has cells of its voxel size)."""
-    step_ratio: float = 0.5
-    """Sample spacing along a ray, in voxels of the current level."""
-    window: int = 16
-    """Samples per window after each jump through free space."""
-    batch_rays: int = 4096
-    """Rays per optimizer step."""
-    lr: float = 0.5
-    """Adam learning rate of the voxel values (raw density and colour logits)."""
-    lr_env: float = 0.05
-    """Adam learning rate of the background environment map."""
-    lr_decay: float = 0.1
-    """Learning rate at the end of a level, as a fraction of the start (exponential decay)."""
-    alpha_init: float = 1e-4
-    """Opacity of one sample step of the initial, empty field."""
-    occ_threshold: float = 0.01
-    """A cell stays occupied if a training ray gives one of its samples at least this weight."""
-    occ_every: int = 600
-    """Rebuild the occupancy grid every this many steps (and at the end of each level)."""
-    occ_every_first: int = 0
-    """The same on the first level (0: ``occ_every``). Its dense grid evaluates every sample of a ray
-    until it is pruned (about 95 a ray on the quick room, 40 when pruned every 100 steps): sooner pruning
-    is faster, for a little PSNR (``benchmarks/NOTES.md``)."""
-    occ_sweep_stride: int = 2
-    """The rebuild renders every this-many-th pixel (in x and y) of the training frames."""
-    weight_distortion: float = 1e-2
-    """Weight of the distortion loss (per metre)."""
-    weight_tv_density: float = 5e-4
-    """Weight of the total variation of the raw density. On the NeRF benchmark (10 min), 5e-4 for
-    both TV weights scored 25.48 dB held out and 24.22 dB in the tube where 1e-4 scored 25.05-25.13
-    and 23.77-23.83 (two runs), for about 1.2x the samples per ray."""
-    weight_tv_color: float = 5e-4
-    """Weight of the total variation of the colour logits."""
-    weight_sparsity: float = 1e-4
-    """Weight of the mean sample opacity (pushes unneeded density to zero)."""
-    weight_opacity: float = 1e-2
-    """Weight of the mean transmittance left at the box exit: the box encloses the scene (a room
-    seen from inside), so rays should end on a surface rather than mix fog with the background."""
-    tv_vertices: int = 8192
-    """Vertices drawn at random per step for the TV terms."""
-    near_m: float = 0.05
-    """Samples start this far from the camera, m."""
-    max_train_samples: int = 256
-    """Sample slots per training ray (a bound on the work of very long rays)."""
-    train_width: int | None = 128
-    """Training resolution (width, px; height keeps the aspect); None trains on the images as given."""
-    render_occ_factor: int = 1
-    """The final occupancy grid (the one rendering skips with) has cells this many times finer
-    than occ_cell_m, pruned by a last pass over every training pixel (1 keeps occ_cell_m)."""
-    max_vertices: int = 20_000_000
-    """Refuse a level that would allocate more vertices than this (memory: 16 bytes each plus
-    optimizer state); the error says how to fix it."""
-    env_hw: tuple[int, int] = (8, 16)
-    """Resolution (elevation, azimuth) of the learned background colour map."""
-    seed: int = 0
-    """Seed of ray batches and sample jitter (fits are bit-identical for a seed on CPU)."""
-    progress_every: int = 50
-    """Steps between calls of the progress callback."""
-
-    def __post_init__(self) -> None:
-        if not self.voxel_m or any(v <= 0 for v in self.voxel_m):
-            raise NerfError(f"NerfConfig.voxel_m must be positive sizes, got {self.voxel_m!r}")
-        if any(b > a for a, b in zip(self.voxel_m, self.voxel_m[1:])):
-            raise NerfError(f"NerfConfig.voxel_m must decrease level by level, got {self.voxel_m!r}")
-        if len(self.steps) != len(self.voxel_m) or any(s < 0 for s in self.steps):
-            raise NerfError(f"NerfConfig.steps needs one count >= 0 per level of voxel_m={self.voxel_m!r}, "
-                            f"got {self.steps!r}")
-        for name in ("occ_cell_m", "step_ratio", "lr", "lr_env", "lr_decay", "alpha_init", "near_m"):
-            if not getattr(self, name) > 0:
-                raise NerfError(f"NerfConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if not 0 < self.alpha_init < 1:
-            raise NerfError(f"NerfConfig.alpha_init must be in (0, 1), got {self.alpha_init!r}")
-        if not 0 <= self.occ_threshold < 1:
-            raise NerfError(f"NerfConfig.occ_threshold must be in [0, 1), got {self.occ_threshold!r}")
-        for name in ("window", "batch_rays", "occ_every", "occ_sweep_stride", "tv_vertices", "render_occ_factor",
-                     "max_vertices",
-                     "max_train_samples", "progress_every"):
-            if not getattr(self, name) >= 1:
-                raise NerfError(f"NerfConfig.{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("weight_distortion", "weight_tv_density", "weight_tv_color", "weight_sparsity",
-                     "weight_opacity", "occ_every_first"):
-            if getattr(self, name) < 0:
-                raise NerfError(f"NerfConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.train_width is not None and self.train_width < 8:
-            raise NerfError(f"NerfConfig.train_width must be >= 8 px or None, got {self.train_width!r}")
-        if len(self.env_hw) != 2 or min(self.env_hw) < 2:
-            raise NerfError(f"NerfConfig.env_hw must be two sizes >= 2, got {self.env_hw!r}")
-
-    def to_json(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
-
-    @classmethod
-    def from_json(cls, d: dict) -> "NerfConfig":
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 @dataclass

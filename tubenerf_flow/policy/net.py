@@ -33,6 +33,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from tubenerf_flow.frames import NU, NX, O_OTHER_IDX
+from tubenerf_flow.timing import HORIZON
 
 N_OTHER = len(O_OTHER_IDX)
 ARCHS = ("squeezenet", "small")
@@ -51,7 +52,7 @@ class StudentConfig:
     or ``"small"`` (5 conv+BN+ReLU layers, about 10x faster to train)."""
     image_hw: tuple[int, int] = (96, 128)
     """Network input size (height, width) in pixels; the paper uses 96 x 128."""
-    horizon_points: int = 31
+    horizon_points: int = HORIZON + 1
     """Points in the reference X_des the network is given, N+1 (the expert's N = 30)."""
     horizon_stride: int = 1
     """Use every k-th point of X_des (index 0, k, 2k, ... and always the last, N)."""

@@ -22,7 +22,7 @@ camera-to-world pose ``T_WC`` (4, 4), in COLMAP's arbitrary world frame and scal
 Outputs written under ``workdir``::
 
     images/000000.png ...      the input frames, named by frame index
-    database.db                COLMAP database (features, matches)
+    database.db                COLMAP database (features, matches), with ``keep_database``
     sparse/0/cameras.bin images.bin points3D.bin   the kept model (opens in the COLMAP GUI)
     colmap.json                intrinsics, poses keyed by frame index and metrics (no timings: those are the stage's metrics)
                                and the warnings (few keypoints; a retry at first_octave -1)
@@ -45,6 +45,7 @@ import pycolmap
 
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.npz import save_npz
+from tubenerf_flow.vision.colmap_config import SUPPORTED_MODELS, ColmapOptions
 from tubenerf_flow.vision.texture import KEYPOINT_WARNING
 
 RESULT_JSON = "colmap.json"
@@ -52,9 +53,6 @@ POINTS_NPZ = "points3d.npz"
 SPARSE_DIR = "sparse/0"
 IMAGES_DIR = "images"
 DATABASE = "database.db"
-
-SUPPORTED_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
-"""COLMAP camera models that are special cases of OPENCV, so they convert to a :class:`Camera`."""
 
 ImageInput = np.ndarray | str | os.PathLike
 
@@ -81,115 +79,6 @@ class ColmapError(RuntimeError):
             lines.append("What to try:")
         lines += [f"  - {c}" for c in self.causes]
         super().__init__("\n".join(lines))
-
-
-@dataclass(frozen=True)
-class ColmapOptions:
-    """How COLMAP extracts, matches and maps."""
-
-    camera_model: str = "OPENCV"
-    """COLMAP camera model shared by all frames: one of SUPPORTED_MODELS (OPENCV = RADTAN)."""
-    max_num_features: int = 4096
-    """SIFT keypoints kept per image."""
-    first_octave: int = -1
-    """SIFT's first octave: -1 (COLMAP's default) upsamples each frame 2x before the pyramid; 0
-    starts at the native resolution, about a quarter of the extraction work and, at 640x480 in the
-    built-in world, 1,650 keypoints a frame instead of 2,600 and a quarter of the matching work."""
-    sequential_overlap: int = 10
-    """Each frame is matched with this many following frames."""
-    quadratic_overlap: bool = True
-    """Also match frames at offsets 2^k beyond the overlap (helps bridge weak stretches)."""
-    loop_detection: bool = False
-    """Also match visually similar distant frames; needs ``vocab_tree_path``."""
-    vocab_tree_path: str | None = None
-    """A COLMAP vocabulary-tree file (e.g. vocab_tree_flickr100K_words32K.bin) for loop
-    detection; it is never downloaded."""
-    ba_global_ratio: float = 1.1
-    """The incremental mapper runs a global bundle adjustment each time the registered frames (or
-    points) grow by this factor (COLMAP's ``ba_global_frames_ratio`` and ``ba_global_points_ratio``,
-    default 1.1); the last one always runs. 1.4 with 30 iterations cut the 100-frame quick
-    demonstration's mapping from 106 to 74 CPU s for the same poses."""
-    ba_global_max_num_iterations: int | None = None
-    """Solver iterations of each global bundle adjustment (None: COLMAP's default)."""
-    min_num_matches: int = 15
-    """Verified matches for a frame pair to count in mapping."""
-    init_min_tri_angle_deg: float = 8.0
-    """Smallest triangulation angle of the initial image pair. COLMAP's 16° made the mapper start
-    from a wide pair with few matches and converge to a warped model (all frames registered,
-    0.8 px, camera centres 0.5-0.9 m off after a Sim(3)) on 3 of 4 short 24-frame flights
-    of the built-in world; 8° gave 0.24 px and 1-2 mm on all 4."""
-    refine_focal_length: bool = True
-    """Refine fx, fy in bundle adjustment (else keep the prior)."""
-    refine_principal_point: bool = False
-    """Refine cx, cy in bundle adjustment (ill-conditioned on short sequences)."""
-    refine_distortion: bool = True
-    """Refine the distortion parameters in bundle adjustment."""
-    min_registered_ratio: float = 0.9
-    """Floor: fewer registered frames than this fraction of the input raises :class:`ColmapError`."""
-    max_reproj_px: float = 1.5
-    """Floor: a mean reprojection error above this (px) raises :class:`ColmapError` (0 = none). The
-    built-in world gives 0.2-0.4 px, the realistic room of issue 31 0.51-0.63 px; a model that does
-    not fit its own observations is off by pixels."""
-    min_points: int = 500
-    """Floor: fewer 3D points than this in the kept model raises :class:`ColmapError` (0 = none): the
-    poses and the scene box rest on them. 24 frames at 320x240 of the built-in world give 3,555 (the
-    same room without texture 355, its cameras 3.9 cm off against 0.3 cm); 100 frames of a realistic
-    room 702 at first_octave 0 (cameras 5.9 mm off) and 3,663 at -1 (3.6 mm)."""
-    min_track_length: float = 3.0
-    """Floor: a mean track length (frames that observe each 3D point) below this raises
-    :class:`ColmapError` (0 = none): points seen by two or three frames tie the poses together loosely.
-    The built-in world gives 6.4-8.1, the same room without texture 5.8."""
-    min_median_keypoints: int = 0
-    """Optional floor: fewer SIFT keypoints than this in the median frame raises :class:`ColmapError`
-    even when the reconstruction passes the floors above (0 = none, the default: a keypoint count
-    is a proxy; below ``KEYPOINT_WARNING`` it is a warning in ``ColmapResult.warnings``)."""
-    retry_first_octave: bool = True
-    """When a floor fails at ``first_octave = 0``, extract, match and map once more at -1 (SIFT on
-    the frames upsampled 2x: more keypoints from the same frames) and judge that instead."""
-    fix_prefix: str = ""
-    """Prefix of the option names that messages print (the colmap stage passes ``colmap.``, so a
-    message names ``colmap.max_reproj_px`` and ``-s colmap.first_octave=-1``)."""
-    num_threads: int = 2
-    """Threads for extraction, matching and mapping (fixed, so reruns agree)."""
-    seed: int = 0
-    """Seed of COLMAP's random number generators (RANSAC, mapping)."""
-    keep_database: bool = True
-    """Keep ``database.db`` in the workdir (for the COLMAP GUI); False deletes it."""
-
-    def __post_init__(self) -> None:
-        if self.camera_model not in SUPPORTED_MODELS:
-            raise ValueError(f"ColmapOptions.camera_model must be one of {SUPPORTED_MODELS}, "
-                             f"got {self.camera_model!r}")
-        if self.max_num_features < 64:
-            raise ValueError(f"ColmapOptions.max_num_features must be >= 64, got {self.max_num_features!r}")
-        if self.first_octave not in (-1, 0, 1):
-            raise ValueError(f"ColmapOptions.first_octave must be -1, 0 or 1, got {self.first_octave!r}")
-        if not self.ba_global_ratio > 1.0:
-            raise ValueError(f"ColmapOptions.ba_global_ratio must be > 1, got {self.ba_global_ratio!r}")
-        if self.ba_global_max_num_iterations is not None and self.ba_global_max_num_iterations < 1:
-            raise ValueError(f"ColmapOptions.ba_global_max_num_iterations must be >= 1 or None, "
-                             f"got {self.ba_global_max_num_iterations!r}")
-        if self.sequential_overlap < 1:
-            raise ValueError(f"ColmapOptions.sequential_overlap must be >= 1, got {self.sequential_overlap!r}")
-        if self.loop_detection and not self.vocab_tree_path:
-            raise ValueError("ColmapOptions.loop_detection=True needs vocab_tree_path: a COLMAP "
-                             "vocabulary-tree file (e.g. vocab_tree_flickr100K_words32K.bin from "
-                             "colmap.github.io), which is never downloaded here; set "
-                             "vocab_tree_path to a local copy or turn loop_detection off")
-        if self.min_num_matches < 5:
-            raise ValueError(f"ColmapOptions.min_num_matches must be >= 5, got {self.min_num_matches!r}")
-        if not 0.0 < self.min_registered_ratio <= 1.0:
-            raise ValueError(f"ColmapOptions.min_registered_ratio must be in (0, 1], "
-                             f"got {self.min_registered_ratio!r}")
-        if not 0 < self.init_min_tri_angle_deg < 90:
-            raise ValueError(f"ColmapOptions.init_min_tri_angle_deg must be in (0, 90), "
-                             f"got {self.init_min_tri_angle_deg!r}")
-        if self.num_threads < 1:
-            raise ValueError(f"ColmapOptions.num_threads must be >= 1, got {self.num_threads!r}")
-        if self.max_reproj_px < 0 or self.min_points < 0 or self.min_track_length < 0 or self.min_median_keypoints < 0:
-            raise ValueError(f"ColmapOptions.max_reproj_px, min_points, min_track_length and min_median_keypoints "
-                             f"must be >= 0, got {self.max_reproj_px!r}, {self.min_points!r}, "
-                             f"{self.min_track_length!r}, {self.min_median_keypoints!r}")
 
 
 @dataclass(frozen=True)
@@ -361,9 +250,9 @@ def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
         # Setting camera_params marks the camera has_prior_focal_length in COLMAP.
         reader.camera_params = _camera_params_string(prior, options.camera_model)
     extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = options.num_threads
+    extraction.num_threads = options.threads
     extraction.use_gpu = False
-    extraction.sift.max_num_features = options.max_num_features
+    extraction.sift.max_num_features = options.max_features
     extraction.sift.first_octave = options.first_octave
     pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction,
@@ -372,15 +261,15 @@ def _extract(db: Path, image_dir: Path, names: list[str], size: tuple[int, int],
 
 def _match(db: Path, options: ColmapOptions) -> None:
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = options.num_threads
+    matching.num_threads = options.threads
     matching.use_gpu = False
     pairing = pycolmap.SequentialPairingOptions()
-    pairing.overlap = options.sequential_overlap
+    pairing.overlap = options.overlap
     pairing.quadratic_overlap = options.quadratic_overlap
-    pairing.num_threads = options.num_threads
+    pairing.num_threads = options.threads
     pairing.loop_detection = options.loop_detection
     if options.loop_detection:
-        vocab = Path(str(options.vocab_tree_path))
+        vocab = Path(options.vocab_tree_path)
         if not vocab.is_file():
             raise ColmapInputError(f"vocab_tree_path {vocab} is not a file: loop detection needs a local "
                                    "COLMAP vocabulary tree (it is never downloaded); fix the path or "
@@ -396,20 +285,20 @@ def _map(db: Path, image_dir: Path, out_dir: Path, options: ColmapOptions) -> di
     pipe = pycolmap.IncrementalPipelineOptions()
     pipe.multiple_models = True
     pipe.min_num_matches = options.min_num_matches
-    pipe.num_threads = options.num_threads
+    pipe.num_threads = options.threads
     pipe.random_seed = options.seed
     pipe.mapper.random_seed = options.seed
-    pipe.mapper.num_threads = options.num_threads
+    pipe.mapper.num_threads = options.threads
     pipe.triangulation.random_seed = options.seed
     pipe.mapper.init_min_tri_angle = options.init_min_tri_angle_deg
     pipe.ba_global_frames_ratio = pipe.ba_global_points_ratio = options.ba_global_ratio
-    if options.ba_global_max_num_iterations is not None:
-        pipe.ba_global_max_num_iterations = options.ba_global_max_num_iterations
-    pipe.ba_refine_focal_length = options.refine_focal_length
+    pipe.ba_global_max_num_iterations = options.ba_global_iterations
+    distortion = options.refine_intrinsics and options.refine_distortion
+    pipe.ba_refine_focal_length = options.refine_intrinsics
     pipe.ba_refine_principal_point = options.refine_principal_point
-    pipe.ba_refine_extra_params = options.refine_distortion
-    pipe.mapper.abs_pose_refine_focal_length = options.refine_focal_length
-    pipe.mapper.abs_pose_refine_extra_params = options.refine_distortion
+    pipe.ba_refine_extra_params = distortion
+    pipe.mapper.abs_pose_refine_focal_length = options.refine_intrinsics
+    pipe.mapper.abs_pose_refine_extra_params = distortion
     out_dir.mkdir(parents=True, exist_ok=True)
     return pycolmap.incremental_mapping(db, image_dir, out_dir, options=pipe)
 

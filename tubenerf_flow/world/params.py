@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from tubenerf_flow.frames import GRAVITY_MS2
+from tubenerf_flow.timing import CONTROL_HZ
 from tubenerf_flow.world.errors import WorldConfigError
 
 
@@ -48,7 +49,7 @@ class MultirotorParams:
     """PyBullet step rate (Hz)."""
     attitude_hz: int = 120
     """Rate of the attitude loop (Hz); the torque is held between its ticks."""
-    control_hz: int = 10
+    control_hz: int = CONTROL_HZ
     """Rate of the high-level input u (Hz); u is held for 1 / control_hz s (the paper's Ts)."""
     tau_roll_s: float = 0.2
     """Time constant of the first-order roll response that the attitude loop reproduces (s);
