@@ -23,6 +23,7 @@ import weakref
 import numpy as np
 
 from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, ImitationError
+from tubenerf_flow.imitation.seeds import WIND_SEED
 
 
 def stage_cost(xs: np.ndarray, us: np.ndarray, x_des: np.ndarray, q: np.ndarray, r: np.ndarray) -> float:
@@ -45,8 +46,8 @@ def env_wind(env: str, rng: np.random.Generator, weight_n: float,
 def plan_episodes(envs, episodes: int, steps: int, x_des: np.ndarray, noise_scale: float,
                   wind_weight_frac: tuple[float, float], seed: int) -> list[dict]:
     """The evaluation episodes, as plain JSON for the executor: per environment ``episodes`` of
-    them, episode k of env e seeded ``seed + 1000 e' + k`` (e' = 1 with wind), winds drawn in order
-    from generator ``seed``."""
+    them, episode k of env e seeded ``seed + WIND_SEED e' + k`` (e' = 1 with wind), winds drawn in
+    order from generator ``seed``."""
     from tubenerf_flow.world.params import MultirotorParams
 
     rng = np.random.default_rng(seed)
@@ -55,7 +56,7 @@ def plan_episodes(envs, episodes: int, steps: int, x_des: np.ndarray, noise_scal
     for env in envs:
         for k in range(episodes):
             wind = env_wind(env, rng, weight_n, wind_weight_frac)
-            eps.append({"env": env, "seed": int(seed + 1000 * (env == "noise+wind") + k), "steps": steps,
+            eps.append({"env": env, "seed": int(seed + WIND_SEED * (env == "noise+wind") + k), "steps": steps,
                         "x_des": x_des.tolist(), "noise_scale": noise_scale,
                         "wind_force_n": None if wind is None else wind.tolist()})
     return eps

@@ -26,6 +26,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, ImitationError, parse_method
+from tubenerf_flow.imitation.seeds import SCORE_SEED
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,7 @@ def _score(sim, design, result, x_ref, cfg: RoundsConfig, steps_demo: int, devic
         return {}, 0.0
     t0 = time.perf_counter()
     score = score_policy(sim, design, StudentController(result.model, device), x_ref, tuple(cfg.score_envs),
-                         cfg.score_episodes, cfg.score_steps or steps_demo, seed=10_000 + cfg.seed, noise_scale=1.0,
+                         cfg.score_episodes, cfg.score_steps or steps_demo, seed=SCORE_SEED + cfg.seed, noise_scale=1.0,
                          wind_weight_frac=tuple(cfg.wind_weight_frac))
     return score, round(time.perf_counter() - t0, 2)
 

@@ -32,6 +32,7 @@ import numpy as np
 from tubenerf_flow.frames import NX
 from tubenerf_flow.imitation.augment import AugmentConfig, n_real, o_other, real_candidates, tube_samples
 from tubenerf_flow.imitation.methods import ImitationError
+from tubenerf_flow.imitation.seeds import MIX_SEED
 from tubenerf_flow.policy.dataset import (FIELDS, FORMAT, SOURCE_DEMO, SOURCE_REAL, SOURCE_SYNTHETIC, ShardWriter,
                                           read_index, trainset_dtypes)
 
@@ -233,13 +234,13 @@ def write_round(folder: str | Path, sim, design, rollouts: list, first_demo: int
     ``first_demo``, ``first_demo`` + 1, …), plus their tube-guided augmentation rendered in the
     NeRF-camera simulator ``sim`` when ``augment`` is given, each rollout's own observations being
     its real views. Rollout j's tube samples draw from ``[*seed, j, t]``, shard s is mixed with
-    ``[*seed, 1_000_000 + s]``."""
+    ``[*seed, MIX_SEED + s]`` (``imitation.seeds``)."""
     demos = [Demonstration.from_rollout(r) for r in rollouts]
     reals = [RealViews.own(d, design, seed[0]) for d in demos] if augment else None
     meta = {"collected": True, "demos": list(range(first_demo, first_demo + len(demos))),
             "n_samples": augment.n_samples if augment else 0}
     return write_trainset(folder, demos, reals, design, sim.T_BC, sim.render_batch, augment, n_shards,
-                          [(*seed, j) for j in range(len(demos))], lambda s: (*seed, 1_000_000 + s), randomize, meta,
+                          [(*seed, j) for j in range(len(demos))], lambda s: (*seed, MIX_SEED + s), randomize, meta,
                           first_demo, horizon)
 
 
