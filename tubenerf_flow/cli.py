@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rehash every output it reuses (catches damage that kept size and mtime); a damaged one is rebuilt")
     p.add_argument("--json", action="store_true", help="one JSON object per line per stage event")
     p.add_argument("--executor", choices=["local", "serial", "ray"], help="fan-out executor (default from pipeline.toml)")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="build each stage as a task on the Ray cluster at ADDR (HEAD:6379; implies --executor ray; "
+                   "the store stays here, see the README's 'At scale')")
     p.add_argument("--rerun", nargs="?", const="rerun+http://127.0.0.1:9876/proxy", metavar="ADDR",
                    help="stream running stages to a listening Rerun viewer (localhost)")
     _selection(p)
@@ -244,6 +247,13 @@ def open_pipeline(args, write: bool = False, check_store: bool = True, create: b
     executor = dict(config.section("executor")) or {"kind": "local"}
     if getattr(args, "executor", None):
         executor["kind"] = args.executor
+    if getattr(args, "ray_address", None) is not None:
+        if not args.ray_address.strip():
+            raise UsageError("--ray-address: an empty value; give the cluster's address, HEAD:6379, or leave it out")
+        if args.executor not in (None, "ray"):
+            raise UsageError(f"--ray-address {args.ray_address} builds on a Ray cluster; drop --executor {args.executor}, "
+                             "or the address")
+        executor.update(kind="ray", address=args.ray_address)
     pipe = Pipeline(root, specs, config, store, device=device, executor=executor,
                     rehash=True if getattr(args, "verify", False) else None)
     profile = args.profile or config.default_profile

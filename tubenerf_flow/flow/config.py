@@ -83,6 +83,7 @@ _PROFILE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
 MAX_VARIANTS = 1000
 """Most variants one sweep (``-s`` comma lists, their product) may make."""
 EXECUTOR_KINDS = ("local", "serial", "ray")
+EXECUTOR_KEYS = ("kind", "workers", "address", "resources")
 
 
 def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
@@ -217,14 +218,18 @@ def _check_executor(config: PipelineConfig, ex: Any) -> None:
         raise ConfigError(f"{config.where('executor')}: expected a table with kind = \"local\", got {ex!r}")
     for k, v in ex.items():
         where = config.where("executor", key=k)
-        if k not in ("kind", "workers", "address"):
-            raise ConfigError(f"{where}: unknown key{_nearest(k, ('kind', 'workers', 'address'))}; keys: kind, workers, address")
+        if k not in EXECUTOR_KEYS:
+            raise ConfigError(f"{where}: unknown key{_nearest(k, EXECUTOR_KEYS)}; keys: {', '.join(EXECUTOR_KEYS)}")
         if k == "kind" and v not in EXECUTOR_KINDS:
             raise ConfigError(f"{where} = {v!r}: allowed values are {', '.join(EXECUTOR_KINDS)}{_nearest(str(v), EXECUTOR_KINDS)}")
         if k == "workers" and (type(v) is not int or v < 1):
             raise ConfigError(f"{where} = {v!r}: expected an int >= 1 (processes of the fan-out)")
         if k == "address" and not isinstance(v, str):
             raise ConfigError(f"{where} = {v!r}: expected a string such as \"auto\" or \"HEAD:6379\"")
+        if k == "resources" and not (isinstance(v, dict) and all(
+                isinstance(n, (int, float)) and not isinstance(n, bool) and n >= 0 for n in v.values())):
+            raise ConfigError(f"{where} = {v!r}: expected a table of Ray resources each stage task asks for, "
+                              "such as {CPU = 2, build = 1} (numbers >= 0)")
 
 
 def _check_preset(config: PipelineConfig, resolver: "Resolver", selector: str, options: Any) -> None:

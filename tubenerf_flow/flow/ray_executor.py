@@ -4,10 +4,10 @@ Each worker is a Ray actor that calls ``setup`` once (a NeRF or a policy stays l
 actor) and then ``task(state, item)`` for the items it is given. Items come back in order,
 so results are identical to the local executor's. Ray starts only when a stage that fans
 out actually runs (the first ``map``): a no-op run never imports it. With ``address`` it
-joins a running cluster (``ray start --head`` on one machine, ``ray start --address=HEAD:6379``
-on the others); without it, a local Ray with ``workers`` CPUs is started for the stage.
-Tasks must write big results to the (shared) store folder and return small things
-(file names and digests), never big arrays.
+joins a running cluster; without it, a local Ray with ``workers`` CPUs is started for the stage.
+Tasks must write big results to the stage's output folder and return small things (file names and
+digests), never big arrays. (The runner, given a Ray address, builds whole stages on the cluster
+instead, each with a process pool on its node: flow/ray_cluster.py.)
 """
 
 from __future__ import annotations

@@ -127,6 +127,9 @@ class Pipeline:
         self._files = FileDigests(store.root)
         self._procs: set = set()  # the running stage processes (subprocess.Popen), stopped on an interrupt
         self._procs_lock = threading.Lock()
+        self.cluster: Any = None
+        """While :meth:`execute` runs with a Ray address: the :class:`~tubenerf_flow.flow.ray_cluster.RayStages`
+        that builds each stage as a task on the cluster (the runner stays the one committer)."""
 
     def save_caches(self) -> None:
         """Save what planning learnt (code and file digests); skipped on a store this user cannot
@@ -275,7 +278,10 @@ class Pipeline:
         pending = [n for n in order if n.plan_id not in done and (only is None or n.plan_id in only)]
         running: dict = {}
         stop = threading.Event()
-        with _signals_interrupt(), ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        remote = bool(pending) and self.executor.get("kind") == "ray" and bool(self.executor.get("address"))
+        if remote:
+            jobs = len(pending)  # every stage whose inputs are built goes to the cluster; Ray queues them
+        with _signals_interrupt(), self._on_cluster(remote), ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
             try:
                 while pending or running:
                     if failed is None:
@@ -306,6 +312,23 @@ class Pipeline:
                 raise
         self.save_caches()
         return events
+
+    @contextlib.contextmanager
+    def _on_cluster(self, remote: bool):
+        """With ``remote``, :attr:`cluster` connected to the Ray address for the block (closed once the
+        builds' threads are done)."""
+        if not remote:
+            yield
+            return
+        from tubenerf_flow.flow.ray_cluster import RayStages
+
+        self.cluster = RayStages(self.executor, self.root, self.store.root)
+        try:
+            self.cluster.start()
+            yield
+        finally:
+            self.cluster.close()
+            self.cluster = None
 
     def repair_set(self, order: list[Node]) -> list[Node]:
         """The nodes ``verify --repair`` rebuilds: each whose output is corrupt, and below it each
@@ -432,6 +455,8 @@ class Pipeline:
         """SIGTERM every running stage process, SIGKILL those still there after STOP_GRACE_S."""
         import subprocess
 
+        if self.cluster is not None:
+            self.cluster.cancel()
         with self._procs_lock:
             procs = list(self._procs)
         for proc in procs:
@@ -445,10 +470,22 @@ class Pipeline:
                 with contextlib.suppress(ProcessLookupError):
                     proc.kill()
 
-    def _run_worker(self, node: Node, staging: Path, log_path: Path, on_progress, stop, after_stage) -> dict:
-        import subprocess
+    @contextlib.contextmanager
+    def _tracked(self, proc, stop):
+        """While the block runs, ``proc`` is among the stage processes an interrupt stops."""
+        with self._procs_lock:
+            self._procs.add(proc)
+        if stop.is_set():
+            proc.terminate()
+        try:
+            yield
+        finally:
+            with self._procs_lock:
+                self._procs.discard(proc)
 
+    def _run_worker(self, node: Node, staging: Path, log_path: Path, on_progress, stop, after_stage) -> dict:
         from tubenerf_flow.flow.store import _rmtree
+        from tubenerf_flow.flow.worker import spawn
 
         spec = {
             "root": str(self.root),
@@ -473,36 +510,16 @@ class Pipeline:
         run_dir = staging.with_name(staging.name + ".run")
         spec_path, result_path, tmp = run_dir / "spec.json", run_dir / "result.json", run_dir / "tmp"
         spec.update(result=str(result_path), tmp=str(tmp))
+        if self.cluster is not None:  # built on a Ray node, its inputs and output sent as bytes
+            result, rc = self.cluster.build(dict(spec, versions=node.parts["versions"]), staging, log_path, stop)
+            return result or {"status": "error", "message": f"stage {node.stage} crashed on a Ray node (exit code {rc}); see {log_path}"}
         try:
             tmp.mkdir(parents=True)
             with naming(spec_path):
                 spec_path.write_text(json.dumps(spec))
-            r, w = os.pipe()
             env = dict(os.environ, TMPDIR=str(tmp),
                        PYTHONPATH=os.pathsep.join([*filter(None, [import_path(self.root)]), os.environ.get("PYTHONPATH", "")]))
-            proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
-                                    pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
-            os.close(w)
-            with self._procs_lock:
-                self._procs.add(proc)
-            if stop.is_set():
-                proc.terminate()
-            try:
-                piped: dict = {}
-                with os.fdopen(r) as events:
-                    for line in events:
-                        try:
-                            event = json.loads(line)
-                        except json.JSONDecodeError:
-                            continue
-                        if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
-                            piped = event.get("result") or {}
-                        else:
-                            on_progress(event)
-                rc = proc.wait()
-            finally:
-                with self._procs_lock:
-                    self._procs.discard(proc)
+            rc, piped = spawn(spec_path, env, on_progress, lambda proc: self._tracked(proc, stop))
             result = _read_json(result_path) or piped
         finally:
             _rmtree(run_dir)

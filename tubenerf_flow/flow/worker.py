@@ -66,7 +66,8 @@ def main(spec_path: str, fd: int) -> int:
         executor = make_executor(spec["executor"])
         ctx = Context(stage=spec["stage"], out=Path(spec["out"]), device=spec["device"], executor=executor,
                       emit=emit, log=logging.getLogger(f"stage.{spec['stage']}"))
-        logging.getLogger(f"stage.{spec['stage']}").info("running with params %s", spec["params"])
+        logging.getLogger(f"stage.{spec['stage']}").info("running with params %s; inputs in %s", spec["params"],
+                                                          {n: a["path"] for n, a in spec["inputs"].items()})
         _run_profiled(stage.run, ctx, params, inputs, os.environ.get("TUBENERF_FLOW_PROFILE"), spec["log_path"])
         result = {"status": "ok", "metrics": json.loads(json.dumps(ctx.metrics, default=_plain))}
         if spec.get("after_stage"):
@@ -97,6 +98,32 @@ def main(spec_path: str, fd: int) -> int:
     except OSError:
         pass
     return 0 if result["status"] == "ok" else 1
+
+
+def spawn(spec_path: Path, env: dict, on_progress=lambda event: None, track=None) -> tuple[int, dict]:
+    """Run ``python -m tubenerf_flow.flow.worker SPEC FD`` to its end, its progress events passed to
+    ``on_progress``: (exit code, the result it sent down the pipe, ``{}`` if none). ``track(proc)``, a
+    context manager, holds while the process runs (the runner's, to stop it on an interrupt)."""
+    import contextlib
+    import subprocess
+
+    r, w = os.pipe()
+    proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
+                            pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
+    os.close(w)
+    with (track or contextlib.nullcontext)(proc):
+        piped: dict = {}
+        with os.fdopen(r) as events:
+            for line in events:
+                try:
+                    event = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
+                    piped = event.get("result") or {}
+                else:
+                    on_progress(event)
+        return proc.wait(), piped
 
 
 def _print_exc() -> None:
