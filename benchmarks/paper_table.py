@@ -1,51 +1,50 @@
-"""The paper's "analysis at convergence" table (Table II of Tube-NeRF, Sec. VI-A), reproduced by the
-pipeline: every imitation method × {noise, noise+wind} × {success rate, expert gap, demonstrations
-needed to reach 70 % success}, our numbers printed beside the paper's.
+"""The paper's study (Tube-NeRF Sec. VI-A, "Evaluation details"), run by the pipeline: Table II
+("analysis at convergence") with the paper's numbers beside ours, and Fig. 4 (episode length against
+demonstrations and against training time, 95 % confidence intervals over seeds).
 
-It drives the command line only: one ``tubenerf-flow run evaluate --profile P -s train.method=a,b,…
--s train.seed=0,1,… -s train.rounds=R`` sweep per group of methods, then ``show train`` and
-``show evaluate --json`` per variant (so every number is a cached, content-addressed artifact that
-``tubenerf-flow view`` can open).
+Every method runs rounds (the train stage): K new demonstrations (K = 1 for Tube-NeRF, 10 otherwise;
+round 1 is the one demonstration for every method), the student updated, then evaluated 10 times per
+environment in the NeRF-camera simulator (``train.score_episodes``, the paper's evaluation). Per round
+the train stage logs the demonstrations so far, success, episode length, expert gap and the time so
+far (collection + training). The study is one sweep per method of cached variants
+(``tubenerf-flow run evaluate -s train.method=M -s train.seed=0,1,… -s train.rounds=R``): stopping
+it and starting it again resumes, and more seeds reuse the seeds already built. Then ``show --json``
+gives each variant's manifests, and everything below is read from them:
 
-- success rate and expert gap: the evaluate stage (the world's own camera, ``evaluate.episodes``
-  episodes per environment), after the last round, averaged over seeds; the paper evaluates the
-  baselines after 150 demonstrations and Tube-NeRF after 2;
-- demonstrations to 70 %: from train's ``rounds_log``, the quick closed-loop score in the
-  NeRF-camera simulator after every round (as the paper's study, which renders with the NeRF):
-  the demonstrations of the first round whose success rate, averaged over seeds, reaches 70 %;
-- collection violations: rollouts that left X during collection (the paper's "Safe" column);
-- wall s: collection + training time in the train stage at the last round (mean over seeds);
-- time to full length (the paper's training-time figure): seconds until the first round whose quick
-  score, averaged over seeds, flies the whole episode in that environment: the tube-guided data
-  generation of round 1 (the render and randomize stages' run times) plus the train stage's
-  collection and training up to that round. The NeRF, needed by every method here (the baselines
-  collect in the NeRF-camera simulator), is not counted, as in the paper. The last line divides
-  each Tube-NeRF time by the best DR time; where DR never got there, its time so far bounds it.
+- success, expert gap: the last round's score in the NeRF camera (as the paper), and beside it the
+  evaluate stage (``evaluate.camera``, by default the world's own camera, the "real" one);
+- demonstrations to 70 %: the first round whose seed-averaged success reaches 70 %;
+- safe: no collected rollout left X (the paper's "Safe" column);
+- training time, in wall seconds on this machine: round 1's data (the render and randomize stages'
+  run times: the tube-guided views for Tube-NeRF) plus the train stage's collection and training
+  up to that round; the NeRF (needed by every method: the rounds fly in the NeRF-camera simulator)
+  is left out, as in the paper, and reported apart. The train stage's process CPU seconds are in the
+  JSON beside. The ratio: Tube-NeRF's time to a full-length episode over the best DR method's.
 
-    python benchmarks/paper_table.py --profile tiny [--methods bc,dagger,...] [--seeds 1] [--first-seed 0] [--json]
-    python benchmarks/paper_table.py --profile paper --seeds 10      # the paper's protocol (long)
+    python benchmarks/paper_table.py --profile quick --store /somewhere/outside/the/tree \\
+        [--methods bc,dagger,…] [--seeds 1] [--tn-seeds 2] [--rounds 7,2] [--out benchmarks/results]
 
-``--profile tiny`` needs about 2-4 min per method on a shared 2-core CPU once the tiny upstream (NeRF) is built
-(NeRF renders dominate): K = 1 per round, 15-step collections and score episodes, 3 epochs, N_samples × 1/25.
+It writes ``paper_table-<profile>.md``, ``paper_table-<profile>.json`` and ``paper_fig4-<profile>.png``
+into ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
-from tubenerf_flow.imitation.methods import ENVS, METHODS  # noqa: E402
-STAGES = ("render", "randomize", "train", "evaluate")
+sys.path.insert(0, str(REPO))
+from tubenerf_flow.imitation.methods import ENVS, METHODS, ImitationError, parse_method  # noqa: E402
 
-PAPER = {  # Table "analysis at convergence": success %, expert gap %, demonstrations to 70 % (None: "-")
+PAPER = {  # Table II: success %, expert gap %, demonstrations to 70 % (None: "-"), safe; (noise, noise + wind)
     "bc": {"success": (95.5, 13.0), "gap": (83.1, 21.3), "demos70": (30, None), "safe": True},
     "dagger": {"success": (60.5, 45.5), "gap": (138.6, 43.0), "demos70": (None, None), "safe": False},
     "dr-bc": {"success": (80.0, 46.5), "gap": (72.5, 59.2), "demos70": (20, 90), "safe": True},
@@ -55,239 +54,376 @@ PAPER = {  # Table "analysis at convergence": success %, expert gap %, demonstra
     "tn50-bc": {"success": (100.0, 100.0), "gap": (18.4, 11.8), "demos70": (1, 1), "safe": True},
     "tn50-dagger": {"success": (100.0, 100.0), "gap": (15.4, 11.2), "demos70": (1, 1), "safe": True},
 }
+PAPER_PROTOCOL = {"seeds": 10, "baseline_demos": 150, "tn_demos": 2, "episodes": 10}
 
-ROUNDS = {  # (baselines, Tube-NeRF): the paper evaluates after 150 (15 rounds of K = 10) and 2 demonstrations
+ROUNDS = {  # (baselines, Tube-NeRF): round 1 is 1 demonstration, then K a round (10 for the baselines)
     "tiny": (2, 2),
-    "quick": (3, 2),
-    "paper": (15, 2),
+    "quick": (7, 2),    # 61 demonstrations
+    "paper": (16, 2),   # 151: the paper evaluates the baselines after 150
 }
-TINY_TRAIN = ("train.demos_per_round=1", "train.collect_steps=15", "train.score_steps=15", "train.score_episodes=1",
-              "train.max_epochs=3", "train.patience=2")
+SAMPLE_SCALE = {"tiny": 0.32}  # tn100 -> tn32 (the tiny profile's own), tn50 -> tn16; 1 elsewhere
+UPSTREAM = ("render", "randomize", "nerf")
 
 
-def cli(args: list[str], store: str | None, timeout_s: float) -> subprocess.CompletedProcess:
+# ---------------------------------------------------------------- building (the pipeline's CLI)
+
+def cli(args: list[str], store: str | None, timeout_s: float, stream: bool = False) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     if store:
         env["TUBENERF_STORE"] = store
-    return subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", *args], capture_output=True, text=True,
-                          cwd=REPO, env=env, timeout=timeout_s)
+    return subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", *args], stdout=subprocess.PIPE,
+                          stderr=None if stream else subprocess.PIPE, text=True, cwd=REPO, env=env, timeout=timeout_s)
 
 
-def groups(methods: list[str], profile: str, seeds: list[int], rounds: tuple[int, int], sample_scale: float) -> list[dict]:
-    """Sweeps that share their extra keys: the baselines, then Tube-NeRF (per N_samples when scaled)."""
-    base = [m for m in methods if not m.startswith("tn")]
+def run_name(method: str, scale: float) -> str:
+    """The method as run: a Tube-NeRF method at ``scale`` × its N_samples is ``tn<N'>-*`` (the name says
+    what is rendered)."""
+    m = parse_method(method)
+    return f"tn{max(1, round(m.n_samples * scale))}-{m.imitation}" if m.augments and scale != 1 else method
+
+
+def selection(profile: str, name: str, seeds: list[int], rounds: int) -> list[str]:
+    keys = [f"train.method={name}", f"train.seed={','.join(map(str, seeds))}", f"train.rounds={rounds}"]
+    if rounds == 1 and parse_method(name).augments:
+        keys.append("train.score_single_round=true")  # round 1 scored (its time to full length)
+    return ["--profile", profile] + [a for kv in keys for a in ("-s", kv)]
+
+
+def build_method(method: str, name: str, profile: str, seeds: list[int], rounds: int, store: str | None,
+                 jobs: int | None, timeout_s: float) -> list[dict]:
+    """Build (or find built) the method's variants, one per seed; returns one record per seed
+    (:func:`record`, or ``{"method", "seed", "error"}``)."""
+    r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds), "--json"] + (["-j", str(jobs)] if jobs else []),
+            store, timeout_s, stream=True)
+    events = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+    failed = [e for e in events if e.get("status") == "failed"]
+    print(f"paper_table: {method}: built {sum(e.get('status') == 'ran' for e in events)} stages", file=sys.stderr, flush=True)
     out = []
-    if base:
-        out.append({"methods": base, "extra": [f"train.rounds={rounds[0]}"]})
-    tn = [m for m in methods if m.startswith("tn")]
-    by_n: dict[str, list[str]] = {}
-    for m in tn:
-        by_n.setdefault(m.split("-")[0], []).append(m)
-    tn_extra = [f"train.rounds={rounds[1]}", "train.score_single_round=true"]  # round 1 scored (time to full)
-    for prefix, ms in by_n.items():  # the method's name says what is rendered: a scaled N runs as tn<n>-*
-        n = max(1, round(int(prefix[2:]) * sample_scale))
-        out.append({"methods": ms, "as": {m: f"tn{n}-{m.split('-', 1)[1]}" for m in ms},
-                    "extra": tn_extra + [f"render.n_samples={n}", "train.demos_per_round=1"]})
-    tiny = list(TINY_TRAIN) if profile == "tiny" else []
-    for g in out:
-        g["extra"] = g["extra"] + tiny
-        g["seeds"] = list(seeds)
-    return out
-
-
-def _sel(profile: str, extra: list[str], **single: object) -> list[str]:
-    args = ["--profile", profile]
-    for kv in extra + [f"train.{k}={v}" for k, v in single.items()]:
-        args += ["-s", kv]
-    return args
-
-
-def run_group(g: dict, profile: str, store: str | None, jobs: int | None, timeout_s: float) -> dict[tuple[str, int], dict]:
-    """Build every variant of the group; returns {(method, seed): {"train": manifest, "evaluate": manifest} or {"error"}}.
-
-    Manifests come from ``show --json`` per variant; where the code changed under the sweep (a
-    shared working tree), ``show`` names a newer key, so the keys the sweep itself printed are
-    read from the store instead (the train manifest's method and seed, and the evaluate manifest
-    whose train input is that train's output).
-    """
-    name = g.get("as", {})
-    sweep = _sel(profile, g["extra"] + [f"train.method={','.join(name.get(m, m) for m in g['methods'])}",
-                                        f"train.seed={','.join(str(s) for s in g['seeds'])}"])
-    r = cli(["run", "evaluate", *sweep, "--json"] + (["-j", str(jobs)] if jobs else []), store, timeout_s)
-    built = _built_by(r.stdout, store)
-    failure = (r.stderr.strip().splitlines() or [f"run exited {r.returncode}"])[-1] if r.returncode else ""
-    out = {}
-    for m in g["methods"]:
-        for s in g["seeds"]:
-            sel = _sel(profile, g["extra"], method=name.get(m, m), seed=s)
-            shown = {st: cli(["show", st, "--json", *sel], store, 120) for st in STAGES}
-            if not any(shown[st].returncode for st in ("train", "evaluate")):
-                out[(m, s)] = {st: json.loads(x.stdout) for st, x in shown.items() if not x.returncode}
-            elif (name.get(m, m), s) in built:
-                out[(m, s)] = built[(name.get(m, m), s)]
-            else:
-                out[(m, s)] = {"error": failure or "; ".join(x.stderr.strip() for x in shown.values() if x.returncode)}
-    return out
-
-
-def _built_by(stdout: str, store: str | None) -> dict[tuple[str, int], dict]:
-    """{(method, seed): {"train", "evaluate"}} manifests of the keys a ``run --json`` printed."""
-    from tubenerf_flow.flow.store import LocalStore
-
-    st = LocalStore(Path(store or os.environ.get("TUBENERF_STORE") or REPO / "artifacts").resolve())
-    keys: dict[str, list[str]] = {"train": [], "evaluate": []}
-    for line in stdout.splitlines():
-        try:
-            ev = json.loads(line)
-        except json.JSONDecodeError:
+    for s in seeds:
+        sel = selection(profile, name, [s], rounds)
+        shown = {st: cli(["show", st, "--json", *sel], store, 300) for st in ("train", "evaluate", *UPSTREAM)}
+        if shown["train"].returncode or shown["evaluate"].returncode:
+            why = "; ".join(f"{f['stage']} failed" for f in failed) or shown["train"].stderr.strip() or shown["evaluate"].stderr.strip()
+            out.append({"method": method, "as": name, "seed": s, "error": why or f"run exited {r.returncode}"})
             continue
-        if ev.get("stage") in keys and ev.get("status") in ("ran", "cached"):
-            keys[ev["stage"]].append(ev["key"])
-    trains = [m for m in (st.manifest("train", k) for k in keys["train"]) if m]
-    evals = [m for m in (st.manifest("evaluate", k) for k in keys["evaluate"]) if m]
-    out = {}
-    for t in trains:
-        e = next((e for e in evals if e["inputs"].get("train") == t["output_digest"]), None)
-        if e is not None:
-            out[(t["params"]["method"], int(t["params"]["seed"]))] = {"train": t, "evaluate": e}
+        ms = {st: json.loads(x.stdout.splitlines()[0]) for st, x in shown.items() if not x.returncode}
+        out.append(record(method, name, s, ms))
     return out
 
 
-def summarize(method: str, runs: list[dict]) -> dict:
-    """Seed-averaged row of the table for one method."""
-    ok = [r for r in runs if "error" not in r]
-    row = {"method": method, "seeds": len(ok), "errors": [r["error"] for r in runs if "error" in r]}
+def record(method: str, name: str, seed: int, ms: dict[str, dict]) -> dict:
+    """What the study reads of one variant's manifests (train, evaluate, and render, randomize, nerf)."""
+    train, ev = ms["train"], ms["evaluate"]
+    rounds = [{"round": e["round"], "demos": e["demos"], "wall_s": e["wall_s"], "cpu_s": e.get("cpu_s"),
+               "collect_violations": e.get("collect_violations", 0), "score": e.get("score", {})}
+              for e in train["metrics"]["rounds_log"]]
+    results = {x["env"]: {k: x[k] for k in ("success_rate", "expert_gap", "episode_length_mean", "episodes", "steps")}
+               for x in ev["metrics"]["results"] if x["env"] in ENVS}
+    tp = train["params"]
+    return {"method": method, "as": name, "seed": seed, "rounds": rounds,
+            "data_s": sum(ms[st]["seconds"] for st in ("render", "randomize") if st in ms),
+            "nerf_s": ms["nerf"]["seconds"] if "nerf" in ms else None, "evaluate": results,
+            "evaluate_camera": ev["params"].get("camera", "world"), "k": train["metrics"].get("demos_per_round"),
+            "score_episodes": tp["score_episodes"], "score_steps": tp["score_steps"]}
+
+
+# ---------------------------------------------------------------- the study's figures (pure)
+
+def mean_ci(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % confidence interval (Student's t; 0 for one value)."""
+    from scipy import stats
+
+    v = [float(x) for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return float("nan"), float("nan")
+    m = sum(v) / len(v)
+    if len(v) < 2:
+        return m, 0.0
+    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
+    return m, float(stats.t.ppf(0.975, len(v) - 1) * sd / math.sqrt(len(v)))
+
+
+def curve(recs: list[dict], env: str) -> list[dict]:
+    """Per round (those every seed ran, with a score): demonstrations, episode length, success and
+    expert gap (mean and 95 % CI over seeds), and the training time so far (mean over seeds)."""
+    out = []
+    for i in range(min(len(r["rounds"]) for r in recs)):
+        scores = [r["rounds"][i]["score"].get(env) for r in recs]
+        if any(s is None for s in scores):
+            continue
+        length, length_ci = mean_ci([s["episode_length_mean"] for s in scores])
+        out.append({"round": i + 1, "demos": recs[0]["rounds"][i]["demos"], "length": length, "length_ci": length_ci,
+                    "success": mean_ci([s["success_rate"] for s in scores])[0],
+                    "gap": mean_ci([s.get("expert_gap", float("nan")) for s in scores])[0],
+                    "steps": scores[0]["steps"],
+                    "time_s": mean_ci([r["data_s"] + r["rounds"][i]["wall_s"] for r in recs])[0],
+                    "time_ci_s": mean_ci([r["data_s"] + r["rounds"][i]["wall_s"] for r in recs])[1],
+                    "train_cpu_s": mean_ci([r["rounds"][i]["cpu_s"] for r in recs])[0]})
+    return out
+
+
+def summarize(method: str, recs: list[dict]) -> dict:
+    """One row of Table II for ``method`` from its seeds' records."""
+    ok = [r for r in recs if "error" not in r]
+    row = {"method": method, "as": recs[0]["as"] if recs else method, "seeds": [r["seed"] for r in ok],
+           "errors": [f"seed {r['seed']}: {r['error']}" for r in recs if "error" in r]}
     if not ok:
         return row
+    row["demos"] = ok[0]["rounds"][-1]["demos"]
+    row["collected"] = sum(len(r["rounds"]) - 1 for r in ok) > 0
+    row["safe"] = all(e["collect_violations"] == 0 for r in ok for e in r["rounds"]) if row["collected"] else None
+    row["nerf_s"] = mean_ci([r["nerf_s"] for r in ok])[0]
+    row["time_s"] = mean_ci([r["data_s"] + r["rounds"][-1]["wall_s"] for r in ok])[0]
+    row["curves"] = {}
     for env in ENVS:
-        res = [next(x for x in r["evaluate"]["metrics"]["results"] if x["env"] == env) for r in ok]
-        row[f"success_{env}"] = 100 * float(np.mean([x["success_rate"] for x in res]))
-        gaps = [x["expert_gap"] for x in res if np.isfinite(x["expert_gap"])]
-        row[f"gap_{env}"] = 100 * float(np.mean(gaps)) if gaps else float("nan")
-        row[f"expert_success_{env}"] = 100 * float(np.mean([x["expert_success_rate"] for x in res]))
-        logs = [r["train"]["metrics"]["rounds_log"] for r in ok]
-        row[f"demos70_{env}"] = _demos_to(logs, env, 0.7)
-        row[f"t_full_{env}"] = _time_to_full(ok, env)
-    last = [r["train"]["metrics"]["rounds_log"][-1] for r in ok]
-    row["demos"] = int(last[0]["demos"])
-    row["wall_s"] = float(np.mean([x["wall_s"] for x in last]))
-    row["total_s"] = float(np.mean([_data_s(r) + x["wall_s"] for r, x in zip(ok, last)]))
-    row["collect_violations"] = int(sum(e.get("collect_violations", 0) for r in ok
-                                        for e in r["train"]["metrics"]["rounds_log"]))
+        c = row["curves"][env] = curve(ok, env)
+        last = c[-1] if c and c[-1]["round"] == len(ok[0]["rounds"]) else None
+        row[f"success_nerf_{env}"] = 100 * last["success"] if last else None
+        row[f"gap_nerf_{env}"] = 100 * last["gap"] if last else None
+        ev = [r["evaluate"][env] for r in ok if env in r["evaluate"]]
+        row[f"success_eval_{env}"] = 100 * mean_ci([e["success_rate"] for e in ev])[0] if ev else None
+        row[f"gap_eval_{env}"] = 100 * mean_ci([e["expert_gap"] for e in ev])[0] if ev else None
+        row[f"demos70_{env}"] = next((p["demos"] for p in c if p["success"] >= 0.7 - 1e-9), None)
+        full = next((p for p in c if p["length"] >= p["steps"] - 1e-6), None)
+        row[f"full_{env}"] = {"time_s": full["time_s"], "demos": full["demos"]} if full else None
     return row
 
 
-def _demos_to(logs: list[list[dict]], env: str, level: float) -> int | None:
-    """Demonstrations of the first round whose seed-averaged score success rate reaches ``level``."""
-    for i in range(min(len(log) for log in logs)):
-        scores = [log[i].get("score", {}).get(env) for log in logs]
-        if all(s is not None for s in scores) and np.mean([s["success_rate"] for s in scores]) >= level - 1e-9:
-            return int(logs[0][i]["demos"])
-    return None
-
-
-def _data_s(run: dict) -> float:
-    """Run time of the stages that make round 1's training set (render: tube-guided views; randomize)."""
-    return float(sum(run[st].get("seconds", 0.0) for st in ("render", "randomize") if st in run))
-
-
-def _time_to_full(ok: list[dict], env: str) -> dict | None:
-    """{"s", "demos"} at the first round whose seed-averaged score episode length is the full
-    episode in ``env``: round-1 data generation + the train stage's wall time to that round."""
-    logs = [r["train"]["metrics"]["rounds_log"] for r in ok]
-    for i in range(min(len(log) for log in logs)):
-        scores = [log[i].get("score", {}).get(env) for log in logs]
-        if all(s is not None for s in scores) and \
-                np.mean([s["episode_length_mean"] for s in scores]) >= scores[0]["steps"] - 1e-6:
-            return {"s": float(np.mean([_data_s(r) + log[i]["wall_s"] for r, log in zip(ok, logs)])),
-                    "demos": int(logs[0][i]["demos"])}
-    return None
-
-
-def print_time_ratios(rows: list[dict]) -> None:
-    """Time to full episode length per method, and Tube-NeRF's over the best DR method's."""
+def time_ratios(rows: list[dict]) -> list[dict]:
+    """Per Tube-NeRF method and environment: its time to a full-length episode over the best DR
+    method's (an upper bound where no DR method got there: its whole time so far)."""
     ok = [r for r in rows if r.get("seeds")]
-    print("\ntime to full episode length in the NeRF-camera score (s, demonstrations); '-': not within the rounds run")
-    for r in ok:
-        cells = [f"{r[f't_full_{e}']['s']:8.0f} s ({r[f't_full_{e}']['demos']:3d})" if r[f"t_full_{e}"] else
-                 f"{'-':>8}   (total {r['total_s']:.0f} s, {r['demos']} demos)" for e in ENVS]
-        print(f"{r['method']:<13} noise {cells[0]}   noise+wind {cells[1]}")
-    dr = [r for r in ok if r["method"].startswith("dr")]
-    for t in (r for r in ok if r["method"].startswith("tn")):
-        for e in ENVS:
-            if not t[f"t_full_{e}"] or not dr:
+    dr = [r for r in ok if parse_method(r["method"]).wind]
+    out = []
+    for t in (r for r in ok if parse_method(r["method"]).augments):
+        for env in ENVS:
+            if not t[f"full_{env}"] or not dr:
                 continue
-            reached = [d[f"t_full_{e}"]["s"] for d in dr if d[f"t_full_{e}"]]
+            reached = [(d[f"full_{env}"]["time_s"], d["method"]) for d in dr if d[f"full_{env}"]]
             if reached:
-                print(f"ratio {t['method']} / best DR, {e}: {t[f't_full_{e}']['s'] / min(reached):.3f} "
-                      f"(target <= 0.5; the paper: < 0.5)")
+                best, who = min(reached)
+                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"]["time_s"] / best, "vs": who,
+                            "bound": False})
             else:
-                longest = max(d["total_s"] for d in dr)
-                print(f"ratio {t['method']} / best DR, {e}: < {t[f't_full_{e}']['s'] / longest:.3f} "
-                      f"(no DR method reached full length in {longest:.0f} s; target <= 0.5)")
+                longest, who = max((d["time_s"], d["method"]) for d in dr)
+                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"]["time_s"] / longest, "vs": who,
+                            "bound": True})
+    return out
 
 
-def _fmt(v, paper, pct: bool = True) -> str:
-    def one(x):
-        if x is None or (isinstance(x, float) and not np.isfinite(x)):
-            return "-"
-        return f"{x:.1f}" if pct else f"{x:d}"
-    return f"{one(v):>6} | {one(paper):>6}"
+def _f(x, fmt: str = "{:.1f}") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
 
 
-def print_table(rows: list[dict]) -> None:
-    head = (f"{'method':<13} {'succ noise':>15} {'succ wind':>15} {'gap noise':>15} {'gap wind':>15} "
-            f"{'demos70 noise':>15} {'demos70 wind':>15} {'demos':>6} {'wall s':>8} {'viol.':>5}")
-    print("ours | paper (success and expert gap in %, demonstrations to 70 % success; '-' never)")
-    print(head)
-    print("-" * len(head))
+def _yes(x) -> str:
+    return "-" if x is None else ("yes" if x else "no")
+
+
+def protocol_lines(protocol: dict) -> list[str]:
+    """Where ours differs from the paper's protocol, one line each."""
+    p, lines = protocol, []
+    for group, seeds in p["seeds"].items():
+        if len(seeds) != PAPER_PROTOCOL["seeds"]:
+            lines.append(f"seeds ({group}): {len(seeds)} ({', '.join(map(str, seeds))}); the paper: {PAPER_PROTOCOL['seeds']}")
+    lines.append(f"baselines evaluated after {p['demos']['baselines']} demonstrations (the paper: 150), Tube-NeRF after "
+                 f"{p['demos']['tube-nerf']} (the paper: 2); round 1 is the one demonstration for every method, then K a "
+                 f"round ({p['k']})")
+    if p["score_episodes"] != PAPER_PROTOCOL["episodes"]:
+        lines.append(f"{p['score_episodes']} evaluation episodes per environment and round (the paper: 10)")
+    lines.append(f"'NeRF cam': the per-round evaluation in the NeRF-camera simulator, as the paper's; 'eval cam': the "
+                 f"evaluate stage beside it, camera {p['evaluate_camera']} ({p['evaluate_episodes']} episodes per "
+                 "environment; the paper has no such column)")
+    if p["sample_scale"] != 1:
+        lines.append(f"Tube-NeRF's N_samples × {p['sample_scale']:g} (run as {', '.join(p['run_as'])})")
+    steps = f"episodes of {p['score_steps']} steps (the paper: 300), " if p["score_steps"] != 300 else ""
+    lines.append(f"profile {p['profile']}: {steps}the profile's student and training settings (the paper's: "
+                 "SqueezeNet 1.1 at 128×96, batch 32, lr 1e-3, <= 50 epochs: the paper profile)")
+    lines.append(f"times: wall seconds on {p['machine']} (the paper: an RTX 3090); the NeRF, {_f(p['nerf_s'], '{:.0f}')} s, "
+                 "is left out as in the paper")
+    return lines
+
+
+def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str) -> str:
+    env_names = {"noise": "noise", "noise+wind": "noise + wind"}
+    out = [f"# Table II (Tube-NeRF, Sec. VI-A): analysis at convergence, ours beside the paper's",
+           "", f"Commit {protocol['commit']}, {protocol['date']}, {protocol['machine']}; "
+           f"`{protocol['command']}`.", "", "Where our protocol differs from the paper's:", ""]
+    out += [f"- {line}" for line in protocol_lines(protocol)]
+    head = ["method", "safe (paper)"]
+    for what in ("success %", "expert gap %"):
+        for env in ENVS:
+            head.append(f"{what} {env_names[env]}: paper / NeRF cam / eval cam")
+    head += [f"demos to 70 % {env_names[e]}: paper / ours" for e in ENVS] + ["demos", "time s"]
+    out += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        p = PAPER[r["method"]]
+        p = PAPER.get(r["method"])
+        name = r["method"] + (f" (as {r['as']})" if r["as"] != r["method"] else "")
         if not r.get("seeds"):
-            print(f"{r['method']:<13} failed: {'; '.join(r['errors'])[:200]}")
+            out.append(f"| {name} | failed: {'; '.join(r['errors'])[:300]} |" + " |" * (len(head) - 2))
             continue
-        cells = [_fmt(r[f"success_{e}"], p["success"][i]) for i, e in enumerate(ENVS)]
-        cells += [_fmt(r[f"gap_{e}"], p["gap"][i]) for i, e in enumerate(ENVS)]
-        cells += [_fmt(r[f"demos70_{e}"], p["demos70"][i], pct=False) for i, e in enumerate(ENVS)]
-        print(f"{r['method']:<13} " + " ".join(f"{c:>15}" for c in cells)
-              + f" {r['demos']:>6d} {r['wall_s']:>8.1f} {r['collect_violations']:>5d}")
+        cells = [name, f"{_yes(r['safe'])} ({_yes(p['safe']) if p else '-'})"]
+        for what, key in (("success", "success"), ("gap", "gap")):
+            for i, env in enumerate(ENVS):
+                cells.append(f"{_f(p[what][i]) if p else '-'} / {_f(r[f'{key}_nerf_{env}'])} / {_f(r[f'{key}_eval_{env}'])}")
+        for i, env in enumerate(ENVS):
+            cells.append(f"{_f(p['demos70'][i], '{:d}') if p else '-'} / {_f(r[f'demos70_{env}'], '{:d}')}")
+        cells += [str(r["demos"]), _f(r["time_s"], "{:.0f}")]
+        out.append("| " + " | ".join(cells) + " |")
+    out += ["", "Time to a full-length episode (seed-averaged episode length = the episode's steps), s "
+            "(demonstrations); '-': not within the rounds run:", "",
+            "| method | " + " | ".join(env_names[e] for e in ENVS) + " |", "|---|" + "---|" * len(ENVS)]
+    for r in (r for r in rows if r.get("seeds")):
+        out.append(f"| {r['method']} | " + " | ".join(
+            f"{r[f'full_{e}']['time_s']:.0f} ({r[f'full_{e}']['demos']})" if r[f"full_{e}"] else "-" for e in ENVS) + " |")
+    out += [""] + [f"- {x['method']} / best DR ({x['vs']}), {env_names[x['env']]}: {'< ' if x['bound'] else ''}{x['ratio']:.3f}"
+                   + (" (no DR method reached full length: its whole time bounds it)" if x["bound"] else "")
+                   + " (the paper: < 0.5)" for x in ratios]
+    out += ["", f"Fig. 4: [{fig_name}]({fig_name}) (episode length against demonstrations and against training time, "
+            "95 % confidence intervals over seeds)."]
+    return "\n".join(out) + "\n"
 
 
-def main() -> None:
+def figure(rows: list[dict], path: Path) -> None:
+    """Fig. 4: per environment, episode length against demonstrations and against training time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(ENVS), 2, figsize=(11, 4 * len(ENVS)), squeeze=False)
+    for r in (r for r in rows if r.get("seeds")):
+        for i, env in enumerate(ENVS):
+            c = r["curves"][env]
+            if not c:
+                continue
+            y = [p["length"] for p in c]  # the band clipped to what an episode can be: 0 … its steps
+            lo = [max(0.0, p["length"] - p["length_ci"]) for p in c]
+            hi = [min(p["steps"], p["length"] + p["length_ci"]) for p in c]
+            for ax, x in ((axes[i][0], [p["demos"] for p in c]), (axes[i][1], [p["time_s"] for p in c])):
+                (line,) = ax.plot(x, y, marker="o", label=r["method"])
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
+    for i, env in enumerate(ENVS):
+        for j, xlabel in enumerate(("demonstrations", "training time (s, wall; NeRF excluded)")):
+            ax = axes[i][j]
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(f"episode length ({env})")
+            ax.set_ylim(bottom=0)
+            ax.grid(alpha=0.3)
+        axes[i][1].set_xscale("log")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("Episode length (mean, 95 % CI over seeds) vs demonstrations and vs training time")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_results(recs: dict[str, list[dict]], protocol: dict, out: Path) -> dict:
+    """Table II (Markdown and JSON) and Fig. 4 (PNG) of the records, into ``out``; returns the JSON."""
+    rows = [summarize(m, rs) for m, rs in recs.items()]
+    ratios = time_ratios(rows)
+    nerf = [r["nerf_s"] for r in rows if r.get("seeds") and r["nerf_s"] is not None and math.isfinite(r["nerf_s"])]
+    protocol = dict(protocol, nerf_s=max(nerf) if nerf else None)
+    out.mkdir(parents=True, exist_ok=True)
+    fig_name = f"paper_fig4-{protocol['profile']}.png"
+    figure(rows, out / fig_name)
+    (out / f"paper_table-{protocol['profile']}.md").write_text(markdown(rows, ratios, protocol, fig_name))
+    doc = {"protocol": protocol, "paper": PAPER, "paper_protocol": PAPER_PROTOCOL, "rows": rows, "ratios": ratios,
+           "records": recs}
+    (out / f"paper_table-{protocol['profile']}.json").write_text(json.dumps(_clean(doc), indent=1, allow_nan=False))
+    return doc
+
+
+def _clean(x):
+    """NaN as null (JSON has no NaN)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_clean(v) for v in x]
+    return x
+
+
+# ---------------------------------------------------------------- the command
+
+def _commit() -> str:
+    def git(*a):
+        return subprocess.run(["git", *a], capture_output=True, text=True, cwd=REPO).stdout.strip()
+
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + (" with local changes" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def _machine() -> str:
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else platform.processor()
+    return f"{os.cpu_count()} cores ({cpu})"
+
+
+def _by_k(recs: list[dict]) -> dict[int, list[str]]:
+    """{K: methods} of the records that collected rounds."""
+    out: dict[int, list[str]] = {}
+    for x in recs:
+        if len(x["rounds"]) > 1 and x["method"] not in out.setdefault(x["k"], []):
+            out[x["k"]].append(x["method"])
+    return {k: ms for k, ms in out.items() if ms}
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--profile", default="tiny", choices=sorted(ROUNDS))
-    ap.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all eight)")
-    ap.add_argument("--seeds", type=int, default=1, help="seeds per method (paper: 10)")
-    ap.add_argument("--first-seed", type=int, default=0, help="train.seed = first … first + seeds - 1")
-    ap.add_argument("--rounds", default="", help="BASE,TN rounds (default per profile: tiny 2,2; quick 3,2; paper 15,2)")
-    ap.add_argument("--sample-scale", type=float, default=None,
-                    help="multiply Tube-NeRF's N_samples (default 0.04 on tiny, 1 otherwise)")
-    ap.add_argument("--store", default=None, help="store folder (default: TUBENERF_STORE or artifacts/)")
+    ap.add_argument("--profile", default="quick", choices=sorted(ROUNDS))
+    ap.add_argument("--methods", default=",".join(METHODS), help="comma list (default: the eight of Table II)")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds per baseline (the paper: 10)")
+    ap.add_argument("--tn-seeds", type=int, default=None, help="seeds per Tube-NeRF method (default: --seeds)")
+    ap.add_argument("--first-seed", type=int, default=0, help="train.seed = first, first + 1, …")
+    ap.add_argument("--rounds", default="", help="BASE,TN rounds (default per profile: tiny 2,2; quick 7,2; paper 16,2)")
+    ap.add_argument("--sample-scale", type=float, default=None, help="× Tube-NeRF's N_samples (default 0.32 on tiny, else 1)")
+    ap.add_argument("--store", default=None, help="the store (default: TUBENERF_STORE or artifacts/); keep a long study's "
+                                                  "outside the work tree, so that a later run resumes it")
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "results"), help="results folder")
     ap.add_argument("-j", "--jobs", type=int, default=None, help="parallel stages (passed to run)")
-    ap.add_argument("--timeout-s", type=float, default=6 * 3600, help="per sweep")
-    ap.add_argument("--json", action="store_true", help="end with one JSON line of the rows")
-    args = ap.parse_args()
+    ap.add_argument("--timeout-s", type=float, default=24 * 3600, help="per method")
+    args = ap.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    bad = [m for m in methods if m not in METHODS]
-    if bad or args.seeds < 1 or args.first_seed < 0:
-        ap.error(f"unknown methods {bad} (use {', '.join(METHODS)}), --seeds < 1 or --first-seed < 0")
-    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    rounds = tuple(int(v) for v in args.rounds.split(",")) if args.rounds else ROUNDS[args.profile]
-    scale = args.sample_scale if args.sample_scale is not None else (0.04 if args.profile == "tiny" else 1.0)
+    try:
+        [parse_method(m) for m in methods]
+        rounds = tuple(int(v) for v in args.rounds.split(",")) if args.rounds else ROUNDS[args.profile]
+        if len(rounds) != 2 or min(rounds) < 1 or args.seeds < 1 or (args.tn_seeds or 1) < 1 or args.first_seed < 0:
+            raise ValueError("--rounds BASE,TN >= 1, --seeds and --tn-seeds >= 1, --first-seed >= 0")
+    except (ImitationError, ValueError) as e:
+        print(f"paper_table: {e}", file=sys.stderr)
+        return 2
+    scale = args.sample_scale if args.sample_scale is not None else SAMPLE_SCALE.get(args.profile, 1.0)
+    seeds = {"baselines": list(range(args.first_seed, args.first_seed + args.seeds)),
+             "tube-nerf": list(range(args.first_seed, args.first_seed + (args.tn_seeds or args.seeds)))}
     t0 = time.perf_counter()
-    runs: dict[tuple[str, int], dict] = {}
-    for g in groups(methods, args.profile, seeds, rounds, scale):
-        print(f"building {', '.join(g['methods'])} × seeds {g['seeds']} ({' '.join(g['extra'])}) …", flush=True)
-        runs.update(run_group(g, args.profile, args.store, args.jobs, args.timeout_s))
-    rows = [summarize(m, [runs[(m, s)] for s in seeds]) for m in methods]
-    print(f"\nprofile {args.profile}, seed(s) {', '.join(map(str, seeds))}, rounds baselines/Tube-NeRF = {rounds[0]}/{rounds[1]}, "
-          f"N_samples × {scale:g}, {time.perf_counter() - t0:.0f} s")
-    print_table(rows)
-    print_time_ratios(rows)
-    if args.json:
-        print(json.dumps({"profile": args.profile, "seeds": seeds, "rounds": list(rounds), "sample_scale": scale,
-                          "rows": rows, "paper": PAPER, "seconds": round(time.perf_counter() - t0, 1)}))
+    recs = {}
+    for m in methods:
+        tn = parse_method(m).augments
+        name, r = run_name(m, scale), rounds[1] if tn else rounds[0]
+        group = seeds["tube-nerf" if tn else "baselines"]
+        print(f"paper_table: {m}{f' (as {name})' if name != m else ''}, seeds {group}, {r} rounds …", file=sys.stderr, flush=True)
+        recs[m] = build_method(m, name, args.profile, group, r, args.store, args.jobs, args.timeout_s)
+    ok = [x for rs in recs.values() for x in rs if "error" not in x]
+    used = {g: s for g, s in seeds.items() if any(parse_method(m).augments == (g == "tube-nerf") for m in methods)}
+    demos = {g: next((x["rounds"][-1]["demos"] for x in ok if parse_method(x["method"]).augments == (g == "tube-nerf")), None)
+             for g in ("baselines", "tube-nerf")}
+    protocol = {"profile": args.profile, "seeds": used, "rounds": list(rounds), "demos": demos,
+                "k": "; ".join(f"K = {k} for {', '.join(ms)}" for k, ms in _by_k(ok).items()) or "none collected",
+                "score_episodes": ok[0]["score_episodes"] if ok else None,
+                "score_steps": next((x["rounds"][0]["score"][e]["steps"] for x in ok for e in ENVS
+                                     if e in x["rounds"][0]["score"]), None),
+                "evaluate_camera": ok[0]["evaluate_camera"] if ok else None,
+                "evaluate_episodes": ok[0]["evaluate"][ENVS[0]]["episodes"] if ok and ENVS[0] in ok[0]["evaluate"] else None,
+                "sample_scale": scale, "run_as": sorted({x["as"] for x in ok if x["as"] != x["method"]}),
+                "commit": _commit(), "machine": _machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()),
+                "command": "python benchmarks/paper_table.py " + " ".join("DIR" if os.path.isabs(a) else a for a in
+                                                                         (argv if argv is not None else sys.argv[1:])),
+                "seconds": round(time.perf_counter() - t0, 1)}
+    doc = write_results(recs, protocol, Path(args.out))
+    print(Path(args.out, f"paper_table-{args.profile}.md").read_text())
+    return 0 if all(r.get("seeds") for r in doc["rows"]) else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -2,10 +2,11 @@
 state head, trained by imitation (paper Sec. V "Student policy" and Sec. VI-A: Adam, lr 1e-3,
 batch 32, ≤ 50 epochs, stop after 7 without improvement). Exports ONNX and checks it against PyTorch.
 
-A method is a preset of the whole graph (``pipeline.toml [presets."train.method"]``, names in
-:mod:`tubenerf_flow.imitation.methods`). Round 1 trains on the randomize stage's set; each further
-round (``rounds`` > 1) collects ``demos_per_round`` new demonstrations in the NeRF-camera simulator
-and updates the policy (:mod:`tubenerf_flow.imitation.rounds`).
+A method is a configuration of the whole graph (names in :mod:`tubenerf_flow.imitation.methods`):
+its name fixes render.n_samples (``derive``) and, unless set, the demonstrations per round. Round 1
+trains on the randomize stage's set; each further round (``rounds`` > 1) collects K new
+demonstrations in the NeRF-camera simulator and updates the policy, and every round is scored there
+(:mod:`tubenerf_flow.imitation.rounds`).
 """
 
 from __future__ import annotations
@@ -26,31 +27,32 @@ USES_DEVICE = True
 @dataclass(frozen=True)
 class Params:
     method: MethodName = "tn100-bc"
-    """Imitation method: bc, dagger, dr-bc, dr-dagger, tn50-bc, tn100-bc, tn50-dagger, tn100-dagger (a preset:
-    it also sets render.n_samples and demos_per_round, see pipeline.toml), or tn<N>-bc / tn<N>-dagger at
-    another N_samples. render.n_samples must be the N the name promises (0 without augmentation)."""
+    """Imitation method: bc, dagger, dr-bc, dr-dagger, tn50-bc, tn100-bc, tn50-dagger, tn100-dagger, or
+    tn<N>-bc / tn<N>-dagger at another N_samples. The name sets render.n_samples (N, 0 without
+    augmentation): leave that key unset."""
     rounds: Annotated[int, Range(1)] = 1
     """Training rounds: round 1 on the randomize set; each further round collects new
     demonstrations in the NeRF-camera simulator and updates the policy (needs the NeRF)."""
-    demos_per_round: Annotated[int, Range(1)] = 10
-    """K: new demonstrations (expert flights or DAgger rollouts) per round after the first
-    (paper: 10 for the baselines, 1 for Tube-NeRF)."""
+    demos_per_round: Annotated[int, Range(0)] = 0
+    """K: new demonstrations (expert flights or DAgger rollouts) per round after the first; 0 = the
+    method's (the paper's: 1 for Tube-NeRF, 10 otherwise)."""
     collect_steps: Annotated[int, Range(0, EPISODE_STEPS)] = 0
     """Control steps of each collected demonstration (0 = the demonstration's length)."""
     collect_noise_scale: Annotated[float, Range(0)] = 1.0
     """Sensing noise during collection, as a multiple of the paper's σ (the source domain)."""
     wind_weight_frac: Annotated[tuple[float, float], Range(0, 1, "[)", n=2)] = WIND_WEIGHT_FRAC
     """W_T for the dr-* methods: range of the wind force, fractions of the weight (paper: 10–19 %)."""
-    score_episodes: Annotated[int, Range(0)] = 3
-    """Episodes per environment of the quick closed-loop score in the NeRF-camera simulator after
-    every round, from round 1 on, when rounds > 1 (0 = none; see also score_single_round)."""
+    score_episodes: Annotated[int, Range(0)] = 10
+    """Episodes per environment of the closed-loop score (success, episode length, expert gap) in the
+    NeRF-camera simulator after every round, from round 1 on, when rounds > 1 (paper: 10; 0 = none;
+    see also score_single_round)."""
     score_single_round: bool = False
     """Score a single round too (Tube-NeRF methods only, whose NeRF is built anyway; about 2 min on
     the quick profile): ``benchmarks/paper_table.py`` reads its time to full episode length from it."""
     score_steps: Annotated[int, Range(0, EPISODE_STEPS)] = 0
     """Control steps of a score episode (0 = the demonstration's length)."""
     score_envs: tuple[str, ...] = ENVS
-    """Environments of the quick score: "noise" and "noise+wind" (wind from W_T)."""
+    """Environments of the score: "noise" and "noise+wind" (wind from W_T)."""
     arch: Literal["squeezenet", "small"] = "squeezenet"
     """Image encoder: the paper's SqueezeNet 1.1 (BatchNorm fire modules) or a 5-layer CNN."""
     horizon_stride: Annotated[int, Range(1)] = 3
@@ -87,26 +89,26 @@ class Params:
         parse_method(self.method)
 
 
-def check(params: dict) -> None:
-    """The method's name says what is rendered: render.n_samples is the N of ``tn<N>-*``, 0 otherwise."""
-    method, n = parse_method(params["train"].method), params["render"].n_samples
-    if n != method.n_samples:
-        fix = (f"set -s render.n_samples={method.n_samples}, or name the method tn{n}-{method.imitation}" if n and
-               method.augments else f"set -s render.n_samples={method.n_samples}")
-        raise ValueError(f"train.method = {method.name} promises N_samples = {method.n_samples} per step, but "
-                         f"render.n_samples = {n}: {fix}")
+def derive(params: Params) -> dict[str, dict[str, int]]:
+    """the method's name says what is rendered, N_samples = N for tn<N>-bc and tn<N>-dagger, 0 for the others."""
+    return {"render": {"n_samples": parse_method(params.method).n_samples}}
+
+
+def demos_per_round(params: Params) -> int:
+    """K: ``demos_per_round``, or the method's when it is 0."""
+    return params.demos_per_round or parse_method(params.method).demos_per_round
 
 
 def inputs(params: Params) -> list[str]:
     """Further rounds, and the score, fly in the NeRF-camera simulator (nerf, the expert's tube, the
     demonstration's reference in realdb); Tube-NeRF renders with, and augments what it collects
-    by, the render stage's settings. One round of a method without augmentation needs only its
-    training set (no NeRF is built for it), so only Tube-NeRF's can be scored (score_single_round)."""
+    by, the render stage's settings (every method shards its rounds as render does). One round of a
+    method without augmentation needs only its training set (no NeRF is built for it), so only
+    Tube-NeRF's can be scored (score_single_round)."""
     tube_nerf = params.method.startswith("tn")
     if params.rounds == 1 and not (tube_nerf and params.score_single_round and _scores(params)):
         return ["randomize"]
-    need = ["randomize", "realdb", "tube", "nerf"]
-    return need + ["render"] if tube_nerf else need
+    return ["randomize", "realdb", "tube", "nerf", "render"]
 
 
 def _scores(params: Params) -> bool:
@@ -118,7 +120,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     import torch
 
     from tubenerf_flow.control.tube import TubeDesign
-    from tubenerf_flow.imitation.rounds import Hooks, RoundsConfig, SimInputs, train_rounds, without_timings
+    from tubenerf_flow.imitation.rounds import Hooks, RenderSettings, RoundsConfig, SimInputs, train_rounds, without_timings
     from tubenerf_flow.policy.dataset import read_index
     from tubenerf_flow.policy.export import export_onnx
     from tubenerf_flow.policy.net import StudentConfig, save_student
@@ -133,11 +135,12 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     train_cfg = TrainConfig(lr=params.lr, batch_size=params.batch_size, max_epochs=params.max_epochs,
                             patience=params.patience, aux_weight=params.aux_weight, val_every=params.val_every,
                             seed=params.seed, refit_normalization=True, lr_schedule=params.lr_schedule)
-    cfg = RoundsConfig(**{f: getattr(params, f) for f in RoundsConfig.__dataclass_fields__})
+    cfg = RoundsConfig(**{f: getattr(params, f) for f in RoundsConfig.__dataclass_fields__
+                          if f != "demos_per_round"}, demos_per_round=demos_per_round(params))
     sim = None
     if nerf is not None:  # more rounds, or a single Tube-NeRF round to score (inputs())
         sim = SimInputs(realdb.path, TubeDesign.from_json(tube.json("tube.json")), nerf.path,
-                        render.params if render is not None else {}, randomize.params)
+                        RenderSettings.of(render.params), randomize.params)
     hooks = Hooks(progress=lambda it, desc: ctx.progress(it, desc=desc), log=ctx.log,
                   on_epoch=lambda r, epoch, total, tl, vl: ctx.emit({"event": "task", "stage": ctx.stage, "done": epoch,
                                                                       "desc": f"round {r}/{params.rounds} epochs",
@@ -156,8 +159,8 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     ctx.write_json("rounds.json", without_timings(out.rounds_log))
     last, log = out.last, out.rounds_log
     ctx.metrics.update(method=params.method, n_samples=int(index.meta.get("n_samples", 0)), demos=log[-1]["demos"],
-                       rounds=params.rounds, epochs=len(out.curves["round"]),
-                       train_s=round(log[-1]["wall_s"], 2), fit_s=round(sum(r["fit_s"] for r in log), 2),
+                       rounds=params.rounds, demos_per_round=cfg.demos_per_round, epochs=len(out.curves["round"]),
+                       train_s=round(log[-1]["wall_s"], 2), train_cpu_s=round(log[-1]["cpu_s"], 2), fit_s=round(sum(r["fit_s"] for r in log), 2),
                        collect_s=round(sum(r["collect_s"] for r in log), 2), val_loss=log[-1]["val_loss"],
                        n_train=last.n_train, n_val=last.n_val, images_per_s=round(last.images_per_s, 1),
                        onnx_max_abs_diff=float(onnx_diff), rounds_log=log)

@@ -5,6 +5,8 @@ the built-in PyBullet world, the RTMPC expert, and a small student trained by th
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -73,7 +75,7 @@ def test_methods_parse_into_who_flies_and_what_robustifies():
     assert [parse_method(m).student_flies for m in METHODS] == [False, True, False, True, False, False, True, True]
     assert [m for m in METHODS if parse_method(m).wind] == ["dr-bc", "dr-dagger"]
     assert [m for m in METHODS if parse_method(m).aggregates] == ["bc", "dagger", "dr-bc", "dr-dagger"]
-    assert {parse_method(m).paper_demos_per_round for m in METHODS if m.startswith("tn")} == {1}
+    assert [parse_method(m).demos_per_round for m in METHODS] == [10, 10, 10, 10, 1, 1, 1, 1]
     with pytest.raises(ImitationError, match="tn100-dagger"):
         parse_method("tn-dagger")
     assert [parse_method(m).n_samples for m in ("bc", "dr-dagger", "tn50-bc", "tn100-dagger", "tn10-bc")] == [0, 0, 50, 100, 10]
@@ -82,20 +84,36 @@ def test_methods_parse_into_who_flies_and_what_robustifies():
             parse_method(bad)
 
 
+@pytest.mark.parametrize("sets, n, k", [
+    ([], 100, 1), (["-s", "train.method=tn20-dagger"], 20, 1), (["-s", "train.method=dr-bc"], 0, 10),
+    (["-s", "train.method=bc", "-s", "train.demos_per_round=3"], 0, 3),
+])
+def test_the_method_name_sets_n_samples_and_k(sets, n, k):
+    """No preset restates them: the train stage derives render.n_samples and K from the method."""
+    import stages.train as train_stage
+    from tubenerf_flow.flow.config import Resolver, load_config
+    from tubenerf_flow.flow.graph import discover
+
+    repo = Path(__file__).resolve().parents[1]
+    overrides = [v for v in sets if v != "-s"]
+    (variant,) = Resolver(discover(repo), load_config(repo / "pipeline.toml")).variants("paper", overrides)
+    assert variant.params["render"].n_samples == n
+    assert train_stage.demos_per_round(variant.params["train"]) == k
+
+
 @pytest.mark.parametrize("sets, says", [
-    (["-s", "render.n_samples=20"], "train.method = tn50-bc promises N_samples = 50 per step, but render.n_samples = 20"),
-    (["-s", "train.method=tn20-bc"], "set -s render.n_samples=20"),
-    (["-s", "train.method=bc", "-s", "render.n_samples=50"], "set -s render.n_samples=0"),
+    (["-s", "render.n_samples=20"], "render.n_samples = 20 is set (by -s, the profile or a preset), but train's settings make it 50"),
+    (["-s", "train.method=bc", "-s", "render.n_samples=50"], "make it 0"),
 ])
 def test_no_selection_renders_other_than_the_method_name_promises(tmp_path, sets, says):
     import subprocess
     import sys
-    from pathlib import Path
 
     repo = Path(__file__).resolve().parents[1]
     p = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "train", "--dry-run", "--store", str(tmp_path), *sets],
                        capture_output=True, text=True, cwd=repo)
-    assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert p.returncode == 2 and says in p.stderr and "leave render.n_samples unset" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
     ok = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "train", "--dry-run", "--store", str(tmp_path),
                          "-s", "train.method=tn20-bc", "-s", "render.n_samples=20"], capture_output=True, text=True, cwd=repo)
     assert ok.returncode == 0, ok.stderr
@@ -231,3 +249,28 @@ def test_round_one_is_the_same_bytes_through_the_stages_and_through_write_trains
         assert (folders["randomize"] / file).read_bytes() == (folders["one_pass"] / file).read_bytes(), file
     s = load_shard(one.folder, one.shards[0][0])
     assert {0, 2} <= set(np.unique(s["source"]).tolist())  # the demonstration and its NeRF views, mixed
+
+
+def test_the_round_score_gives_the_expert_gap_on_the_same_episodes(env, sim, student):
+    """The per-round score (the paper's evaluation, in the NeRF camera) flies the expert on the student's
+    episodes (same x0, noise and wind), once: a second round reuses its flights."""
+    from tubenerf_flow.imitation.collect import student_controller
+    from tubenerf_flow.imitation.evaluation import env_wind, expert_gap, score_policy
+    from tubenerf_flow.policy.controller import StudentController
+
+    policy, experts = StudentController(student[1], "cpu"), {}
+    score = score_policy(sim, env["design"], policy, env["x_des"], ("noise", "noise+wind"), 2, STEPS, seed=5,
+                         experts=experts)
+    assert sorted(experts) == [("noise", 0), ("noise", 1), ("noise+wind", 0), ("noise+wind", 1)]
+    assert score["noise"]["expert_success_rate"] == 1.0 and score["noise"]["episodes"] == 2
+    gaps = []
+    for k in range(2):  # episode k of noise + wind (e = 1), flown again by hand
+        wind = env_wind("noise+wind", np.random.default_rng([5, 1, k, 1]), sim.world.params.weight_n)
+        r = sim.fly(student_controller(policy, env["x_des"]), env["x_des"], STEPS, np.random.default_rng([5, 1, k, 0]),
+                    env["design"], 1.0, wind)
+        gaps.append(expert_gap(r, experts[("noise+wind", k)], env["x_des"], env["design"]))
+    assert score["noise+wind"]["expert_gap"] == pytest.approx(np.mean(gaps), abs=1e-5) and np.isfinite(gaps).all()
+    flights = dict(experts)
+    assert score_policy(sim, env["design"], policy, env["x_des"], ("noise", "noise+wind"), 2, STEPS, seed=5,
+                        experts=experts) == score
+    assert all(experts[k] is flights[k] for k in flights)  # not flown again

@@ -10,6 +10,7 @@ over several swept keys); variants share every artifact whose key they have in c
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import itertools
 import math
 import re
@@ -425,10 +426,27 @@ class Resolver:
                 values.setdefault(stage, {})[key] = v
             self._presets(values, {(s, k) for s, kv in base.items() for k in kv}, {(s, k) for s, k, _ in combo})
             label = " ".join(f"{s}.{k}={v}" for (s, k, v) in combo if any(a[0][:2] == (s, k) for a in swept))
-            params = self._instantiate(values)
+            params = self._derive(values, self._instantiate(values))
             self._cross_check(params)
             out.append(Variant(label, params, values))
         return out
+
+    def _derive(self, values: dict[str, dict[str, Any]], params: dict[str, Any]) -> dict[str, Any]:
+        """Each stage's ``derive(params)``: the keys of other stages that its Params fix take the
+        derived value (into ``values`` too); one set to another value (profile, preset or ``-s``) is refused."""
+        derived: dict[str, dict[str, Any]] = {}
+        for name, spec in self.specs.items():
+            for target, kv in (spec.derive(params[name]) if spec.derive else {}).items():
+                for k, v in kv.items():
+                    self._field(target, k, f"stages/{name}.py derive()")
+                    if getattr(params[target], k) != v and k in values.get(target, {}):
+                        why = (inspect.getdoc(spec.derive) or "").split("\n")[0]
+                        raise ConfigError(f"{target}.{k} = {values[target][k]!r} is set (by -s, the profile or a preset), "
+                                          f"but {name}'s settings make it {v!r} ({name}: {why}): leave {target}.{k} unset")
+                    derived.setdefault(target, {})[k] = v
+        for target, kv in derived.items():
+            values.setdefault(target, {}).update(kv)
+        return self._instantiate(values) if derived else params
 
     def _cross_check(self, params: dict[str, Any]) -> None:
         """Each stage's ``check(params)``: its Params against the other stages' (after presets)."""

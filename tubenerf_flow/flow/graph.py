@@ -8,7 +8,9 @@ reads, optionally ``VERSIONS`` (libraries whose version changes results),
 ``check(params) -> None`` (raise ``ValueError`` when its Params do not fit the other stages':
 ``params`` maps every stage's name to its Params; called once the whole selection is resolved) and
 ``preflight(params) -> None`` (raise ``ValueError`` when an external input, such as an imported file,
-cannot be used: called before any stage runs, for each stage the run will build).
+cannot be used: called before any stage runs, for each stage the run will build) and
+``derive(params) -> {stage: {key: value}}`` (other stages' keys that its Params fix: computed, not
+restated in the config; see ``Resolver._derive``).
 Importing a stage module must stay cheap: heavy imports belong inside ``run``.
 """
 
@@ -61,6 +63,8 @@ class StageSpec:
     preflight: Callable[[Any], None] | None = None
     """``preflight(params)``: checks the stage's external inputs (an imported file) once a run knows it
     will build the stage, before any stage starts; raises ``ValueError`` with the one-line refusal."""
+    derive: Callable[[Any], dict[str, dict[str, Any]]] | None = None
+    """``derive(params)``: ``{stage: {key: value}}``, other stages' keys that follow from this stage's Params."""
 
     def used_inputs(self, params: Any, selection: dict[str, Any] | None = None) -> tuple[str, ...]:
         """The inputs ``inputs(params)`` picks; ``inputs(params, selection)`` also sees every stage's
@@ -165,6 +169,7 @@ def load_stage(name: str, file: Path) -> StageSpec:
         select_inputs=getattr(mod, "inputs", None), sweep_report=getattr(mod, "sweep_report", None),
         summary=getattr(mod, "summary", None),
         check=getattr(mod, "check", None), preflight=getattr(mod, "preflight", None),
+        derive=getattr(mod, "derive", None),
     )
 
 

@@ -11,8 +11,8 @@ so the expert gap compares like with like:
     stage cost     J = Σ_t ‖x_t − x^des_t‖²_Q + ‖u_t‖²_R
     expert gap     (J_student − J_expert) / J_expert
 
-:func:`score_policy` is the quick score of the same two environments in the NeRF-camera simulator
-that the train stage takes after every round.
+:func:`score_policy` is the score of the same two environments in the NeRF-camera simulator that
+the train stage takes after every round (the paper's study: 10 episodes per environment).
 """
 
 from __future__ import annotations
@@ -31,6 +31,13 @@ def stage_cost(xs: np.ndarray, us: np.ndarray, x_des: np.ndarray, q: np.ndarray,
     n = len(us)
     e = xs[1:n + 1] - x_des[1:n + 1]
     return float(np.einsum("ti,ij,tj->", e, q, e) + np.einsum("ti,ij,tj->", us, r, us))
+
+
+def expert_gap(student, expert, x_des: np.ndarray, design) -> float:
+    """(J_student − J_expert) / J_expert over the steps both rollouts flew (NaN if none, or J_expert = 0)."""
+    n = min(student.episode_length, expert.episode_length)
+    j_s, j_e = (stage_cost(r.xs[:n + 1], r.us[:n], x_des, design.q, design.r) for r in (student, expert))
+    return (j_s - j_e) / j_e if n > 0 and j_e > 0 else float("nan")
 
 
 def env_wind(env: str, rng: np.random.Generator, weight_n: float,
@@ -167,9 +174,6 @@ def episode(worker: EpisodeWorker, ep: dict) -> dict:
     design, x_des = worker.design, np.array(ep["x_des"])
     r = worker.fly_student(worker.policy, ep)
     e = worker.fly_expert(ep)
-    n = min(r.episode_length, e.episode_length)
-    j_s = stage_cost(r.xs[:n + 1], r.us[:n], x_des, design.q, design.r)
-    j_e = stage_cost(e.xs[:n + 1], e.us[:n], x_des, design.q, design.r)
     extra = worker.far_share(r)
     if worker.untrained is not None:
         r0 = worker.fly_student(worker.untrained, ep)
@@ -177,7 +181,7 @@ def episode(worker: EpisodeWorker, ep: dict) -> dict:
         extra["untrained_rmse_m"] = r0.position_rmse_m(x_des).tolist()
     return {**extra, "env": ep["env"], "seed": ep["seed"], "success": bool(r.success), "episode_length": int(r.episode_length),
             "expert_success": bool(e.success), "expert_episode_length": int(e.episode_length),
-            "expert_gap": (j_s - j_e) / j_e if n > 0 and j_e > 0 else float("nan"),
+            "expert_gap": expert_gap(r, e, x_des, design),
             "rmse_m": r.position_rmse_m(x_des).tolist(), "expert_rmse_m": e.position_rmse_m(x_des).tolist(),
             "xy": r.xs[:, :2].tolist(), "expert_xy": e.xs[:, :2].tolist(),
             "violation": r.violation.message if r.violation else ""}
@@ -208,21 +212,36 @@ def summarize(rows: list[dict], env: str, steps: int) -> dict:
 
 def score_policy(sim, design, student, x_des: np.ndarray, envs: tuple[str, ...], episodes: int, steps: int,
                  seed: int, noise_scale: float = 1.0,
-                 wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC) -> dict[str, dict]:
-    """Quick closed-loop score of a student in the NeRF-camera simulator ``sim``, per environment:
-    success rate and mean episode length over ``episodes`` episodes of ``steps`` steps (episode k of
-    environment e uses generators ``[seed, e, k, 0]`` for x0 and noise, ``[seed, e, k, 1]`` for the wind)."""
+                 wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC, experts: dict | None = None) -> dict[str, dict]:
+    """Closed-loop score of a student in the NeRF-camera simulator ``sim``, per environment: success
+    rate, mean episode length and mean expert gap over ``episodes`` episodes of ``steps`` steps
+    (episode k of environment e uses generators ``[seed, e, k, 0]`` for x0 and noise, ``[seed, e, k, 1]``
+    for the wind), the expert flying the same episodes (no images). ``experts`` caches the expert's
+    flights by (env, k) across calls with the same episodes (every round of the train stage)."""
+    from tubenerf_flow.control.errors import InfeasibleMPCError
+    from tubenerf_flow.control.expert import Expert
     from tubenerf_flow.imitation.collect import student_controller
+    from tubenerf_flow.world.rollout import expert_controller, fly
 
+    experts = {} if experts is None else experts
     out = {}
     for e, env in enumerate(envs):
-        lengths, succ = [], []
+        lengths, succ, gaps, expert_succ = [], [], [], []
         for k in range(episodes):
             wind = env_wind(env, np.random.default_rng([seed, e, k, 1]), sim.world.params.weight_n, wind_weight_frac)
             r = sim.fly(student_controller(student, x_des), x_des, steps, np.random.default_rng([seed, e, k, 0]), design,
                         noise_scale, wind)
+            if (env, k) not in experts:
+                experts[(env, k)] = fly(sim.world, expert_controller(Expert(design, x_des)), x_des, steps,
+                                        np.random.default_rng([seed, e, k, 0]), noise_scale=noise_scale, wind_force_n=wind,
+                                        T_BC=sim.T_BC, state_lo=design.x.lo, state_hi=design.x.hi,
+                                        stop_on=(InfeasibleMPCError,))
             lengths.append(r.episode_length)
             succ.append(r.success)
+            expert_succ.append(experts[(env, k)].success)
+            gaps.append(expert_gap(r, experts[(env, k)], x_des, design))
+        gaps = [g for g in gaps if np.isfinite(g)]
         out[env] = {"success_rate": float(np.mean(succ)), "episode_length_mean": float(np.mean(lengths)),
-                    "episodes": episodes, "steps": steps}
+                    "expert_gap": round(float(np.mean(gaps)), 5) if gaps else float("nan"),
+                    "expert_success_rate": float(np.mean(expert_succ)), "episodes": episodes, "steps": steps}
     return out

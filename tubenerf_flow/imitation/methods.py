@@ -80,8 +80,9 @@ class Method:
         return self.robustification != "tn"
 
     @property
-    def paper_demos_per_round(self) -> int:
-        """The paper's K: 1 for Tube-NeRF, 10 otherwise."""
+    def demos_per_round(self) -> int:
+        """K, the new demonstrations per round after the first (paper Sec. VI-A): 1 for Tube-NeRF,
+        10 otherwise. The train stage's ``demos_per_round = 0`` means this."""
         return 1 if self.augments else 10
 
 

@@ -10,8 +10,10 @@ simulator and updates the previous policy (K = 10 for the baselines, 1 for Tube-
   augmentation (the render stage's N_samples, ε̄ and extrinsic perturbation);
 - BC, DAgger and DR aggregate every round's data; Tube-NeRF trains on the new data only.
 
-Per round it records the demonstrations so far, the wall time so far (collection + training) and
-a quick closed-loop score in the NeRF-camera simulator (``rounds_log``).
+Per round it records the demonstrations so far, the time so far (collection + training: wall
+seconds ``wall_s`` and this process's CPU seconds ``cpu_s``, both kept out of the artifact) and the
+paper's evaluation of the student in the NeRF-camera simulator (``score``: per environment success
+rate, episode length and expert gap over ``score_episodes`` episodes, 10 in the paper).
 """
 
 from __future__ import annotations
@@ -25,28 +27,48 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from tubenerf_flow.imitation.methods import ENVS, WIND_WEIGHT_FRAC, ImitationError, parse_method
+from tubenerf_flow.imitation.augment import AugmentConfig
+from tubenerf_flow.imitation.methods import parse_method
 from tubenerf_flow.imitation.seeds import SCORE_SEED
 
 
 @dataclass(frozen=True)
 class RoundsConfig:
-    """The train stage's round settings (documented on its Params)."""
+    """The train stage's round settings (defaults and docs on its Params; K resolved from the
+    method there when it is 0)."""
 
     method: str
-    rounds: int = 1
-    demos_per_round: int = 10
-    collect_steps: int = 0
-    collect_noise_scale: float = 1.0
-    wind_weight_frac: tuple[float, float] = WIND_WEIGHT_FRAC
-    score_episodes: int = 3
-    score_steps: int = 0
-    score_envs: tuple[str, ...] = ENVS
-    seed: int = 0
+    rounds: int
+    demos_per_round: int
+    collect_steps: int
+    collect_noise_scale: float
+    wind_weight_frac: tuple[float, float]
+    score_episodes: int
+    score_steps: int
+    score_envs: tuple[str, ...]
+    seed: int
 
     @property
     def scores(self) -> bool:
         return bool(self.score_episodes and self.score_envs)
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """What the rounds take from the render stage's Params, with no default of their own: a
+    collected round is augmented, rendered and sharded as the render stage made round 1's set."""
+
+    augment: AugmentConfig
+    """N_samples, ε̄ and the extrinsic's perturbation (applied only by the Tube-NeRF methods)."""
+    supersample: int
+    n_shards: int
+
+    @classmethod
+    def of(cls, render_params: dict) -> "RenderSettings":
+        """From the render stage's Params as its artifact records them (a dict)."""
+        p = render_params
+        return cls(AugmentConfig(**{f: p[f] for f in AugmentConfig.__dataclass_fields__}), int(p["supersample"]),
+                   int(p["n_shards"]))
 
 
 @dataclass(frozen=True)
@@ -59,8 +81,8 @@ class SimInputs:
     """The expert's :class:`~tubenerf_flow.control.tube.TubeDesign`."""
     nerf: Path
     """The nerf artifact folder (field and camera)."""
-    render_params: dict
-    """The render stage's params (N_samples, ε̄, perturbation, supersampling, shards); {} if none."""
+    render: "RenderSettings"
+    """The render stage's settings (Tube-NeRF augmentation, supersampling, shards)."""
     randomize_params: dict
     """The randomize stage's params (image-space randomization of collected data)."""
 
@@ -90,10 +112,10 @@ def train_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, sim_inpu
     rounds 2 … R (collect K demonstrations, write them and their augmentation as a training set,
     update the policy, score it)."""
     curves = {"train_loss": [], "val_loss": [], "round": [], "best_epoch": 0}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = _fit_round(trainset, student, train_cfg, None, 1, cfg.rounds, curves, device, hooks)
     wall = time.perf_counter() - t0
-    rounds_log = [_round_entry(1, 1, result, fit_s=wall, collect_s=0.0, wall_s=wall)]
+    rounds_log = [_round_entry(1, 1, result, fit_s=wall, collect_s=0.0, wall_s=wall, cpu_s=time.process_time() - c0)]
     if sim_inputs is not None:
         result = _more_rounds(trainset, student, train_cfg, cfg, sim_inputs, result, rounds_log, curves, device, hooks)
     return RoundsResult(result.model, result, rounds_log, curves)
@@ -116,8 +138,9 @@ def _fit_round(folder, student, train_cfg, init_state, round_no: int, rounds: in
     return result
 
 
-TIMED_KEYS = ("fit_s", "collect_s", "wall_s", "score_s")
-"""The seconds in a ``rounds_log`` entry: metrics of the manifest, kept out of the artifact."""
+TIMED_KEYS = ("fit_s", "collect_s", "wall_s", "cpu_s", "score_s")
+"""The seconds in a ``rounds_log`` entry: metrics of the manifest, kept out of the artifact.
+``wall_s`` and ``cpu_s`` are cumulative (collection + training so far; the score is not counted)."""
 
 
 def without_timings(rounds_log: list[dict]) -> list[dict]:
@@ -126,16 +149,16 @@ def without_timings(rounds_log: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMED_KEYS} for r in rounds_log]
 
 
-def _round_entry(round_no: int, demos: int, result, fit_s: float, collect_s: float, wall_s: float, **extra) -> dict:
+def _round_entry(round_no: int, demos: int, result, fit_s: float, collect_s: float, wall_s: float, cpu_s: float,
+                 **extra) -> dict:
     val = result.val_loss[result.best_epoch] if result.val_loss else float("nan")
     return {"round": round_no, "demos": demos, "epochs": result.epochs_run, "val_loss": round(float(val), 5),
             "n_train": result.n_train, "n_val": result.n_val, "fit_s": round(fit_s, 2),
-            "collect_s": round(collect_s, 2), "wall_s": round(wall_s, 2), **extra}
+            "collect_s": round(collect_s, 2), "wall_s": round(wall_s, 2), "cpu_s": round(cpu_s, 2), **extra}
 
 
 def _more_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, si: SimInputs, result, rounds_log: list,
                  curves: dict, device: str, hooks: Hooks):
-    from tubenerf_flow.imitation.augment import AugmentConfig
     from tubenerf_flow.imitation.collect import CollectConfig, collect
     from tubenerf_flow.imitation.nerf_sim import load_field, open_nerf_sim, reference_from_windows
     from tubenerf_flow.imitation.trainset import combine_trainsets, write_round
@@ -143,31 +166,30 @@ def _more_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, si: SimI
     from tubenerf_flow.policy.controller import StudentController
 
     method = parse_method(cfg.method)
-    rp = si.render_params
-    if method.augments and not rp:
-        raise ImitationError(f"method {cfg.method!r} augments what it collects: it needs the render stage's params")
+    rs = si.render
     db = np.load(si.realdb / "realdb.npz")
     x_ref = reference_from_windows(db["x_des"])
     steps_demo = len(db["x_des"])
     collect_cfg = CollectConfig(steps=cfg.collect_steps or steps_demo, noise_scale=cfg.collect_noise_scale,
                                 wind_weight_frac=tuple(cfg.wind_weight_frac))
-    augment = AugmentConfig(rp["n_samples"], rp["eps_bar"], rp["rot_sigma_deg"], rp["trans_sigma_m"]) if method.augments else None
+    augment = rs.augment if method.augments else None
     image_cfg = randomize_config(si.randomize_params)
     sets = [Path(trainset)]
-    wall = rounds_log[-1]["wall_s"]
-    demos = 1
+    wall, cpu = rounds_log[-1]["wall_s"], rounds_log[-1]["cpu_s"]
+    demos, experts = 1, {}
     with tempfile.TemporaryDirectory(prefix="tubenerf-train-") as tmp, \
             open_nerf_sim(load_field(si.nerf, device), load_camera(si.nerf), db["T_BC"], student.image_hw,
-                          supersample=int(rp.get("supersample", 1))) as sim:
-        rounds_log[-1]["score"], rounds_log[-1]["score_s"] = _score(sim, si.design, result, x_ref, cfg, steps_demo, device)
+                          supersample=rs.supersample) as sim:
+        rounds_log[-1]["score"], rounds_log[-1]["score_s"] = _score(sim, si.design, result, x_ref, cfg, steps_demo,
+                                                                    device, experts)
         for r in range(2, cfg.rounds + 1):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             policy = StudentController(result.model, device) if method.student_flies else None
             rollouts = [collect(sim, si.design, x_ref, method, collect_cfg, (cfg.seed, r, k), student=policy)
                         for k in hooks.progress(range(cfg.demos_per_round), f"round {r}/{cfg.rounds} demos")]
             folder = Path(tmp) / f"round{r:03d}"
             counts = write_round(folder, sim, si.design, rollouts, demos, int(db["x_des"].shape[1]), augment,
-                                 int(rp.get("n_shards", 4)), (cfg.seed, r), image_cfg)
+                                 rs.n_shards, (cfg.seed, r), image_cfg)
             collect_s = time.perf_counter() - t0
             sets.append(folder)
             train_on = combine_trainsets(sets, Path(tmp) / f"all{r:03d}") if method.aggregates else folder
@@ -177,18 +199,20 @@ def _more_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, si: SimI
             fit_s = time.perf_counter() - t1
             demos += len(rollouts)
             wall += collect_s + fit_s
-            entry = _round_entry(r, demos, result, fit_s, collect_s, wall, collected=counts,
+            cpu += time.process_time() - c0
+            entry = _round_entry(r, demos, result, fit_s, collect_s, wall, cpu, collected=counts,
                                  collect_lengths=[int(x.episode_length) for x in rollouts],
                                  collect_violations=sum(x.violation is not None for x in rollouts),
                                  wind_force_n=[None if x.wind_force_n is None else np.round(x.wind_force_n, 3).tolist()
                                                for x in rollouts])
-            entry["score"], entry["score_s"] = _score(sim, si.design, result, x_ref, cfg, steps_demo, device)
+            entry["score"], entry["score_s"] = _score(sim, si.design, result, x_ref, cfg, steps_demo, device, experts)
             rounds_log.append(entry)
             hooks.log.info("round %d: %d demos, %s, wall %.1f s, score %s", r, demos, counts, wall, entry["score"])
     return result
 
 
-def _score(sim, design, result, x_ref, cfg: RoundsConfig, steps_demo: int, device: str) -> tuple[dict, float]:
+def _score(sim, design, result, x_ref, cfg: RoundsConfig, steps_demo: int, device: str,
+           experts: dict) -> tuple[dict, float]:
     from tubenerf_flow.imitation.evaluation import score_policy
     from tubenerf_flow.policy.controller import StudentController
 
@@ -197,7 +221,7 @@ def _score(sim, design, result, x_ref, cfg: RoundsConfig, steps_demo: int, devic
     t0 = time.perf_counter()
     score = score_policy(sim, design, StudentController(result.model, device), x_ref, tuple(cfg.score_envs),
                          cfg.score_episodes, cfg.score_steps or steps_demo, seed=SCORE_SEED + cfg.seed, noise_scale=1.0,
-                         wind_weight_frac=tuple(cfg.wind_weight_frac))
+                         wind_weight_frac=tuple(cfg.wind_weight_frac), experts=experts)
     return score, round(time.perf_counter() - t0, 2)
 
 

@@ -1,0 +1,90 @@
+"""benchmarks/paper_table.py's figures from synthetic round logs: Table II's cells, the demonstrations
+to 70 %, the time to full length and its ratio to the best DR method, the 95 % CI, the protocol
+header, and Fig. 4 written as a PNG. (Its CLI on a tiny store: tests/test_pipeline_tiny.py.)"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SPEC = importlib.util.spec_from_file_location("paper_table", Path(__file__).parents[1] / "benchmarks" / "paper_table.py")
+pt = importlib.util.module_from_spec(SPEC)
+SPEC.loader.exec_module(pt)
+
+
+def _rec(method, seed, lengths, success, gaps, walls, data_s=10.0, k=10, violations=0, steps=300):
+    """One variant's record: per round, the score in both environments (the same in each)."""
+    rounds = []
+    for i, (n, s, g, w) in enumerate(zip(lengths, success, gaps, walls)):
+        score = {env: {"episode_length_mean": n, "success_rate": s, "expert_gap": g, "steps": steps, "episodes": 10}
+                 for env in ("noise", "noise+wind")}
+        rounds.append({"round": i + 1, "demos": 1 + k * i, "wall_s": w, "cpu_s": 2 * w,
+                       "collect_violations": violations if i else 0, "score": score})
+    ev = {env: {"success_rate": 0.5, "expert_gap": 0.25, "episode_length_mean": 200.0, "episodes": 10, "steps": steps}
+          for env in ("noise", "noise+wind")}
+    return {"method": method, "as": method, "seed": seed, "rounds": rounds, "data_s": data_s, "nerf_s": 300.0,
+            "evaluate": ev, "evaluate_camera": "world", "k": k, "score_episodes": 10, "score_steps": 0}
+
+
+RECS = {
+    "bc": [_rec("bc", 0, [100, 250, 300], [0.2, 0.6, 0.9], [1.0, 0.5, 0.2], [5, 50, 100]),
+           _rec("bc", 1, [120, 300, 300], [0.4, 0.8, 1.0], [1.0, 0.5, 0.4], [5, 60, 120])],
+    "dr-bc": [_rec("dr-bc", 0, [50, 300, 300], [0.0, 1.0, 1.0], [2.0, 0.3, 0.1], [5, 40, 90], violations=1)],
+    "tn50-bc": [_rec("tn50-bc", 0, [300, 300], [1.0, 1.0], [0.1, 0.08], [20, 30], data_s=8.0, k=1),
+                _rec("tn50-bc", 1, [300, 300], [1.0, 1.0], [0.3, 0.1], [22, 34], data_s=6.0, k=1)],
+    "dagger": [{"method": "dagger", "as": "dagger", "seed": 0, "error": "train failed"}],
+}
+PROTOCOL = {"profile": "unit", "seeds": {"baselines": [0, 1], "tube-nerf": [0, 1]}, "rounds": [3, 2],
+            "demos": {"baselines": 21, "tube-nerf": 2}, "k": "K = 10 for bc", "score_episodes": 10, "score_steps": 300,
+            "evaluate_camera": "world", "evaluate_episodes": 10, "sample_scale": 1.0, "run_as": [], "commit": "abc1234",
+            "machine": "2 cores", "date": "2026-12-24", "command": "python benchmarks/paper_table.py --profile unit"}
+
+
+def test_mean_ci_is_students_t_over_seeds():
+    assert pt.mean_ci([100, 120]) == pytest.approx((110.0, 127.062), abs=1e-3)  # t(0.975, 1) = 12.706
+    assert pt.mean_ci([7.0]) == (7.0, 0.0)
+
+
+def test_table_rows_read_the_rounds_as_the_paper_does():
+    bc, dr, tn, dagger = (pt.summarize(m, r) for m, r in RECS.items())
+    assert bc["demos70_noise"] == 11  # seed-averaged success 0.3, 0.7, 0.95: 70 % first at 11 demonstrations
+    assert bc["success_nerf_noise"] == pytest.approx(95.0) and bc["gap_nerf_noise+wind"] == pytest.approx(30.0)
+    assert bc["success_eval_noise"] == pytest.approx(50.0) and bc["gap_eval_noise"] == pytest.approx(25.0)
+    assert bc["full_noise"] == {"time_s": pytest.approx(10 + 110), "demos": 21}  # lengths 110, 275, 300
+    assert bc["safe"] is True and dr["safe"] is False and tn["safe"] is True
+    assert dr["full_noise+wind"] == {"time_s": 50.0, "demos": 11}
+    assert tn["full_noise+wind"] == {"time_s": pytest.approx(28.0), "demos": 1}  # (8 + 20 + 6 + 22) / 2
+    assert [p["length_ci"] for p in bc["curves"]["noise"]] == pytest.approx([127.062, 317.655, 0.0], abs=1e-3)
+    assert dagger["errors"] == ["seed 0: train failed"] and not dagger["seeds"]
+    (ratio, _) = pt.time_ratios([bc, dr, tn, dagger])
+    assert ratio == {"method": "tn50-bc", "env": "noise", "ratio": pytest.approx(28 / 50), "vs": "dr-bc", "bound": False}
+
+
+def test_a_dr_method_that_never_flies_full_length_bounds_the_ratio():
+    dr = pt.summarize("dr-bc", [_rec("dr-bc", 0, [50, 200], [0.0, 0.5], [2.0, 0.3], [5, 40])])
+    tn = pt.summarize("tn50-bc", RECS["tn50-bc"])
+    assert dr["full_noise"] is None
+    ratios = pt.time_ratios([dr, tn])
+    assert [(r["env"], r["ratio"], r["bound"]) for r in ratios] == [("noise", pytest.approx(28 / 50), True),
+                                                                     ("noise+wind", pytest.approx(28 / 50), True)]
+
+
+def test_results_are_markdown_json_and_a_png_with_the_paper_beside_ours(tmp_path):
+    doc = pt.write_results(RECS, PROTOCOL, tmp_path)
+    md = (tmp_path / "paper_table-unit.md").read_text()
+    assert "| bc | yes (yes) | 95.5 / 95.0 / 50.0 | 13.0 / 95.0 / 50.0 |" in md  # paper / NeRF cam / eval cam
+    assert "| dr-bc | no (yes) |" in md and "| 30 / 11 | - / 11 |" in md
+    assert "| dagger | failed: seed 0: train failed |" in md
+    assert "seeds (baselines): 2 (0, 1); the paper: 10" in md and "after 21 demonstrations (the paper: 150)" in md
+    assert "the NeRF, 300 s, is left out" in md
+    assert "- tn50-bc / best DR (dr-bc), noise + wind: 0.560 (the paper: < 0.5)" in md
+    stored = json.loads((tmp_path / "paper_table-unit.json").read_text())
+    assert stored["rows"][0]["demos70_noise"] == 11 and stored["paper"]["bc"]["success"] == [95.5, 13.0]
+    assert stored["ratios"] == json.loads(json.dumps(doc["ratios"]))
+    import matplotlib.image
+
+    img = matplotlib.image.imread(tmp_path / "paper_fig4-unit.png")
+    assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 0.05  # two rows of two panels, drawn
