@@ -6,7 +6,9 @@ Runs ``tubenerf-flow run train`` into an empty temporary store (or ``--store DIR
 * every stage's seconds beside its budget (issue 20), and the total of ``run train``;
 * the accuracy floors each stage reports (COLMAP registered and reprojection px, the aligned cameras
   against the truth, the NeRF's held-out PSNR and its own ``render_fps``, the demo's MPC ms);
-* the evaluation table (per environment: success, expert success, gap, episode length);
+* the evaluation table (per environment: success, expert success, gap, episode length), and the table
+  ``run evaluate`` itself prints (every variant of a sweep: ``-s evaluate.camera=world,nerf`` gives both
+  cameras and their difference);
 * for the machine's speed, `python -c pass` and the reference SqueezeNet 1.1 of
   ``benchmarks/policy.py`` (ONNX Runtime, 2 threads, batch 1), timed in the same process before the run.
 
@@ -168,9 +170,16 @@ def main() -> int:
         for r in results:
             print(f"{r['env']:<12} {r['success_rate']:8.0%} {r['expert_success_rate']:7.0%} {r['expert_gap']:7.1%} "
                   f"{r['episode_length_mean']:7.1f}  {r['rmse_m']}")
+    summary = next((e for e in ev_eval if e.get("status") == "summary"), None)
+    if summary:  # run evaluate's own table: every variant (a sweep such as -s evaluate.camera=world,nerf) and camera
+        from tubenerf_flow.cli import format_table
+
+        print("\nrun evaluate's results table:")
+        print("\n".join(format_table(summary["rows"])))
     if args.json:
         print(json.dumps({"speed": speed, "selection": sel[2:], "rc": [rc_train, rc_eval], "train_wall_s": wall_train,
-                          "evaluate_wall_s": wall_eval, "stages": events, "floors": floors, "results": results}))
+                          "evaluate_wall_s": wall_eval, "stages": events, "floors": floors, "results": results,
+                          "summary": (summary or {}).get("rows", [])}))
     return 0 if rc_train == 0 and rc_eval == 0 else 1
 
 
