@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Annotated, Literal
 
 from tubenerf_flow.flow import Artifact, Context, InputFile
+from tubenerf_flow.logs.contract import Ros2Mapping  # no numpy: loading a stage stays cheap
 from tubenerf_flow.flow.ranges import Range
 from tubenerf_flow.timing import EPISODE_STEPS
 
@@ -19,7 +20,10 @@ VERSIONS = ("numpy", "osqp", "pybullet", "opencv-python-headless", "mcap", "mcap
 
 
 @dataclass(frozen=True)
-class Params:
+class Params(Ros2Mapping):
+    """The ROS 2 topic and frame names of an imported flight (``ros_*``, defaulted and documented in
+    ``tubenerf_flow.logs.contract.Ros2Mapping``), plus:"""
+
     source: InputFile = InputFile("")
     """A user's flight (MCAP following the README contract); empty: fly the built-in world."""
     trajectory: Literal["lemniscate", "circle"] = "lemniscate"
@@ -58,22 +62,6 @@ class Params:
     images_outside_poses: Literal["drop", "refuse"] = "drop"
     """Importing a flight: images captured before the first or after the last pose (estimator, and
     ground truth where logged) are dropped (counted in the log and metrics), or refuse the file."""
-    ros_image_topic: str = "/camera/color/image_raw/compressed"
-    """ROS 2 flight (rosbag2 MCAP): topic of the images, sensor_msgs/msg/CompressedImage (jpeg, png) or Image
-    (rgb8, bgr8, mono8); their header.frame_id is the camera's optical frame."""
-    ros_camera_info_topic: str = "/camera/color/camera_info"
-    """ROS 2 flight: topic of the sensor_msgs/msg/CameraInfo (plumb_bob, or rational_polynomial with k3..k6 = 0)."""
-    ros_estimator_topic: str = "/odom"
-    """ROS 2 flight: topic of the estimator, nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped."""
-    ros_expert_topic: str = "/tubenerf/expert_step"
-    """ROS 2 flight: topic of the expert's steps, tubenerf_msgs/msg/ExpertStep (tubenerf_flow/ros2/tubenerf_msgs)."""
-    ros_ground_truth_topic: str = "/ground_truth/odom"
-    """ROS 2 flight: optional topic of the true body pose (Odometry or PoseStamped; simulation only); empty: none."""
-    ros_body_frame: str = "base_link"
-    """ROS 2 flight: the body frame (FLU, REP 103): the TF chain to the camera starts here; Odometry's child_frame_id."""
-    ros_world_frame: str = "odom"
-    """ROS 2 flight: the world frame (z up, REP 105) of the estimator's poses (their header.frame_id)."""
-
     def __post_init__(self):
         if self.scene != "glyphs" and not self.textured:
             raise ValueError(f"textured=false is the glyph room's (its flat-colour twin); scene={self.scene} has none")
@@ -123,9 +111,9 @@ def read_config(params: Params, step_dt_s: float):
     import shlex
     from dataclasses import fields
 
-    from tubenerf_flow.logs.mcap_io import DemoReadConfig
+    from tubenerf_flow.logs.contract import DemoReadConfig
 
-    keys = [f.name for f in fields(Params) if f.name in IMPORT_LIMITS or f.name.startswith("ros_")]
+    keys = [*IMPORT_LIMITS, *(f.name for f in fields(Ros2Mapping))]
     changed = [k for k in keys if getattr(params, k) != getattr(Params, k)]  # what `inspect FILE` must be told
     return DemoReadConfig(**{k: getattr(params, k) for k in IMPORT_LIMITS}, step_dt_s=step_dt_s, fix_prefix="-s demo.",
                           inspect_args="".join(f" -s {shlex.quote(f'demo.{k}={getattr(params, k)}')}" for k in changed))
@@ -154,13 +142,10 @@ def preflight(params: Params, path: str | None = None):
 
 
 def ros2_mapping(params: Params):
-    """The topic and frame names of a ROS 2 flight, from the ``ros_*`` parameters (also used by ``inspect``):
-    each field of ``Ros2Mapping`` is the parameter of the same name behind ``ros_``."""
+    """The topic and frame names of a ROS 2 flight: the ``ros_*`` parameters (also used by ``inspect``)."""
     from dataclasses import fields
 
-    from tubenerf_flow.logs.ros2 import Ros2Mapping
-
-    return Ros2Mapping(**{f.name: getattr(params, f"ros_{f.name}") for f in fields(Ros2Mapping)})
+    return Ros2Mapping(**{f.name: getattr(params, f.name) for f in fields(Ros2Mapping)})
 
 
 def view(rec, art: Artifact) -> list:

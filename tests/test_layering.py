@@ -174,9 +174,9 @@ def test_the_checker_accepts_what_the_picture_allows(module, source):
 
 
 def test_the_cycle_check_sees_function_level_imports():
-    """logs/mcap_io.py and logs/ros2.py imported each other inside functions."""
-    mods = {"tubenerf_flow.logs.mcap_io": ("def read():\n    from tubenerf_flow.logs import ros2\n", False),
-            "tubenerf_flow.logs.ros2": ("def scan():\n    from tubenerf_flow.logs.mcap_io import DemoLogError\n", False)}
+    """logs/mcap_io.py and the ROS 2 reader imported each other inside functions (until the contract got its module)."""
+    mods = {"tubenerf_flow.logs.mcap_io": ("def read():\n    from tubenerf_flow.logs import read_ros2\n", False),
+            "tubenerf_flow.logs.read_ros2": ("def scan():\n    from tubenerf_flow.logs.mcap_io import DemoLogError\n", False)}
     assert set(cycle(_graph(mods))) == set(mods)
-    mods["tubenerf_flow.logs.ros2"] = ("from tubenerf_flow.logs.contract import DemoLogError\n", False)
+    mods["tubenerf_flow.logs.read_ros2"] = ("from tubenerf_flow.logs.contract import DemoLogError\n", False)
     assert cycle(_graph(mods)) is None

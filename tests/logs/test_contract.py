@@ -13,17 +13,10 @@ import numpy as np
 import pytest
 
 from tubenerf_flow.logs.demo_log import DemoLog
-from tubenerf_flow.logs.mcap_io import (
-    BUILTIN_WRITER,
-    CONTRACT_VERSION,
-    DemoLogError,
-    DemoReadConfig,
-    builtin_world,
-    crc_coverage,
-    read_demo_import,
-    read_demo_mcap,
-    write_demo_mcap,
-)
+from tubenerf_flow.logs.container import crc_coverage
+from tubenerf_flow.logs.contract import BUILTIN_WRITER, CONTRACT_VERSION, DemoLogError, DemoReadConfig
+from tubenerf_flow.logs.mcap_io import builtin_world, read_demo_import, read_demo_mcap
+from tubenerf_flow.logs.writer import write_demo_mcap
 
 from .foreign import jpeg, write_foreign
 from .synthetic import H, N_IMAGES, N_STEPS, W, make_log

@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.logs import foxglove as fx
+from tubenerf_flow.logs import read_json as rj
 
 
 def test_quaternions_match_scipy_and_invert() -> None:
@@ -34,17 +35,17 @@ def test_calibration_uses_the_ros_pixel_convention_and_inverts() -> None:
     msg = fx.camera_calibration_msg(5, cam, "camera")
     assert msg["K"][2] == 63.5 and msg["K"][5] == 47.5  # COLMAP centre 64 is ROS pixel 63.5
     assert msg["P"][2] == 63.5 and msg["D"] == [-0.2, 0.05, 1e-3, -1e-3, 0.0]
-    t_ns, frame, back = fx.parse_camera_calibration(msg)
+    t_ns, frame, back = rj.parse_camera_calibration(msg)
     assert (t_ns, frame, back) == (5, "camera", cam)
 
 
 def test_calibration_without_distortion_coefficients_is_pinhole() -> None:
     msg = fx.camera_calibration_msg(0, Camera(64, 48, 50, 50, 32, 24), "camera")
     msg["D"] = []
-    assert fx.parse_camera_calibration(msg)[2].dist == (0.0, 0.0, 0.0, 0.0)
+    assert rj.parse_camera_calibration(msg)[2].dist == (0.0, 0.0, 0.0, 0.0)
     msg["K"][1] = 0.3
-    with pytest.raises(fx.MessageFieldError, match="no skew"):
-        fx.parse_camera_calibration(msg)
+    with pytest.raises(rj.MessageFieldError, match="no skew"):
+        rj.parse_camera_calibration(msg)
 
 
 def test_pose_and_time_round_trip() -> None:
@@ -54,11 +55,11 @@ def test_pose_and_time_round_trip() -> None:
     t_ns = 12 * 10**9 + 345
     msg = fx.pose_in_frame_msg(t_ns, "world", T)
     assert msg["timestamp"] == {"sec": 12, "nsec": 345}
-    t_back, frame, T_back = fx.parse_pose_in_frame(msg)
+    t_back, frame, T_back = rj.parse_pose_in_frame(msg)
     assert (t_back, frame) == (t_ns, "world")
     np.testing.assert_allclose(T_back, T, atol=2e-15)
     tf = fx.frame_transform_msg(t_ns, "base_link", "camera", T)
-    np.testing.assert_allclose(fx.parse_frame_transform(tf)[3], T, atol=2e-15)
+    np.testing.assert_allclose(rj.parse_frame_transform(tf)[3], T, atol=2e-15)
 
 
 def test_json_encoding_refuses_nan() -> None:
@@ -75,5 +76,5 @@ def test_json_encoding_refuses_nan() -> None:
     ],
 )
 def test_time_errors_name_the_field(msg: dict, needle: str) -> None:
-    with pytest.raises(fx.MessageFieldError, match=needle):
-        fx.parse_time_ns(msg)
+    with pytest.raises(rj.MessageFieldError, match=needle):
+        rj.parse_time_ns(msg)

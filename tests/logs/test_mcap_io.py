@@ -13,15 +13,9 @@ from mcap.reader import make_reader
 
 from tubenerf_flow.logs import foxglove as fx
 from tubenerf_flow.logs.demo_log import DemoLog, DemoLogValidationError
-from tubenerf_flow.logs.mcap_io import (
-    CONTRACT_VERSION,
-    REQUIRED_TOPICS,
-    TOPIC_SCHEMAS,
-    DemoLogError,
-    DemoReadConfig,
-    read_demo_mcap,
-    write_demo_mcap,
-)
+from tubenerf_flow.logs.contract import CONTRACT_VERSION, REQUIRED_TOPICS, TOPIC_SCHEMAS, DemoLogError, DemoReadConfig
+from tubenerf_flow.logs.mcap_io import read_demo_mcap
+from tubenerf_flow.logs.writer import write_demo_mcap
 
 from .synthetic import HORIZON, N_IMAGES, N_STEPS, make_log
 from .foreign import write_foreign

@@ -11,15 +11,18 @@ import pytest
 
 from tubenerf_flow.frames import T_IB_batch, camera_extrinsic, rot_rpy
 from tubenerf_flow.logs.demo_log import decode_jpeg
-from tubenerf_flow.logs.mcap_io import DemoLogError, _read_container, read_demo_mcap, write_demo_mcap
-from tubenerf_flow.logs.ros2 import Ros2Mapping, estimator_states, is_ros2_container, scan_ros2
-from tubenerf_flow.logs.mcap_io import DemoReadConfig
+from tubenerf_flow.logs.container import read_container
+from tubenerf_flow.logs.contract import ROS2, DemoLogError, DemoReadConfig, Ros2Mapping
+from tubenerf_flow.logs.mcap_io import read_demo_mcap, scan_flight
+from tubenerf_flow.logs.read_ros2 import scan as scan_ros2
+from tubenerf_flow.logs.ros2_msgs import estimator_states
+from tubenerf_flow.logs.writer import write_demo_mcap
 
 from .rosbag import MSGS, SEPARATOR, schema_text, tf_chain, write_ros2_bag
 from .synthetic import make_log
 
-RAW = Ros2Mapping(image_topic="/camera/color/image_raw")
-POSE = Ros2Mapping(estimator_topic="/pose")
+RAW = Ros2Mapping(ros_image_topic="/camera/color/image_raw")
+POSE = Ros2Mapping(ros_estimator_topic="/pose")
 
 
 def _fields_equal(a, b, skip=()) -> list[str]:
@@ -49,8 +52,7 @@ def test_a_ros2_bag_reads_as_the_same_flight_as_its_foxglove_file(tmp_path, imag
     foxglove = read_demo_mcap(write_demo_mcap(tmp_path / "fx.mcap", log))
     bag = write_ros2_bag(tmp_path / "flight.mcap", log, image=image)
     for file, ros in ((bag, True), (tmp_path / "fx.mcap", False)):
-        c = _read_container(file)
-        assert is_ros2_container(list(c.channels.values()), c.schemas) is ros
+        assert (read_container(file).profile == ROS2) is ros
     got = read_demo_mcap(bag, ros2_mapping=mapping)
     # the 3-link chain composes to T_BC up to rounding; every other field is bit for bit the Foxglove file's
     assert np.abs(got.T_BC - foxglove.T_BC).max() < 1e-12
@@ -102,7 +104,7 @@ def test_tf_chain_via_a_common_ancestor_is_composed_through_it(tmp_path):
     mount, *rest = tf_chain(log.T_BC)
     links = [("base_footprint", "base_link", lift), ("base_footprint", "camera_link", lift @ mount[2]), *rest]
     bag = write_ros2_bag(tmp_path / "a.mcap", log, links=links, odom_child="base_footprint")
-    scan = scan_ros2(bag, _read_container(bag), DemoReadConfig(), Ros2Mapping())
+    scan = scan_ros2(read_container(bag), DemoReadConfig(), Ros2Mapping())
     assert scan.problems == []
     assert scan.tf_chain == ["base_link", "base_footprint", "camera_link", "camera_color_frame", "camera_color_optical_frame"]
     assert np.abs(scan.T_BC - log.T_BC).max() < 1e-12
@@ -111,7 +113,7 @@ def test_tf_chain_via_a_common_ancestor_is_composed_through_it(tmp_path):
 def test_odometry_twist_is_body_frame_and_is_rotated_to_world(tmp_path):
     log = make_log()  # tilted up to 0.2 rad: a twist taken as world-frame would be off by several cm/s
     bag = write_ros2_bag(tmp_path / "o.mcap", log)
-    scan = scan_ros2(bag, _read_container(bag), DemoReadConfig(), Ros2Mapping())
+    scan = scan_ros2(read_container(bag), DemoReadConfig(), Ros2Mapping())
     assert np.abs(scan.est_x[:, 3:6] - log.x_hat[:, 3:6]).max() < 1e-9
     assert np.abs(scan.est_x[:, :3] - log.x_hat[:, :3]).max() < 1e-12
     assert np.abs(scan.est_x[:, 6:] - log.x_hat[:, 6:]).max() < 1e-9  # roll, pitch from the quaternion
@@ -182,7 +184,7 @@ def test_a_bag_with_several_problems_names_them_all_and_the_import_counts_them(t
 
     bag = write_ros2_bag(tmp_path / "bad.mcap", make_log(), drop=("/tubenerf/expert_step",), edit=edit,
                          links=tf_chain(np.eye(4))[1:])
-    scan = scan_ros2(bag, _read_container(bag), DemoReadConfig(), Ros2Mapping())
+    scan = scan_flight(bag, read_container(bag), DemoReadConfig(), Ros2Mapping())  # the reader's and accept's problems
     topics = sorted(p.topic for p in scan.problems)
     assert topics == ["/camera/color/camera_info", "/camera/color/image_raw/compressed", "/tf_static", "/tubenerf/expert_step"]
     with pytest.raises(DemoLogError, match="3 more problems: tubenerf-flow inspect"):
@@ -227,33 +229,32 @@ def test_ground_truth_is_optional_unless_required(tmp_path):
     assert e.value.topic == "/ground_truth/odom" and e.value.problem == "is missing"
 
 
-def test_the_demo_stage_parameters_are_the_ros2_mapping_with_the_same_defaults():
-    """The ``demo.ros_*`` parameters and ``Ros2Mapping`` spell the same names; their defaults must agree
-    (a ROS 2 bag read by ``inspect`` and by the stage is read the same way)."""
+def test_the_demo_stage_parameters_are_the_ros2_mapping():
+    """The ``demo.ros_*`` parameters are ``Ros2Mapping``'s fields (one name, one default), and the mapping
+    the stage passes its readers carries what was set."""
     from stages.demo import Params, ros2_mapping
-    from tubenerf_flow.logs.ros2 import Ros2Mapping
 
-    assert ros2_mapping(Params()) == Ros2Mapping()
-    assert ros2_mapping(Params(ros_body_frame="base")).body_frame == "base"
+    assert isinstance(Params(), Ros2Mapping) and ros2_mapping(Params()) == Ros2Mapping()
+    assert ros2_mapping(Params(ros_body_frame="base")).ros_body_frame == "base"
 
 
 def test_a_ground_truth_topic_named_but_not_in_the_bag_is_refused_naming_the_key_and_the_topics(tmp_path):
     bag = write_ros2_bag(tmp_path / "gt.mcap", make_log())  # ground truth on /ground_truth/odom
     with pytest.raises(DemoLogError) as e:
-        read_demo_mcap(bag, ros2_mapping=Ros2Mapping(ground_truth_topic="/vicon/typo"))
+        read_demo_mcap(bag, ros2_mapping=Ros2Mapping(ros_ground_truth_topic="/vicon/typo"))
     assert e.value.topic == "/vicon/typo" and e.value.problem == "is missing"
     assert "-s demo.ros_ground_truth_topic=TOPIC, or set it empty for none" in e.value.fix
     assert "the bag has nav_msgs/msg/Odometry on /ground_truth/odom, /odom" in e.value.fix
     # the default topic simply absent, or the topic set empty: no ground truth, no problem
     real = write_ros2_bag(tmp_path / "real.mcap", make_log(ground_truth=False))
     assert read_demo_mcap(real).gt_t_s is None
-    assert read_demo_mcap(bag, ros2_mapping=Ros2Mapping(ground_truth_topic="")).gt_t_s is None
+    assert read_demo_mcap(bag, ros2_mapping=Ros2Mapping(ros_ground_truth_topic="")).gt_t_s is None
     assert read_demo_mcap(bag).gt_t_s is not None
 
 
 def test_a_missing_topic_says_where_the_bag_has_that_type(tmp_path):
     bag = write_ros2_bag(tmp_path / "raw.mcap", make_log(), image="raw", drop=("/tubenerf/expert_step",))
-    scan = scan_ros2(bag, _read_container(bag), DemoReadConfig(), Ros2Mapping())
+    scan = scan_ros2(read_container(bag), DemoReadConfig(), Ros2Mapping())
     fixes = {p.topic: p.fix for p in scan.problems}
     assert fixes["/camera/color/image_raw/compressed"].endswith("; the bag has sensor_msgs/msg/Image on /camera/color/image_raw")
     assert fixes["/tubenerf/expert_step"].endswith("; the bag has no tubenerf_msgs/msg/ExpertStep topic")
@@ -273,14 +274,14 @@ def test_a_ros2_bag_without_chunk_crcs_names_rosbag2s_writer_options_and_with_da
     """rosbag2's MCAP plugin writes chunks with CRC 0 and no data-section CRC unless its storage config
     says ``noChunkCRC: false`` / ``enableDataCRC: true``; the note names those, not a Python Writer argument."""
     bag = write_ros2_bag(tmp_path / "plain.mcap", make_log(), crcs=False)
-    cov = _read_container(bag).crc
+    cov = read_container(bag).crc
     assert cov.ros2 and cov.chunks_without_crc == cov.chunks > 0 and not cov.data_section_crc
     note = cov.note(bag)
     assert "chunks (written with CRC 0)" in note and "enable_data_crcs" not in note
     assert "ros2 bag record -s mcap --storage-config-file FILE.yaml" in note
     assert "'noChunkCRC: false' and 'enableDataCRC: true'" in note
     covered = write_ros2_bag(tmp_path / "crc.mcap", make_log(), crcs=False, data_crcs=True)
-    assert _read_container(covered).crc.unprotected() == [] and read_demo_mcap(covered).n_images == 20
+    assert read_container(covered).crc.unprotected() == [] and read_demo_mcap(covered).n_images == 20
     data = covered.read_bytes()
     assert data.count(b"contract_version") == 1
     covered.write_bytes(data.replace(b"contract_version", b"contract_versioN"))  # a metadata key, outside every chunk

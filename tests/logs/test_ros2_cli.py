@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tubenerf_flow.logs.mcap_io import read_demo_mcap, write_demo_mcap
+from tubenerf_flow.logs.mcap_io import read_demo_mcap
+from tubenerf_flow.logs.writer import write_demo_mcap
 
 from .foreign import write_foreign
 from .rosbag import tf_chain, write_ros2_bag
@@ -183,13 +184,13 @@ def test_the_readme_walkthrough_records_the_contracts_topics_and_its_commands_pa
     from tubenerf_flow.cli import build_parser
     from tubenerf_flow.flow.config import Resolver, load_config
     from tubenerf_flow.flow.graph import discover
-    from tubenerf_flow.logs.ros2 import TF_TOPICS, Ros2Mapping
+    from tubenerf_flow.logs.contract import TF_TOPICS, Ros2Mapping
 
     blocks = re.findall(r"```sh\n(.*?)```", _walkthrough(), re.S)
     lines = [line.split("#")[0].split("|")[0].strip() for b in blocks for line in b.replace("\\\n", " ").splitlines()]
     (record,) = [line for line in lines if line.startswith("ros2 bag record")]
     m = Ros2Mapping()
-    wanted = {m.image_topic, m.camera_info_topic, m.estimator_topic, m.expert_topic, *TF_TOPICS}
+    wanted = {m.ros_image_topic, m.ros_camera_info_topic, m.ros_estimator_topic, m.ros_expert_topic, *TF_TOPICS}
     assert {w for w in record.split() if w.startswith("/")} == wanted
     assert "--storage-config-file mcap_crc.yaml" in record and "-s mcap" in record
     bag = write_ros2_bag(tmp_path / "flight_0.mcap", make_log())

@@ -107,7 +107,8 @@ def import_demonstration(source: str, config, mapping, log: Any = None):
     """A user's flight checked against the contract (``config``: a DemoReadConfig; ``mapping``: the
     Ros2Mapping of a ROS 2 bag) -> (DemoLog, ImportReport); what no CRC protects or was dropped is
     logged as warnings. Raises :class:`DemonstrationError` with the reader's message."""
-    from tubenerf_flow.logs.mcap_io import DemoLogError, read_demo_import
+    from tubenerf_flow.logs.contract import DemoLogError
+    from tubenerf_flow.logs.mcap_io import read_demo_import
 
     try:
         demo, report = read_demo_import(source, config, mapping)
@@ -125,6 +126,6 @@ def write_demonstration(path: Path, demo, imported: bool = False) -> None:
     stay out of the file, so that the same key gives the same bytes."""
     from dataclasses import replace
 
-    from tubenerf_flow.logs.mcap_io import write_demo_mcap
+    from tubenerf_flow.logs.writer import write_demo_mcap
 
     write_demo_mcap(path, demo if imported else replace(demo, solve_ms=None), imported=imported)

@@ -7,7 +7,7 @@ The paper's demonstration (Sec. "Demonstration collection")
 is held here as one :class:`DemoLog`: the camera images I_t (the image part of o_t, logged at
 their own rate, ~30 Hz), the expert's per-step record at the MPC rate (10 Hz), the estimator's
 body pose, the camera calibration and extrinsic, and, in simulation only, the ground truth.
-``tubenerf_flow.logs.mcap_io`` writes and reads it as MCAP.
+``tubenerf_flow.logs.writer`` writes it as MCAP, ``tubenerf_flow.logs.mcap_io`` reads it.
 
 Frames and layouts are those of :mod:`tubenerf_flow.frames`: world I z-up, body B FLU,
 camera C OpenCV; x = [px, py, pz, vx, vy, vz, roll, pitch] (m, m/s, rad);
@@ -21,7 +21,7 @@ Any reader (MCAP JSON here, another encoding elsewhere) builds a DemoLog, then r
 checks on it: :meth:`DemoLog.validate` (shapes, finiteness, strictly increasing times),
 :func:`check_image_sizes` (every image against the calibration) and
 :func:`images_outside_poses` with :func:`drop_images` (no image gets a pose from outside the
-pose tracks' span). ``tubenerf_flow.logs.mcap_io.accept_demo_log`` runs them all.
+pose tracks' span). ``tubenerf_flow.logs.accept.accept_demo_log`` runs them all.
 
 This module imports numpy only; :func:`decode_jpeg` and :func:`encode_jpeg` import cv2, and
 :func:`jpeg_size` Pillow, when called.
@@ -231,6 +231,19 @@ def drop_images(log: DemoLog, drop: np.ndarray) -> DemoLog:
 
     keep = ~np.asarray(drop, dtype=bool)
     return replace(log, image_t_s=log.image_t_s[keep], images_jpeg=[b for b, k in zip(log.images_jpeg, keep) if k])
+
+
+def time_ns(name: str, t_s: np.ndarray) -> np.ndarray:
+    """Seconds (n,) -> integer nanoseconds (n,), refusing times that collide at 1 ns."""
+    t_ns = np.rint(np.asarray(t_s, dtype=float) * 1e9).astype(np.int64)
+    if np.any(np.diff(t_ns) <= 0):
+        raise DemoLogValidationError(name, "has two times closer than 1 ns: MCAP stores integer nanoseconds")
+    return t_ns
+
+
+def time_s(t_ns: Any) -> np.ndarray:
+    """Integer nanoseconds (n,) -> seconds (n,) float64 (exact inverse of :func:`time_ns` on the ns grid)."""
+    return np.asarray(list(t_ns), dtype=np.int64) / 1e9
 
 
 def nearest_indices(t_s: np.ndarray, query_s: np.ndarray) -> np.ndarray:

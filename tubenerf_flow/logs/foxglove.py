@@ -11,37 +11,24 @@ C in P, i.e. ``T_PC``. Camera intrinsics in ``CameraCalibration.K`` follow ROS/O
 centre of the top-left pixel is (0, 0); :class:`tubenerf_flow.camera.Camera` puts it at
 (0.5, 0.5) (COLMAP), so ``K.cx = camera.cx − 0.5`` and ``K.cy = camera.cy − 0.5``.
 
-Each ``parse_*`` function takes one decoded JSON message and raises :class:`MessageFieldError`
-naming the field when it does not follow the schema.
+The quaternions are converted here, not by ``scipy.spatial.transform.Rotation``: scipy's
+``as_quat`` and ``as_matrix`` agree with these to 3e-16, but bit for bit on only about a third and a
+tenth of random rotations, and every ``demo.mcap`` written before must read to the same arrays (and
+the same flight write the same bytes). The JSON reader (``read_json``) parses these messages back.
 """
 
 from __future__ import annotations
 
 import base64
-import binascii
 import json
-import math
-from typing import Any
 
 import numpy as np
 
 from tubenerf_flow.camera import Camera
 from tubenerf_flow.frames import INPUT_NAMES, NU, NX, STATE_NAMES
+from tubenerf_flow.logs.contract import PIXEL_CENTRE_OFFSET, QUATERNION_NORM_TOL
 
 NS_PER_S = 1_000_000_000
-PIXEL_CENTRE_OFFSET = 0.5
-"""Camera (COLMAP, centre of the first pixel at 0.5) minus ROS/Foxglove K (centre at 0)."""
-QUATERNION_NORM_TOL = 1e-3
-"""A logged quaternion whose norm differs from 1 by more than this is refused (float32 logs pass)."""
-
-
-class MessageFieldError(ValueError):
-    """One message does not follow its schema: ``field`` (dotted path) and what is wrong."""
-
-    def __init__(self, field_name: str, problem: str):
-        self.field = field_name
-        self.problem = problem
-        super().__init__(f"field '{field_name}' {problem}")
 
 
 # --- schemas -------------------------------------------------------------------------------
@@ -75,7 +62,7 @@ def _quaternion_schema(description: str) -> dict:
     }
 
 
-def _matrix_schema(n: int, description: str) -> dict:
+def _numbers_schema(n: int, description: str) -> dict:
     return {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n, "description": description}
 
 
@@ -114,10 +101,10 @@ CAMERA_CALIBRATION_SCHEMA: dict = {
             "`rational_polynomial` (k1, k2, p1, p2, k3, k4, k5, k6), as in OpenCV's pinhole camera model.",
         },
         "D": {"type": "array", "items": {"type": "number"}, "description": "Distortion parameters"},
-        "K": _matrix_schema(9, "Intrinsic camera matrix (3x3 row-major matrix) for the raw (distorted) image: "
+        "K": _numbers_schema(9, "Intrinsic camera matrix (3x3 row-major matrix) for the raw (distorted) image: "
                             "[fx 0 cx; 0 fy cy; 0 0 1]"),
-        "R": _matrix_schema(9, "Rectification matrix (stereo cameras only, 3x3 row-major matrix)"),
-        "P": _matrix_schema(12, "Projection/camera matrix (3x4 row-major matrix) of the rectified image: "
+        "R": _numbers_schema(9, "Rectification matrix (stereo cameras only, 3x3 row-major matrix)"),
+        "P": _numbers_schema(12, "Projection/camera matrix (3x4 row-major matrix) of the rectified image: "
                              "[fx' 0 cx' Tx; 0 fy' cy' Ty; 0 0 1 0]"),
     },
 }
@@ -160,10 +147,6 @@ _INPUT_DOC = (f"input layout [{', '.join(INPUT_NAMES)}]: roll and pitch commands
               "(mass-normalized collective thrust minus g, 0 at hover)")
 
 
-def _row_schema(n: int, description: str) -> dict:
-    return {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n, "description": description}
-
-
 EXPERT_STEP_SCHEMA: dict = {
     "title": "tubenerf.ExpertStep",
     "description": "One step t of the output-feedback RTMPC expert (Tube-NeRF demonstration), at the MPC rate (10 Hz).",
@@ -171,17 +154,17 @@ EXPERT_STEP_SCHEMA: dict = {
     "properties": {
         "timestamp": _time_schema("Time of the step (the measurement o_bar was taken)"),
         "step": {"type": "integer", "minimum": 0, "description": "Index t of the step in the demonstration"},
-        "o_bar": _row_schema(NX, "Expert measurement o_bar_t = C x_t + v_t (C = I): " + _STATE_DOC),
-        "u": _row_schema(NU, "Applied input u_t = u_bar*_t + K (x_hat_t - x_bar*_t) (ancillary controller): " + _INPUT_DOC),
-        "u_bar": _row_schema(NU, "Safe nominal input u_bar*_t = u_bar*_{0|t} of the RTMPC: " + _INPUT_DOC),
-        "x_bar": _row_schema(NX, "Safe nominal state x_bar*_t = x_bar*_{0|t} of the RTMPC: " + _STATE_DOC),
+        "o_bar": _numbers_schema(NX, "Expert measurement o_bar_t = C x_t + v_t (C = I): " + _STATE_DOC),
+        "u": _numbers_schema(NU, "Applied input u_t = u_bar*_t + K (x_hat_t - x_bar*_t) (ancillary controller): " + _INPUT_DOC),
+        "u_bar": _numbers_schema(NU, "Safe nominal input u_bar*_t = u_bar*_{0|t} of the RTMPC: " + _INPUT_DOC),
+        "x_bar": _numbers_schema(NX, "Safe nominal state x_bar*_t = x_bar*_{0|t} of the RTMPC: " + _STATE_DOC),
         "x_des": {
             "type": "array",
-            "items": _row_schema(NX, _STATE_DOC),
+            "items": _numbers_schema(NX, _STATE_DOC),
             "minItems": 1,
             "description": "Reference X^des_t = {x^des_{0|t}, ..., x^des_{N|t}}: N+1 rows, " + _STATE_DOC,
         },
-        "x_hat": _row_schema(NX, "Estimated state x_hat_t of the observer: " + _STATE_DOC),
+        "x_hat": _numbers_schema(NX, "Estimated state x_hat_t of the observer: " + _STATE_DOC),
         "x_true": {
             "type": ["array", "null"],
             "items": {"type": "number"},
@@ -248,6 +231,19 @@ def rot_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
         np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
     ], axis=-2)
+
+
+def pose_matrix(xyz: list[float], q_xyzw: list[float]) -> np.ndarray:
+    """(4, 4) pose from a translation and an (x, y, z, w) quaternion; ValueError (its norm) unless
+    the quaternion is a unit one within :data:`QUATERNION_NORM_TOL`."""
+    quat = np.asarray(q_xyzw, dtype=float)
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+        raise ValueError(f"has norm {norm:.6g}: a rotation needs a unit quaternion (x, y, z, w)")
+    T = np.eye(4)
+    T[:3, :3] = rot_from_quat_xyzw(quat)
+    T[:3, 3] = xyz
+    return T
 
 
 # --- message builders ----------------------------------------------------------------------
@@ -325,128 +321,3 @@ def _vector3_json(p: np.ndarray) -> dict:
 def _quaternion_json(R: np.ndarray) -> dict:
     q = quat_xyzw_from_rot(R)
     return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
-
-
-# --- message parsers -----------------------------------------------------------------------
-def parse_time_ns(msg: dict, key: str = "timestamp") -> int:
-    """Foxglove time at ``msg[key]`` -> integer nanoseconds."""
-    t = _get(msg, key, dict)
-    sec, nsec = _get(t, "sec", int, key), _get(t, "nsec", int, key)
-    if sec < 0 or not 0 <= nsec < NS_PER_S:
-        raise MessageFieldError(key, f"is {{sec: {sec}, nsec: {nsec}}}: need sec ≥ 0 and 0 ≤ nsec < 1e9")
-    return sec * NS_PER_S + nsec
-
-
-def parse_compressed_image(msg: dict) -> tuple[int, str, bytes, str]:
-    """-> (time ns, frame_id, encoded bytes, format)."""
-    t_ns = parse_time_ns(msg)
-    frame_id = _get(msg, "frame_id", str)
-    fmt = _get(msg, "format", str)
-    data = _get(msg, "data", str)
-    try:
-        raw = base64.b64decode(data, validate=True)
-    except (binascii.Error, ValueError) as e:
-        raise MessageFieldError("data", f"is not base64 ({e})") from e
-    return t_ns, frame_id, raw, fmt
-
-
-def parse_camera_calibration(msg: dict) -> tuple[int, str, Camera]:
-    """-> (time ns, frame_id, Camera). Accepts plumb_bob with 4 or 5 coefficients (k3 must be 0)."""
-    t_ns = parse_time_ns(msg)
-    frame_id = _get(msg, "frame_id", str)
-    width, height = _get(msg, "width", int), _get(msg, "height", int)
-    if width <= 0 or height <= 0:
-        raise MessageFieldError("width", f"and height are {width}x{height}: both must be positive")
-    model = _get(msg, "distortion_model", str)
-    d = _numbers(msg, "D", None)
-    if model not in ("plumb_bob", "") or (model == "" and any(d)):
-        raise MessageFieldError("distortion_model", f"is '{model}': the OPENCV model needs 'plumb_bob' (k1, k2, p1, p2, k3 = 0)")
-    if len(d) not in (0, 4, 5):
-        raise MessageFieldError("D", f"has {len(d)} coefficients: plumb_bob takes 5 (k1, k2, p1, p2, k3)")
-    if len(d) == 5 and d[4] != 0.0:
-        raise MessageFieldError("D", f"has k3 = {d[4]!r}: the OPENCV model has no k3; recalibrate with k3 fixed to 0")
-    dist = tuple(d[:4]) if d else (0.0, 0.0, 0.0, 0.0)
-    k = _numbers(msg, "K", 9)
-    if k[1] != 0.0 or k[3] != 0.0 or k[6:] != [0.0, 0.0, 1.0]:
-        raise MessageFieldError("K", f"is {k}: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] (no skew)")
-    if k[0] <= 0 or k[4] <= 0:
-        raise MessageFieldError("K", f"has fx = {k[0]!r}, fy = {k[4]!r}: focal lengths must be positive")
-    cam = Camera(width, height, k[0], k[4], k[2] + PIXEL_CENTRE_OFFSET, k[5] + PIXEL_CENTRE_OFFSET, dist)
-    return t_ns, frame_id, cam
-
-
-def parse_frame_transform(msg: dict) -> tuple[int, str, str, np.ndarray]:
-    """-> (time ns, parent, child, T_parent_child (4, 4))."""
-    t_ns = parse_time_ns(msg)
-    parent, child = _get(msg, "parent_frame_id", str), _get(msg, "child_frame_id", str)
-    T = _pose_matrix(_get(msg, "translation", dict), _get(msg, "rotation", dict), "translation", "rotation")
-    return t_ns, parent, child, T
-
-
-def parse_pose_in_frame(msg: dict) -> tuple[int, str, np.ndarray]:
-    """-> (time ns, frame_id, T_frame_body (4, 4))."""
-    t_ns = parse_time_ns(msg)
-    frame_id = _get(msg, "frame_id", str)
-    pose = _get(msg, "pose", dict)
-    T = _pose_matrix(_get(pose, "position", dict, "pose"), _get(pose, "orientation", dict, "pose"),
-                     "pose.position", "pose.orientation")
-    return t_ns, frame_id, T
-
-
-def parse_expert_step(msg: dict) -> dict[str, Any]:
-    """-> {"t_ns", "o_bar" (8,), "u" (3,), "u_bar" (3,), "x_bar" (8,), "x_des" (N+1, 8), "x_hat" (8,),
-    "x_true" (8,) or None, "solve_ms" (float, or None where absent or null)}."""
-    out: dict[str, Any] = {"t_ns": parse_time_ns(msg)}
-    for name, n in (("o_bar", NX), ("u", NU), ("u_bar", NU), ("x_bar", NX), ("x_hat", NX)):
-        out[name] = np.array(_numbers(msg, name, n))
-    rows = _get(msg, "x_des", list)
-    if not rows:
-        raise MessageFieldError("x_des", "is empty: it needs the N+1 reference rows")
-    out["x_des"] = np.array([_numbers({"row": r}, "row", NX, f"x_des[{i}]") for i, r in enumerate(rows)])
-    out["x_true"] = None if msg.get("x_true") is None else np.array(_numbers(msg, "x_true", NX))
-    out["solve_ms"] = None if msg.get("solve_ms") is None else _number(msg["solve_ms"], "solve_ms")
-    return out
-
-
-def _pose_matrix(p: dict, q: dict, p_name: str, q_name: str) -> np.ndarray:
-    xyz = [_number(p.get(a), f"{p_name}.{a}") for a in "xyz"]
-    quat = np.array([_number(q.get(a), f"{q_name}.{a}") for a in "xyzw"])
-    norm = float(np.linalg.norm(quat))
-    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
-        raise MessageFieldError(q_name, f"has norm {norm:.6g}: a rotation needs a unit quaternion (x, y, z, w)")
-    T = np.eye(4)
-    T[:3, :3] = rot_from_quat_xyzw(quat)
-    T[:3, 3] = xyz
-    return T
-
-
-def _get(d: dict, key: str, kind: type, parent: str = "") -> Any:
-    name = f"{parent}.{key}" if parent else key
-    if not isinstance(d, dict) or key not in d:
-        raise MessageFieldError(name, "is missing")
-    v = d[key]
-    if kind is int and (isinstance(v, bool) or not isinstance(v, int)):
-        raise MessageFieldError(name, f"is {v!r}, expected an integer")
-    if kind is not int and not isinstance(v, kind):
-        raise MessageFieldError(name, f"is a {type(v).__name__}, expected a {kind.__name__}")
-    return v
-
-
-def _number(v: Any, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise MessageFieldError(name, "is missing" if v is None else f"is {v!r}, expected a number")
-    if not math.isfinite(v):
-        raise MessageFieldError(name, f"is {v!r}, expected a finite number")
-    return float(v)
-
-
-def _numbers(msg: dict, key: str, n: int | None, name: str | None = None) -> list[float]:
-    name = name or key
-    if key not in msg:
-        raise MessageFieldError(name, "is missing")
-    v = msg[key]
-    if not isinstance(v, list):
-        raise MessageFieldError(name, f"is a {type(v).__name__}, expected a list of numbers")
-    if n is not None and len(v) != n:
-        raise MessageFieldError(name, f"has {len(v)} values, expected {n}")
-    return [_number(x, f"{name}[{i}]") for i, x in enumerate(v)]

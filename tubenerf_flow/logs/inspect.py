@@ -1,27 +1,27 @@
 """Check a flight against the import contract without running anything (``tubenerf-flow inspect``).
 
-:func:`inspect_flight` reads a Foxglove-JSON MCAP or a ROS 2 bag the way the ``demo`` stage would,
-and reports what it found (topics, counts, rates, image size, calibration, TF chain, time span)
-and *every* problem it can find, each with its fix, instead of stopping at the first. The file is
-usable exactly when ``read_demo_mcap`` accepts it: a problem found by neither list is taken from
-the importer itself, so ``usable`` never disagrees with a run.
+:func:`inspect_flight` reads a Foxglove-JSON MCAP or a ROS 2 bag the way the ``demo`` stage would
+(the same reader, from ``mcap_io.READERS``, and the same checks), and reports what it found (topics,
+counts, rates, image size, calibration, TF chain, time span) and *every* problem it can find, each
+with its fix, instead of stopping at the first. The file is usable exactly when ``read_demo_mcap``
+accepts it: a problem the scan does not find is taken from the importer itself, so ``usable`` never
+disagrees with a run.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tubenerf_flow.logs import foxglove as fx
-from tubenerf_flow.logs import mcap_io as io
-from tubenerf_flow.logs import ros2
-from tubenerf_flow.logs.ros2 import Problem, Ros2Mapping
+from tubenerf_flow.logs.accept import Scan
+from tubenerf_flow.logs.container import Container, read_container
+from tubenerf_flow.logs.contract import ROS2, DemoLogError, DemoReadConfig, Problem, Ros2Mapping
+from tubenerf_flow.logs.mcap_io import read_demo_mcap, scan_flight
+from tubenerf_flow.logs.ros2_msgs import estimator_yaw_rad
 
-ROS2, FOXGLOVE = "ros2", "foxglove-json"
 YAW_NOTE_DEG = 10.0
 """An estimator yaw beyond this is noted (not refused): the contract's state holds yaw at 0."""
 
@@ -58,36 +58,31 @@ class FlightReport:
         return "\n".join(_render_lines(self))
 
 
-def inspect_flight(path: str | Path, config: io.DemoReadConfig = io.DemoReadConfig(),
+def inspect_flight(path: str | Path, config: DemoReadConfig = DemoReadConfig(),
                    mapping: Ros2Mapping | None = None) -> FlightReport:
     """The report of one flight file; never raises for a bad file (its problems are in the report)."""
     path = Path(path)
     report = FlightReport(str(path))
     try:
-        c = io._read_container(path)
-    except io.DemoLogError as e:
+        c = read_container(path)
+    except DemoLogError as e:
         report.problems.append(Problem(e.topic, e.problem, e.fix))
         return report
     report.topics = _topics(c)
     crc_note = c.crc.note(path)  # what no CRC protects, said once (as the demo stage's log says it)
     if crc_note:
         report.notes.append(crc_note)
-    mapping = mapping or Ros2Mapping()
-    if ros2.is_ros2_container(list(c.channels.values()), c.schemas):
-        report.format = ROS2
-        _ros2_facts(report, ros2.scan_ros2(path, c, config, mapping))
-    else:
-        report.format = FOXGLOVE
-        _foxglove_facts(report, path, c, config)
+    report.format = c.profile
+    _facts(report, scan_flight(path, c, config, mapping))
     if not report.problems:  # the importer has the last word: what it refuses, inspect refuses
         try:
-            io.read_demo_mcap(path, config, mapping)
-        except io.DemoLogError as e:
+            read_demo_mcap(path, config, mapping)
+        except DemoLogError as e:
             report.problems.append(Problem(e.topic, e.problem, e.fix))
     return report
 
 
-def _topics(c: Any) -> list[dict[str, Any]]:
+def _topics(c: Container) -> list[dict[str, Any]]:
     out = []
     for ch in sorted(c.channels.values(), key=lambda ch: ch.topic):
         schema = c.schemas.get(ch.schema_id)
@@ -114,7 +109,7 @@ def _extrinsic_json(frames: list[str], T_BC: np.ndarray) -> dict[str, Any]:
 
 
 def _yaw_deg_range(T_IB: np.ndarray) -> list[float]:
-    yaw = np.rad2deg(ros2.estimator_yaw_rad(T_IB))
+    yaw = np.rad2deg(estimator_yaw_rad(T_IB))
     return _rounded(np.array([yaw.min(), yaw.max()]), 3)
 
 
@@ -123,30 +118,28 @@ def _span(*stamps_ns: list[int] | None) -> list[float] | None:
     return [min(t[0] for t in got) / 1e9, max(t[-1] for t in got) / 1e9] if got else None
 
 
-# --- ROS 2 ---------------------------------------------------------------------------------------
-def _ros2_facts(report: FlightReport, scan: ros2.Ros2Scan) -> None:
-    m = scan.mapping
+def _facts(report: FlightReport, scan: Scan) -> None:
+    topics = scan.topics
     report.problems += scan.problems
     report.notes += scan.notes
     if scan.images_jpeg is not None:
-        report.images = {"topic": m.image_topic, "count": len(scan.images_jpeg), "kind": scan.image_kind,
+        report.images = {"topic": topics["image"], "count": len(scan.images_jpeg), "kind": scan.image_kind,
                          "size": list(scan.image_size) if scan.image_size else None, "frame_id": scan.image_frame}
         _texture(report, scan.images_jpeg)
     if scan.camera is not None:
-        report.calibration = _camera_json(scan.camera, scan.distortion_model, m.camera_info_topic)
+        report.calibration = _camera_json(scan.camera, scan.distortion_model, topics["calibration"])
     if scan.T_BC is not None:
         report.tf_chain = _extrinsic_json(scan.tf_chain, scan.T_BC)
     if scan.est_T_IB is not None:
-        speed = np.linalg.norm(scan.est_x[:, 3:6], axis=1)
-        report.estimator = {"topic": m.estimator_topic, "count": len(scan.est_ns), "velocity": scan.est_velocity,
-                            "max_speed_ms": round(float(speed.max()), 4), "yaw_deg_range": _yaw_deg_range(scan.est_T_IB),
-                            "ground_truth": scan.gt_T_IB is not None}
+        speed = {} if scan.est_x is None else {"max_speed_ms": round(float(np.linalg.norm(scan.est_x[:, 3:6], axis=1).max()), 4)}
+        report.estimator = {"topic": topics["estimator"], "count": len(scan.est_ns), "velocity": scan.est_velocity, **speed,
+                            "yaw_deg_range": _yaw_deg_range(scan.est_T_IB), "ground_truth": scan.gt_T_IB is not None}
         yaw_max = max(abs(v) for v in report.estimator["yaw_deg_range"])
         if yaw_max > YAW_NOTE_DEG:
-            report.notes.append(f"{m.estimator_topic}: yaw reaches {yaw_max:.1f}°; the contract's state holds yaw at 0 "
+            report.notes.append(f"{topics['estimator']}: yaw reaches {yaw_max:.1f}°; the contract's state holds yaw at 0 "
                                 "(roll and pitch are read from the quaternion as R = Rz(yaw) Ry(pitch) Rx(roll))")
     if scan.steps is not None:
-        report.expert = _expert_json(m.expert_topic, scan.step_ns, scan.steps["x_des"].shape[1] - 1,
+        report.expert = _expert_json(topics["expert"], scan.step_ns, scan.steps["x_des"].shape[1] - 1,
                                      scan.steps["x_true"] is not None)
     report.time_span_s = _span(scan.image_ns, scan.est_ns, scan.step_ns)
 
@@ -167,96 +160,6 @@ def _texture(report: FlightReport, encoded: list[bytes]) -> None:
 def _expert_json(topic: str, step_ns: list[int], horizon: int, truth: bool) -> dict[str, Any]:
     dt = float(np.median(np.diff(step_ns))) / 1e9 if len(step_ns) > 1 else None
     return {"topic": topic, "count": len(step_ns), "period_s": dt, "horizon": horizon, "x_true": truth}
-
-
-# --- Foxglove JSON -------------------------------------------------------------------------------
-_PARSERS = {io.TOPIC_IMAGE: fx.parse_compressed_image, io.TOPIC_CALIBRATION: fx.parse_camera_calibration,
-            io.TOPIC_TF: fx.parse_frame_transform, io.TOPIC_EST_POSE: fx.parse_pose_in_frame,
-            io.TOPIC_GT_POSE: fx.parse_pose_in_frame, io.TOPIC_EXPERT: fx.parse_expert_step}
-
-
-def _foxglove_facts(report: FlightReport, path: Path, c: Any, config: io.DemoReadConfig) -> None:
-    """Each contract topic checked on its own, so one broken topic hides none of the others."""
-    parsed = {topic: _foxglove_topic(report, c, topic) for topic in io.TOPIC_SCHEMAS}
-    images, calib, tfs = parsed[io.TOPIC_IMAGE], parsed[io.TOPIC_CALIBRATION], parsed[io.TOPIC_TF]
-    est, steps = parsed[io.TOPIC_EST_POSE], parsed[io.TOPIC_EXPERT]
-    add = report.problems.append
-    size = None
-    if images:
-        fmts = {fmt for *_, fmt in images}
-        if fmts - {"jpeg", "jpg"}:
-            add(Problem(io.TOPIC_IMAGE, f"formats {sorted(fmts)}, expected 'jpeg'", "re-encode the images as JPEG"))
-        size = ros2._jpeg_size(images[0][2])
-        report.images = {"topic": io.TOPIC_IMAGE, "count": len(images), "kind": "foxglove.CompressedImage",
-                         "size": list(size) if size else None, "frame_id": io.CAMERA_FRAME}
-        _texture(report, [data for _, _, data, _ in images])
-    if calib:
-        cam = calib[0][2]
-        report.calibration = _camera_json(cam, "plumb_bob", io.TOPIC_CALIBRATION)
-        if size and size != (cam.width, cam.height):
-            add(Problem(io.TOPIC_IMAGE, f"images are {size[0]}x{size[1]} but {io.TOPIC_CALIBRATION} says {cam.width}x{cam.height}",
-                        "log the calibration of the images as logged (rescale K if the images were resized)"))
-    if tfs is not None:
-        T = [t for _, parent, child, t in tfs if (parent, child) == (io.BODY_FRAME, io.CAMERA_FRAME)]
-        if T:
-            report.tf_chain = _extrinsic_json([io.BODY_FRAME, io.CAMERA_FRAME], T[0])
-        else:
-            add(Problem(io.TOPIC_TF, f"has no {io.BODY_FRAME}->{io.CAMERA_FRAME} transform",
-                        f"log the camera extrinsic as a FrameTransform with parent '{io.BODY_FRAME}', child '{io.CAMERA_FRAME}'"))
-    if est:
-        bad = sorted({f for _, f, _ in est} - {io.WORLD_FRAME})
-        if bad:
-            add(Problem(io.TOPIC_EST_POSE, f"frame_id {bad}, expected '{io.WORLD_FRAME}'", "log body poses in the world frame"))
-        report.estimator = {"topic": io.TOPIC_EST_POSE, "count": len(est), "velocity": "x_hat of the expert steps",
-                            "yaw_deg_range": _yaw_deg_range(np.stack([T for _, _, T in est])),
-                            "ground_truth": bool(parsed[io.TOPIC_GT_POSE])}
-    if steps:
-        step_ns = [s["t_ns"] for s in steps]
-        report.expert = _expert_json(io.TOPIC_EXPERT, step_ns, steps[0]["x_des"].shape[0] - 1, steps[0]["x_true"] is not None)
-        if len(steps) < config.min_steps:
-            add(Problem(io.TOPIC_EXPERT, f"has {len(steps)} steps, fewer than the minimum {config.min_steps}",
-                        f"record a longer flight, or lower {config.fix_prefix}min_steps"))
-    if images is not None and len(images) < config.min_images:
-        add(Problem(io.TOPIC_IMAGE, f"has {len(images)} images, fewer than the minimum {config.min_images}",
-                    f"record a longer flight, or lower {config.fix_prefix}min_images"))
-    spans = [[t for t, *_ in images]] if images else []
-    if steps:
-        spans.append([s["t_ns"] for s in steps])
-    report.time_span_s = _span(*spans)
-
-
-def _foxglove_topic(report: FlightReport, c: Any, topic: str) -> list | None:
-    """The parsed messages of one contract topic in log-time order; None (and a problem) if unusable."""
-    expected = io.TOPIC_SCHEMAS[topic]
-    fix = f"publish {expected} as JSON (schema encoding jsonschema) on {topic}"
-    channels = [ch for ch in c.channels.values() if ch.topic == topic]
-    for ch in channels:
-        schema = c.schemas.get(ch.schema_id)
-        if schema is None or schema.name != expected or ch.message_encoding != "json":
-            found = "no schema" if schema is None else f"schema '{schema.name}' in '{ch.message_encoding}'"
-            report.problems.append(Problem(topic, f"has {found}, expected '{expected}' in json", fix))
-            return None
-    records = sorted((m for ch in channels for m in c.messages.get(ch.id, [])), key=lambda m: m.log_time)
-    if not records:
-        if topic in io.REQUIRED_TOPICS:
-            report.problems.append(Problem(topic, "is missing" if not channels else "has no messages", fix))
-        return None
-    out = []
-    for i, m in enumerate(records):
-        try:
-            out.append(_PARSERS[topic](json.loads(m.data)))
-        except (ValueError, TypeError, AttributeError) as e:  # JSON errors and fx.MessageFieldError are ValueErrors
-            report.problems.append(Problem(topic, f"message {i}: {e}", f"follow the {expected} schema"))
-            return None
-    if topic in (io.TOPIC_CALIBRATION, io.TOPIC_TF):  # static topics: their order is not checked (as on import)
-        return out
-    t = [p["t_ns"] if isinstance(p, dict) else p[0] for p in out]
-    back = next((i for i in range(1, len(t)) if t[i] <= t[i - 1]), None)
-    if back is not None:
-        report.problems.append(Problem(topic, f"timestamps do not strictly increase in log-time order at message {back}",
-                                       "log each message once, with log time and timestamp from one clock"))
-        return None
-    return out
 
 
 # --- text ----------------------------------------------------------------------------------------
