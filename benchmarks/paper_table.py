@@ -34,14 +34,14 @@ import argparse
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+sys.path[:0] = [str(REPO), str(REPO / "benchmarks")]
+import recording  # noqa: E402
 from tubenerf_flow.imitation.methods import ENVS, METHODS, ImitationError, parse_method  # noqa: E402
 
 PAPER = {  # Table II: success %, expert gap %, demonstrations to 70 % (None: "-"), safe; (noise, noise + wind)
@@ -90,11 +90,10 @@ def selection(profile: str, name: str, seeds: list[int], rounds: int) -> list[st
 
 
 def build_method(method: str, name: str, profile: str, seeds: list[int], rounds: int, store: str | None,
-                 jobs: int | None, timeout_s: float) -> list[dict]:
+                 run_args: list[str], timeout_s: float) -> list[dict]:
     """Build (or find built) the method's variants, one per seed; returns one record per seed
     (:func:`record`, or ``{"method", "seed", "error"}``)."""
-    r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds), "--json"] + (["-j", str(jobs)] if jobs else []),
-            store, timeout_s, stream=True)
+    r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds), "--json", *run_args], store, timeout_s, stream=True)
     events = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
     failed = [e for e in events if e.get("status") == "failed"]
     print(f"paper_table: {method}: built {sum(e.get('status') == 'ran' for e in events)} stages", file=sys.stderr, flush=True)
@@ -123,7 +122,7 @@ def record(method: str, name: str, seed: int, ms: dict[str, dict]) -> dict:
     return {"method": method, "as": name, "seed": seed, "rounds": rounds,
             "data_s": sum(ms[st]["seconds"] for st in ("render", "randomize") if st in ms),
             "nerf_s": ms["nerf"]["seconds"] if "nerf" in ms else None, "evaluate": results,
-            "evaluate_camera": ev["params"].get("camera", "world"), "k": train["metrics"].get("demos_per_round"),
+            "evaluate_camera": next((x.get("camera") for x in ev["metrics"]["results"]), None) or ev["params"].get("camera"), "k": train["metrics"].get("demos_per_round"),
             "score_episodes": tp["score_episodes"], "score_steps": tp["score_steps"]}
 
 
@@ -238,8 +237,9 @@ def protocol_lines(protocol: dict) -> list[str]:
     steps = f"episodes of {p['score_steps']} steps (the paper: 300), " if p["score_steps"] != 300 else ""
     lines.append(f"profile {p['profile']}: {steps}the profile's student and training settings (the paper's: "
                  "SqueezeNet 1.1 at 128×96, batch 32, lr 1e-3, <= 50 epochs: the paper profile)")
-    lines.append(f"times: wall seconds on {p['machine']} (the paper: an RTX 3090); the NeRF, {_f(p['nerf_s'], '{:.0f}')} s, "
-                 "is left out as in the paper")
+    load = f", load average (1 min) {p['load'][0]} at the start and {p['load'][1]} at the end" if p.get("load") else ""
+    lines.append(f"times: wall seconds on {p['machine']}{load} (the paper: an RTX 3090); the NeRF, "
+                 f"{_f(p['nerf_s'], '{:.0f}')} s, is left out as in the paper")
     return lines
 
 
@@ -354,12 +354,6 @@ def _commit() -> str:
     return head + (" with local changes" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
-def _machine() -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else platform.processor()
-    return f"{os.cpu_count()} cores ({cpu})"
-
-
 def _by_k(recs: list[dict]) -> dict[int, list[str]]:
     """{K: methods} of the records that collected rounds."""
     out: dict[int, list[str]] = {}
@@ -370,7 +364,7 @@ def _by_k(recs: list[dict]) -> dict[int, list[str]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     ap.add_argument("--profile", default="quick", choices=sorted(ROUNDS))
     ap.add_argument("--methods", default=",".join(METHODS), help="comma list (default: the eight of Table II)")
     ap.add_argument("--seeds", type=int, default=1, help="seeds per baseline (the paper: 10)")
@@ -380,8 +374,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-scale", type=float, default=None, help="× Tube-NeRF's N_samples (default 0.32 on tiny, else 1)")
     ap.add_argument("--store", default=None, help="the store (default: TUBENERF_STORE or artifacts/); keep a long study's "
                                                   "outside the work tree, so that a later run resumes it")
-    ap.add_argument("--out", default=str(REPO / "benchmarks" / "results"), help="results folder")
+    ap.add_argument("--out", default=str(recording.DIR), help="results folder (default: benchmarks/results/)")
     ap.add_argument("-j", "--jobs", type=int, default=None, help="parallel stages (passed to run)")
+    ap.add_argument("--ray-address", default=None, metavar="ADDR", help="build on the Ray cluster at ADDR (passed to run)")
+    ap.add_argument("--parallel", type=int, default=1, help="methods built at once (their sweeps share the store's "
+                                                             "locks; more than 1 pays on a cluster)")
     ap.add_argument("--timeout-s", type=float, default=24 * 3600, help="per method")
     args = ap.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -396,14 +393,20 @@ def main(argv: list[str] | None = None) -> int:
     scale = args.sample_scale if args.sample_scale is not None else SAMPLE_SCALE.get(args.profile, 1.0)
     seeds = {"baselines": list(range(args.first_seed, args.first_seed + args.seeds)),
              "tube-nerf": list(range(args.first_seed, args.first_seed + (args.tn_seeds or args.seeds)))}
-    t0 = time.perf_counter()
-    recs = {}
-    for m in methods:
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    run_args = (["-j", str(args.jobs)] if args.jobs else []) + (["--ray-address", args.ray_address] if args.ray_address else [])
+
+    def build(m: str) -> list[dict]:
         tn = parse_method(m).augments
         name, r = run_name(m, scale), rounds[1] if tn else rounds[0]
         group = seeds["tube-nerf" if tn else "baselines"]
         print(f"paper_table: {m}{f' (as {name})' if name != m else ''}, seeds {group}, {r} rounds …", file=sys.stderr, flush=True)
-        recs[m] = build_method(m, name, args.profile, group, r, args.store, args.jobs, args.timeout_s)
+        return build_method(m, name, args.profile, group, r, args.store, run_args, args.timeout_s)
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max(1, args.parallel)) as pool:
+        recs = dict(zip(methods, pool.map(build, methods)))
     ok = [x for rs in recs.values() for x in rs if "error" not in x]
     used = {g: s for g, s in seeds.items() if any(parse_method(m).augments == (g == "tube-nerf") for m in methods)}
     demos = {g: next((x["rounds"][-1]["demos"] for x in ok if parse_method(x["method"]).augments == (g == "tube-nerf")), None)
@@ -416,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
                 "evaluate_camera": ok[0]["evaluate_camera"] if ok else None,
                 "evaluate_episodes": ok[0]["evaluate"][ENVS[0]]["episodes"] if ok and ENVS[0] in ok[0]["evaluate"] else None,
                 "sample_scale": scale, "run_as": sorted({x["as"] for x in ok if x["as"] != x["method"]}),
-                "commit": _commit(), "machine": _machine(), "date": time.strftime("%Y-%m-%d", time.gmtime()),
+                "commit": _commit(), "machine": recording.machine(),
+                "load": [round(load0, 2), round(os.getloadavg()[0], 2)], "date": time.strftime("%Y-%m-%d", time.gmtime()),
                 "command": "python benchmarks/paper_table.py " + " ".join("DIR" if os.path.isabs(a) else a for a in
                                                                          (argv if argv is not None else sys.argv[1:])),
                 "seconds": round(time.perf_counter() - t0, 1)}
