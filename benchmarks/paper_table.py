@@ -151,12 +151,12 @@ def curve(recs: list[dict], env: str) -> list[dict]:
         if any(s is None for s in scores):
             continue
         length, length_ci = mean_ci([s["episode_length_mean"] for s in scores])
+        time_s, time_ci_s = mean_ci([r["data_s"] + r["rounds"][i]["wall_s"] for r in recs])
         out.append({"round": i + 1, "demos": recs[0]["rounds"][i]["demos"], "length": length, "length_ci": length_ci,
                     "success": mean_ci([s["success_rate"] for s in scores])[0],
                     "gap": mean_ci([s.get("expert_gap", float("nan")) for s in scores])[0],
                     "steps": scores[0]["steps"],
-                    "time_s": mean_ci([r["data_s"] + r["rounds"][i]["wall_s"] for r in recs])[0],
-                    "time_ci_s": mean_ci([r["data_s"] + r["rounds"][i]["wall_s"] for r in recs])[1],
+                    "time_s": time_s, "time_ci_s": time_ci_s,
                     "train_cpu_s": mean_ci([r["rounds"][i]["cpu_s"] for r in recs])[0]})
     return out
 
@@ -196,7 +196,10 @@ def time_ratios(rows: list[dict]) -> list[dict]:
     out = []
     for t in (r for r in ok if parse_method(r["method"]).augments):
         for env in ENVS:
-            if not t[f"full_{env}"] or not dr:
+            if not dr:
+                continue
+            if not t[f"full_{env}"]:
+                out.append({"method": t["method"], "env": env, "ratio": None, "vs": None, "bound": False})
                 continue
             reached = [(d[f"full_{env}"]["time_s"], d["method"]) for d in dr if d[f"full_{env}"]]
             if reached:
@@ -277,7 +280,9 @@ def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str
             f"{r[f'full_{e}']['time_s']:.0f} ({r[f'full_{e}']['demos']})" if r[f"full_{e}"] else "-" for e in ENVS) + " |")
     out += [""] + [f"- {x['method']} / best DR ({x['vs']}), {env_names[x['env']]}: {'< ' if x['bound'] else ''}{x['ratio']:.3f}"
                    + (" (no DR method reached full length: its whole time bounds it)" if x["bound"] else "")
-                   + " (the paper: < 0.5)" for x in ratios]
+                   + " (the paper: < 0.5)" if x["ratio"] is not None else
+                   f"- {x['method']}, {env_names[x['env']]}: no full-length episode within the rounds run, so no ratio"
+                   for x in ratios]
     out += ["", f"Fig. 4: [{fig_name}]({fig_name}) (episode length against demonstrations and against training time, "
             "95 % confidence intervals over seeds)."]
     return "\n".join(out) + "\n"

@@ -60,6 +60,8 @@ def test_table_rows_read_the_rounds_as_the_paper_does():
     assert [p["length_ci"] for p in bc["curves"]["noise"]] == pytest.approx([127.062, 317.655, 0.0], abs=1e-3)
     assert dagger["errors"] == ["seed 0: train failed"] and not dagger["seeds"]
     (ratio, _) = pt.time_ratios([bc, dr, tn, dagger])
+    short = pt.summarize("tn50-bc", [_rec("tn50-bc", 0, [200, 250], [0.0, 0.0], [0.1, 0.1], [20, 30], k=1)])
+    assert [r["ratio"] for r in pt.time_ratios([dr, short])] == [None, None]  # Tube-NeRF short of full length: no ratio
     assert ratio == {"method": "tn50-bc", "env": "noise", "ratio": pytest.approx(28 / 50), "vs": "dr-bc", "bound": False}
 
 
