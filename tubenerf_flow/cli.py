@@ -272,6 +272,10 @@ def _before_building(pipe, todo) -> None:
         check_device_present(pipe.device)
     if pipe.executor.get("kind") == "ray" and importlib.util.find_spec("ray") is None:
         raise UsageError("executor kind \"ray\": Ray is not installed; pip install '.[ray]', or use --executor local")
+    if pipe.executor.get("kind") == "ray" and pipe.executor.get("address"):
+        from tubenerf_flow.flow.ray_cluster import check_address
+
+        check_address(pipe.executor["address"])  # before the store is made: bad input leaves it as it was
     preflight(todo)
     ensure_writable(pipe.store)
 

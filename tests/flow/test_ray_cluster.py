@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 import ray  # noqa: F401 - installed by `make test` (requirements-dev.txt); a missing Ray is a failure
 from ray.cluster_utils import Cluster
-from toykit import TOY, Toy, refused
+from toykit import TOY, Toy, listing, refused
 
+from tubenerf_flow.flow.ray_cluster import SCRATCH
 from tubenerf_flow.flow.ray_executor import _ray_tmp
 
 SWEEP = ("run", "i", "--json", "-s", "e.n=1,2")
@@ -48,9 +49,14 @@ def cluster(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("RAY_TMPDIR", os.path.dirname(_ray_tmp()))  # Ray's sockets want a short path
     mp.setenv("TMPDIR", str(scratch))  # the nodes' processes inherit it
-    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    c = Cluster()
     try:
-        workers = [c.add_node(num_cpus=1, resources={"build": 1}) for _ in range(2)]
+        try:
+            c.add_node(num_cpus=0, include_dashboard=False)  # the head
+            workers = [c.add_node(num_cpus=1, resources={"build": 1}) for _ in range(2)]
+        except Exception as e:  # noqa: BLE001 - Ray's start-up, not the code under test
+            pytest.fail(f"Ray could not start a node here ({e}); a node's agents must start within Ray's fixed "
+                        f"15 s (ray-project/ray#65983): is the machine overloaded? (load {os.getloadavg()[0]:.1f})")
         yield c, workers, scratch
     finally:
         c.shutdown()
@@ -86,7 +92,7 @@ def test_a_sweep_builds_its_stages_on_the_cluster_with_the_local_digests(project
     for stage, _, inputs in ran:  # a: no inputs; the others read theirs unpacked on the node
         assert stage == "a" or (str(scratch) in inputs and str(toy.store) not in inputs), (stage, inputs)
     assert toy.cli("verify").rc == 0
-    assert not any((toy.store / "staging").iterdir())
+    assert not any((toy.store / "staging").iterdir()) and not list(scratch.glob(SCRATCH + "*"))
 
 
 def test_a_worker_killed_mid_stage_costs_a_rerun_of_that_stage(project, local, cluster):
@@ -97,10 +103,10 @@ def test_a_worker_killed_mid_stage_costs_a_rerun_of_that_stage(project, local, c
     proc = toy.popen(*SWEEP, "-s", "e.sleep_s=4", "--ray-address", c.address)
     try:
         deadline = time.monotonic() + 240
-        while not (running := list(scratch.glob("tubenerf-e-*"))):
+        while not (running := list(scratch.glob(SCRATCH + "e-*"))):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
             time.sleep(0.2)
-        (victim,) = [w for w in workers if running[0].name.split("-")[2] == w.node_id[:12]]
+        (victim,) = [w for w in workers if running[0].name.split("-")[3][:12] == w.node_id[:12]]
         c.remove_node(victim, allow_graceful=False)
         out, err = proc.communicate(timeout=300)
     finally:
@@ -112,12 +118,14 @@ def test_a_worker_killed_mid_stage_costs_a_rerun_of_that_stage(project, local, c
     assert {node for stage, node, _ in builds(toy.store) if stage in "efghi"} == {survivor}
     assert toy.cli("verify").rc == 0
     assert not any((toy.store / "staging").iterdir())
+    assert not list(scratch.glob(SCRATCH + "*"))  # the dead task's, removed by the next task on this machine
 
 
 def test_a_ray_address_or_resources_that_cannot_be_used_are_refused(toy):
     refused(toy.cli("run", "i", "--ray-address", ""), "--ray-address", "empty")
     refused(toy.cli("run", "i", "--executor", "local", "--ray-address", "127.0.0.1:6379"), "--executor local")
     refused(toy.cli("run", "i", "--ray-address", "127.0.0.1:1"), "127.0.0.1:1", "no cluster joined", "ray start --head")
+    assert listing(toy.store) == ["absent"]  # refused before the store is made
     toml = toy.root / "pipeline.toml"
     toml.write_text(toml.read_text().replace('kind = "serial"\n', 'kind = "serial"\nresources = { build = -1 }\n'))
     refused(toy.cli("run", "i"), "pipeline.toml:", "[executor] resources", "numbers >= 0")

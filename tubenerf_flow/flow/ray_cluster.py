@@ -14,15 +14,22 @@ project does not hold it). A node that dies mid-stage loses only its task: Ray r
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
+import subprocess
 import tarfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
 MAX_RETRIES = 3
 """Attempts Ray makes again at a stage whose node or worker died (a stage's own error is not retried)."""
+STOP_GRACE_S = 5.0
+"""Seconds a cancelled stage task gets to stop its stage and remove its scratch before it is killed."""
+SCRATCH = "tubenerf-raytask-"
+"""A task's scratch folder on its node, in the temporary directory: SCRATCH + ``STAGE-NODE.PID.RANDOM``."""
 
 
 class RayStages:
@@ -37,36 +44,35 @@ class RayStages:
         self._task: Any = None
         self._blobs: dict[str, Any] = {}  # input digest -> its tar in the object store
         self._refs: set = set()  # tasks in flight, cancelled on an interrupt
+        self._cancelled_at = 0.0  # when cancel() asked them to stop (time.monotonic)
         self._lock = threading.Lock()
 
     def start(self) -> None:
         """Join the cluster, the project's code sent with it; an address nobody answers is bad input."""
         import logging
 
-        from tubenerf_flow.flow.config import ConfigError
-
         try:
             import ray
         except ImportError:
+            from tubenerf_flow.flow.config import ConfigError
+
             raise ConfigError("--ray-address needs Ray: pip install '.[ray]' (or leave the address out)") from None
+        check_address(self.address)
         try:
-            _answers(self.address)  # Ray itself waits for ever on an address nobody answers
             ray.init(address=self.address, runtime_env=self._runtime_env(), log_to_driver=False,
                      logging_level=logging.WARNING)
         except (ConnectionError, ValueError, RuntimeError, OSError) as e:
-            raise ConfigError(f"Ray address {self.address!r} (--ray-address or [executor] address): no cluster joined "
-                              f"({str(e).splitlines()[0] if str(e) else type(e).__name__}); start one with "
-                              "`ray start --head` and give its address, HEAD:6379") from None
+            raise _refused(self.address, e) from None
         res = dict(self.resources)
         self._task = ray.remote(_build_on_node).options(
             num_cpus=res.pop("CPU"), num_gpus=res.pop("GPU", 0), resources=res or None, max_retries=MAX_RETRIES)
         self._ray = ray
 
     def _runtime_env(self) -> dict:
-        """The project (``working_dir``, less the store, .git and .venv) and, where the project does not
-        hold it, this package (``py_modules``): every node runs the driver's code."""
+        """The project (``working_dir``, less the store, .git, .venv and what .gitignore names) and,
+        where the project does not hold it, this package (``py_modules``): every node runs the driver's code."""
         package = Path(__file__).resolve().parents[1]
-        env: dict = {"excludes": ["__pycache__", "*.pyc", ".git", ".venv"]}
+        env: dict = {"excludes": ["*.pyc"]}  # Ray leaves out .git, .venv, __pycache__ and what .gitignore names
         if not _inside(self.root, package):
             env["working_dir"] = str(self.root)
             if _inside(self.store, self.root):
@@ -85,16 +91,20 @@ class RayStages:
         blobs = [self._blob(spec["inputs"][n]["digest"], Path(spec["inputs"][n]["path"])) for n in names]
         code = self._code_paths(spec)
         send = {k: v for k, v in spec.items() if k not in ("root", "file", "out", "log_path", "result", "tmp")}
-        send.update(code, after_stage=None, workers=int(self.resources["CPU"]))
+        send.update(code, after_stage=None, workers=max(1, int(self.resources["CPU"])))
         ref = self._task.remote(send, names, *blobs)
         with self._lock:
             self._refs.add(ref)
         try:
+            while not ray.wait([ref], timeout=0.5)[0]:
+                if self._cancelled_at and time.monotonic() - self._cancelled_at > STOP_GRACE_S:  # still running: kill it
+                    ray.cancel(ref, force=True)
+                    return {"status": "error", "message": "interrupted"}, 1
             done = ray.get(ref)
         except ray.exceptions.RayError as e:
             why = str(e).strip().splitlines()[0] if str(e).strip() else ""
-            return {"status": "error", "message": f"stage {spec['stage']} lost on the Ray cluster after "
-                                                  f"{MAX_RETRIES} retries: {type(e).__name__}: {why}"}, 1
+            return {"status": "error", "message": f"stage {spec['stage']} failed on the Ray cluster ({type(e).__name__}: "
+                                                  f"{why}); a stage whose node dies is retried {MAX_RETRIES} times"}, 1
         finally:
             with self._lock:
                 self._refs.discard(ref)
@@ -118,12 +128,13 @@ class RayStages:
                 "file": Path(spec["file"]).resolve().relative_to(base).as_posix()}
 
     def cancel(self) -> None:
-        """Stop the stages in flight (an interrupt): their tasks are killed, their output never sent."""
+        """Stop the stages in flight (an interrupt): each task stops its stage process and sends nothing."""
+        self._cancelled_at = time.monotonic()
         with self._lock:
             refs = list(self._refs)
         for ref in refs:
-            try:
-                self._ray.cancel(ref, force=True)
+            try:  # not forced: the task stops its stage process and removes its scratch folder
+                self._ray.cancel(ref)
             except Exception:  # noqa: BLE001 - already finished or lost: nothing to stop
                 pass
 
@@ -147,7 +158,8 @@ def _build_on_node(spec: dict, names: list[str], *blobs: bytes) -> dict:
     from tubenerf_flow.flow.worker import spawn
 
     node, ip = ray.get_runtime_context().get_node_id(), ray.util.get_node_ip_address()
-    scratch = Path(tempfile.mkdtemp(prefix=f"tubenerf-{spec['stage']}-{node[:12]}-"))
+    _sweep_scratch(Path(tempfile.gettempdir()))
+    scratch = Path(tempfile.mkdtemp(prefix=f"{SCRATCH}{spec['stage']}-{node[:12]}.{os.getpid()}."))
     try:
         mismatch = _version_mismatch(spec["versions"])
         if mismatch:
@@ -166,13 +178,39 @@ def _build_on_node(spec: dict, names: list[str], *blobs: bytes) -> dict:
         package_parent = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ, TMPDIR=str(tmp),
                    PYTHONPATH=os.pathsep.join(filter(None, [import_path(root), package_parent, os.environ.get("PYTHONPATH")])))
-        rc, piped = spawn(scratch / "spec.json", env)
+        rc, piped = spawn(scratch / "spec.json", env, track=_stopped_on_exit)
         result = _read_json(scratch / "result.json") or piped
         log = (scratch / "stage.log").read_text(errors="replace") if (scratch / "stage.log").is_file() else ""
         return {"result": result, "rc": rc, "out": _pack(out) if result.get("status") == "ok" else b"",
                 "log": log, "node": node, "ip": ip}
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _sweep_scratch(tmp: Path) -> None:
+    """Remove the scratch folders of tasks whose process is gone (a worker killed, a cancel forced)."""
+    import re
+    import shutil
+
+    from tubenerf_flow.flow.store import _pid_alive
+
+    for p in tmp.glob(SCRATCH + "*"):
+        if re.fullmatch(r"\w+-[0-9a-f]{12}\.\d+\.\w+", p.name[len(SCRATCH):]) and not _pid_alive(p.name):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _stopped_on_exit(proc):
+    """The stage process does not outlive the task: a cancelled task (KeyboardInterrupt) stops it."""
+    try:
+        yield
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
 
 
 def _version_mismatch(versions: dict[str, str]) -> str:
@@ -203,14 +241,26 @@ def _unpack(blob: bytes, dest: Path) -> Path:
     return dest
 
 
-def _answers(address: str, timeout_s: float = 10.0) -> None:
-    """Raise OSError unless something listens at ``HOST:PORT`` (``auto`` and ``ray://`` are Ray's to find)."""
+def check_address(address: str, timeout_s: float = 10.0) -> None:
+    """Refuse (ConfigError) a ``HOST:PORT`` where nothing listens: Ray itself would wait for ever
+    (``auto`` and ``ray://`` addresses are left to Ray to find)."""
     import socket
 
     host, _, port = address.rpartition(":")
     if address == "auto" or "://" in address or not port.isdigit():
         return
-    socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise _refused(address, e) from None
+
+
+def _refused(address: str, e: BaseException) -> Exception:
+    from tubenerf_flow.flow.config import ConfigError
+
+    why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return ConfigError(f"Ray address {address!r} (--ray-address or [executor] address): no cluster joined ({why}); "
+                       "start one with `ray start --head` and give its address, HEAD:6379")
 
 
 def _inside(path: Path, folder: Path) -> bool:
