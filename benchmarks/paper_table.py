@@ -22,7 +22,8 @@ gives each variant's manifests, and everything below is read from them:
   JSON beside. The ratio: Tube-NeRF's time to a full-length episode over the best DR method's.
 
     python benchmarks/paper_table.py --profile quick --store /somewhere/outside/the/tree \\
-        [--methods bc,dagger,…] [--seeds 1] [--tn-seeds 2] [--rounds 7,2] [--out benchmarks/results]
+        [--methods bc,dagger,…] [--seeds 1] [--tn-seeds 2] [--rounds 7,2] [--set train.score_episodes=3]
+        [--out benchmarks/results] [--ray-address HEAD:6379 --parallel 8]
 
 It writes ``paper_table-<profile>.md``, ``paper_table-<profile>.json`` and ``paper_fig4-<profile>.png``
 into ``--out``.
@@ -82,24 +83,25 @@ def run_name(method: str, scale: float) -> str:
     return f"tn{max(1, round(m.n_samples * scale))}-{m.imitation}" if m.augments and scale != 1 else method
 
 
-def selection(profile: str, name: str, seeds: list[int], rounds: int) -> list[str]:
-    keys = [f"train.method={name}", f"train.seed={','.join(map(str, seeds))}", f"train.rounds={rounds}"]
+def selection(profile: str, name: str, seeds: list[int], rounds: int, extra: tuple[str, ...] = ()) -> list[str]:
+    keys = [*extra, f"train.method={name}", f"train.seed={','.join(map(str, seeds))}", f"train.rounds={rounds}"]
     if rounds == 1 and parse_method(name).augments:
         keys.append("train.score_single_round=true")  # round 1 scored (its time to full length)
     return ["--profile", profile] + [a for kv in keys for a in ("-s", kv)]
 
 
 def build_method(method: str, name: str, profile: str, seeds: list[int], rounds: int, store: str | None,
-                 run_args: list[str], timeout_s: float) -> list[dict]:
+                 run_args: list[str], timeout_s: float, extra: tuple[str, ...] = ()) -> list[dict]:
     """Build (or find built) the method's variants, one per seed; returns one record per seed
     (:func:`record`, or ``{"method", "seed", "error"}``)."""
-    r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds), "--json", *run_args], store, timeout_s, stream=True)
+    r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds, extra), "--json", *run_args], store, timeout_s,
+            stream=True)
     events = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
     failed = [e for e in events if e.get("status") == "failed"]
     print(f"paper_table: {method}: built {sum(e.get('status') == 'ran' for e in events)} stages", file=sys.stderr, flush=True)
     out = []
     for s in seeds:
-        sel = selection(profile, name, [s], rounds)
+        sel = selection(profile, name, [s], rounds, extra)
         shown = {st: cli(["show", st, "--json", *sel], store, 300) for st in ("train", "evaluate", *UPSTREAM)}
         if shown["train"].returncode or shown["evaluate"].returncode:
             why = "; ".join(f"{f['stage']} failed" for f in failed) or shown["train"].stderr.strip() or shown["evaluate"].stderr.strip()
@@ -235,6 +237,8 @@ def protocol_lines(protocol: dict) -> list[str]:
     lines.append(f"'NeRF cam': the per-round evaluation in the NeRF-camera simulator, as the paper's; 'eval cam': the "
                  f"evaluate stage beside it, camera {p['evaluate_camera']} ({p['evaluate_episodes']} episodes per "
                  "environment; the paper has no such column)")
+    if p.get("set"):
+        lines.append(f"settings of every variant: {', '.join(p['set'])}")
     if p["sample_scale"] != 1:
         lines.append(f"Tube-NeRF's N_samples × {p['sample_scale']:g} (run as {', '.join(p['run_as'])})")
     steps = f"episodes of {p['score_steps']} steps (the paper: 300), " if p["score_steps"] != 300 else ""
@@ -382,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(recording.DIR), help="results folder (default: benchmarks/results/)")
     ap.add_argument("-j", "--jobs", type=int, default=None, help="parallel stages (passed to run)")
     ap.add_argument("--ray-address", default=None, metavar="ADDR", help="build on the Ray cluster at ADDR (passed to run)")
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE",
+                    help="another setting of every variant (passed as -s; e.g. train.score_episodes=3), stated in the header")
     ap.add_argument("--parallel", type=int, default=1, help="methods built at once (their sweeps share the store's "
                                                              "locks; more than 1 pays on a cluster)")
     ap.add_argument("--timeout-s", type=float, default=24 * 3600, help="per method")
@@ -392,6 +398,11 @@ def main(argv: list[str] | None = None) -> int:
         rounds = tuple(int(v) for v in args.rounds.split(",")) if args.rounds else ROUNDS[args.profile]
         if len(rounds) != 2 or min(rounds) < 1 or args.seeds < 1 or (args.tn_seeds or 1) < 1 or args.first_seed < 0:
             raise ValueError("--rounds BASE,TN >= 1, --seeds and --tn-seeds >= 1, --first-seed >= 0")
+        bad = [kv for kv in args.set if "=" not in kv or kv.split("=")[0] in ("train.method", "train.seed", "train.rounds")
+               or "," in kv]
+        if bad:
+            raise ValueError(f"--set {bad[0]}: give STAGE.KEY=VALUE, one value, not train.method, seed or rounds "
+                             "(the study sets those)")
     except (ImitationError, ValueError) as e:
         print(f"paper_table: {e}", file=sys.stderr)
         return 2
@@ -406,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
         name, r = run_name(m, scale), rounds[1] if tn else rounds[0]
         group = seeds["tube-nerf" if tn else "baselines"]
         print(f"paper_table: {m}{f' (as {name})' if name != m else ''}, seeds {group}, {r} rounds …", file=sys.stderr, flush=True)
-        return build_method(m, name, args.profile, group, r, args.store, run_args, args.timeout_s)
+        return build_method(m, name, args.profile, group, r, args.store, run_args, args.timeout_s, tuple(args.set))
 
     from concurrent.futures import ThreadPoolExecutor
 
@@ -423,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
                                      if e in x["rounds"][0]["score"]), None),
                 "evaluate_camera": ok[0]["evaluate_camera"] if ok else None,
                 "evaluate_episodes": ok[0]["evaluate"][ENVS[0]]["episodes"] if ok and ENVS[0] in ok[0]["evaluate"] else None,
-                "sample_scale": scale, "run_as": sorted({x["as"] for x in ok if x["as"] != x["method"]}),
+                "sample_scale": scale, "set": list(args.set), "run_as": sorted({x["as"] for x in ok if x["as"] != x["method"]}),
                 "commit": _commit(), "machine": recording.machine(),
                 "load": [round(load0, 2), round(os.getloadavg()[0], 2)], "date": time.strftime("%Y-%m-%d", time.gmtime()),
                 "command": "python benchmarks/paper_table.py " + " ".join("DIR" if os.path.isabs(a) else a for a in
