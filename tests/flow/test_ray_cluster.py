@@ -94,6 +94,12 @@ def test_a_sweep_builds_its_stages_on_the_cluster_with_the_local_digests(project
     assert toy.cli("verify").rc == 0
     assert not any((toy.store / "staging").iterdir()) and not list(scratch.glob(SCRATCH + "*"))
 
+    r = toy.cli("run", "e", "-s", "e.fail=crash", "--ray-address", c.address, timeout=300)  # a stage's own error
+    assert r.rc == 1 and "stage e failed: RuntimeError: toy bug" in r.stderr, r.stderr[-3000:]
+    log = Path(r.stderr.split("log: ")[1].split()[0]).read_text()
+    assert log.startswith("ran on Ray node ") and "RuntimeError: toy bug" in log  # its log came back too
+    assert not any((toy.store / "staging").iterdir())
+
 
 def test_a_worker_killed_mid_stage_costs_a_rerun_of_that_stage(project, local, cluster):
     """Kills a worker while it runs a variant's stage e (its scratch folder names the node): Ray runs
