@@ -117,7 +117,8 @@ def _check_floors(m: dict, params: Params, ran: list[int]) -> None:
     from tubenerf_flow.flow import QualityError
 
     psnr_db, ssim, detail = m["psnr_holdout_db"], m["ssim_holdout"], m["detail_ratio_holdout"]
-    ref = f"the held-out frames blurred by 2 px score SSIM {m['ssim_holdout_blur2px']:.3f}, detail {m['detail_ratio_holdout_blur2px']:.2f}"
+    ref = (f"the field scores {psnr_db:.2f} dB, SSIM {ssim:.3f}, detail {detail:.2f}; the held-out frames "
+           f"blurred by 2 px score SSIM {m['ssim_holdout_blur2px']:.3f}, detail {m['detail_ratio_holdout_blur2px']:.2f}")
     failed = []
     if params.min_psnr_db and not psnr_db >= params.min_psnr_db:
         failed.append(f"held-out PSNR {psnr_db:.2f} dB is below the floor nerf.min_psnr_db = {params.min_psnr_db:g} dB")

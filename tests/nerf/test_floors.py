@@ -45,6 +45,7 @@ def test_the_floors_pass_the_truth_and_refuse_it_blurred_by_2px(truth):
     assert f"held-out SSIM {blur['ssim_holdout']:.3f} is below the floor nerf.min_ssim = 0.85" in msg
     assert f"keep {blur['detail_ratio_holdout']:.2f} of the held-out frames' detail" in msg
     assert "below the floor nerf.min_detail_ratio = 0.5" in msg and "blurred by 2 px score SSIM" in msg
+    assert f"the field scores {blur['psnr_holdout_db']:.2f} dB" in msg  # the figures that passed are named too
     # the PSNR floor alone (20 dB) lets it through: it scores about 25 dB
     assert blur["psnr_holdout_db"] > Params().min_psnr_db
     _check_floors(blur, Params(min_ssim=0, min_detail_ratio=0), [10])
