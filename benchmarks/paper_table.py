@@ -229,17 +229,18 @@ def protocol_lines(protocol: dict) -> list[str]:
     for group, seeds in p["seeds"].items():
         if len(seeds) != PAPER_PROTOCOL["seeds"]:
             lines.append(f"seeds ({group}): {len(seeds)} ({', '.join(map(str, seeds))}); the paper: {PAPER_PROTOCOL['seeds']}")
-    lines.append(f"baselines evaluated after {p['demos']['baselines']} demonstrations (the paper: 150), Tube-NeRF after "
-                 f"{p['demos']['tube-nerf']} (the paper: 2); round 1 is the one demonstration for every method, then K a "
+    after = [f"{g} after {p['demos'][g]} demonstrations (the paper: {paper})" for g, paper in
+             (("the baselines", 150), ("Tube-NeRF", 2)) if p["demos"].get(g) is not None]
+    lines.append(f"evaluated {' and '.join(after)}; round 1 is the one demonstration for every method, then K a "
                  f"round ({p['k']})")
     if p["score_episodes"] != PAPER_PROTOCOL["episodes"]:
-        lines.append(f"{p['score_episodes']} evaluation episodes per environment and round (the paper: 10)")
+        lines.append(f"evaluation episodes per environment and round: {p['score_episodes']} (the paper: 10)")
     lines.append(f"'NeRF cam': the per-round evaluation in the NeRF-camera simulator, as the paper's; 'eval cam': the "
                  f"evaluate stage beside it, camera {p['evaluate_camera']} ({p['evaluate_episodes']} episodes per "
                  "environment; the paper has no such column)")
     if p.get("set"):
         lines.append(f"settings of every variant: {', '.join(p['set'])}")
-    if p["sample_scale"] != 1:
+    if p["sample_scale"] != 1 and p["run_as"]:
         lines.append(f"Tube-NeRF's N_samples × {p['sample_scale']:g} (run as {', '.join(p['run_as'])})")
     steps = f"episodes of {p['score_steps']} steps (the paper: 300), " if p["score_steps"] != 300 else ""
     lines.append(f"profile {p['profile']}: {steps}the profile's student and training settings (the paper's: "
@@ -425,8 +426,8 @@ def main(argv: list[str] | None = None) -> int:
         recs = dict(zip(methods, pool.map(build, methods)))
     ok = [x for rs in recs.values() for x in rs if "error" not in x]
     used = {g: s for g, s in seeds.items() if any(parse_method(m).augments == (g == "tube-nerf") for m in methods)}
-    demos = {g: next((x["rounds"][-1]["demos"] for x in ok if parse_method(x["method"]).augments == (g == "tube-nerf")), None)
-             for g in ("baselines", "tube-nerf")}
+    demos = {g: next((x["rounds"][-1]["demos"] for x in ok if parse_method(x["method"]).augments == (g == "Tube-NeRF")), None)
+             for g in ("the baselines", "Tube-NeRF")}
     protocol = {"profile": args.profile, "seeds": used, "rounds": list(rounds), "demos": demos,
                 "k": "; ".join(f"K = {k} for {', '.join(ms)}" for k, ms in _by_k(ok).items()) or "none collected",
                 "score_episodes": ok[0]["score_episodes"] if ok else None,

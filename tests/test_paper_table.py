@@ -38,7 +38,7 @@ RECS = {
     "dagger": [{"method": "dagger", "as": "dagger", "seed": 0, "error": "train failed"}],
 }
 PROTOCOL = {"profile": "unit", "seeds": {"baselines": [0, 1], "tube-nerf": [0, 1]}, "rounds": [3, 2],
-            "demos": {"baselines": 21, "tube-nerf": 2}, "k": "K = 10 for bc", "score_episodes": 10, "score_steps": 300,
+            "demos": {"the baselines": 21, "Tube-NeRF": 2}, "k": "K = 10 for bc", "score_episodes": 10, "score_steps": 300,
             "evaluate_camera": "world", "evaluate_episodes": 10, "sample_scale": 1.0, "run_as": [], "commit": "abc1234",
             "machine": "2 cores", "date": "2026-12-24", "command": "python benchmarks/paper_table.py --profile unit"}
 
@@ -80,7 +80,7 @@ def test_results_are_markdown_json_and_a_png_with_the_paper_beside_ours(tmp_path
     assert "| bc | yes (yes) | 95.5 / 95.0 / 50.0 | 13.0 / 95.0 / 50.0 |" in md  # paper / NeRF cam / eval cam
     assert "| dr-bc | no (yes) |" in md and "| 30 / 11 | - / 11 |" in md
     assert "| dagger | failed: seed 0: train failed |" in md
-    assert "seeds (baselines): 2 (0, 1); the paper: 10" in md and "after 21 demonstrations (the paper: 150)" in md
+    assert "seeds (baselines): 2 (0, 1); the paper: 10" in md and "evaluated the baselines after 21 demonstrations (the paper: 150) and Tube-NeRF after 2" in md
     assert "the NeRF, 300 s, is left out" in md
     assert "- tn50-bc / best DR (dr-bc), noise + wind: 0.560 (the paper: < 0.5)" in md
     stored = json.loads((tmp_path / "paper_table-unit.json").read_text())
