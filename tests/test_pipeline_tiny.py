@@ -368,3 +368,24 @@ def test_a_users_flight_written_with_mcap_is_evaluated_in_the_nerf_camera(store,
     r = cli(store, "run", "evaluate", "--profile", "tiny", *sel, "-s", "evaluate.camera=world")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "evaluate.camera=nerf" in r.stderr and "user's flight" in r.stderr
+
+
+def test_paper_table_reads_table_ii_and_fig_4_from_the_store(store, tmp_path):
+    """benchmarks/paper_table.py on this store: Tube-NeRF-100 scaled to the tiny profile's tn32-bc, one
+    round: the module's own variant, so nothing is rebuilt (the study resumes); its row is the manifests'."""
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "paper_table.py"), "--profile", "tiny",
+                        "--methods", "tn100-bc", "--rounds", "1,1", "--store", str(store), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "paper_table: tn100-bc: built 0 stages" in r.stderr
+    doc = json.loads((tmp_path / "paper_table-tiny.json").read_text())
+    (row,) = doc["rows"]
+    score = show(store, "train")["metrics"]["rounds_log"][0]["score"]
+    results = {x["env"]: x for x in show(store, "evaluate")["metrics"]["results"]}
+    for env in ("noise", "noise+wind"):
+        assert row[f"success_nerf_{env}"] == pytest.approx(100 * score[env]["success_rate"])
+        assert row[f"gap_nerf_{env}"] == pytest.approx(100 * score[env]["expert_gap"])
+        assert row[f"success_eval_{env}"] == pytest.approx(100 * results[env]["success_rate"])
+    md = (tmp_path / "paper_table-tiny.md").read_text()
+    assert f"| tn100-bc (as tn32-bc) | - (yes) | 100.0 / {100 * score['noise']['success_rate']:.1f} / " in md
+    assert "seeds (tube-nerf): 1 (0); the paper: 10" in md and (tmp_path / "paper_fig4-tiny.png").stat().st_size > 10_000
