@@ -27,8 +27,10 @@ train: setup
 evaluate: setup
 	$(VENV)/bin/tubenerf-flow run evaluate
 
+# Two workers (pytest-xdist), units and order from tests/conftest.py: one worker builds the tiny graph
+# while the other runs the tests that need no build.
 test: setup $(DEV)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder tests
 
 bench: setup
 	$(PY) benchmarks/engine.py

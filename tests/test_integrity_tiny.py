@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -41,14 +40,11 @@ class Tiny:
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Tiny:
-    """A tiny store built up to randomize. ``TUBENERF_TEST_TINY_FROM=DIR`` starts from a copy of a
-    tiny store built before (the copy is what the tests change; only what it lacks is built)."""
-    t = Tiny(tmp_path_factory.mktemp("tiny") / "store", tmp_path_factory.mktemp("systmp"))
-    if os.environ.get("TUBENERF_TEST_TINY_FROM"):
-        shutil.copytree(os.environ["TUBENERF_TEST_TINY_FROM"], t.store, ignore=shutil.ignore_patterns("staging", "locks"))
-    r = t.cli("run", "randomize", "--json", timeout=3600)
-    assert r.returncode == 0, r.stderr[-3000:]
+def tiny(tiny_build, tmp_path_factory) -> Tiny:
+    """A copy of the session's tiny build (tests/conftest.py), what the tests change, fresh up to randomize."""
+    t = Tiny(tiny_build.copy(tmp_path_factory.mktemp("tiny") / "store"), tmp_path_factory.mktemp("systmp"))
+    r = t.cli("run", "randomize", "--json")
+    assert r.returncode == 0 and '"ran"' not in r.stdout, r.stdout + r.stderr[-3000:]  # the copy is fresh as it is
     return t
 
 

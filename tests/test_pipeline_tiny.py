@@ -32,13 +32,10 @@ def show(store: Path, stage: str, *sel: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory) -> Path:
-    store = tmp_path_factory.mktemp("store")
-    r = cli(store, "run", "evaluate", "--profile", "tiny", "--json")
-    assert r.returncode == 0, r.stderr[-3000:]
-    ran = {json.loads(line)["stage"] for line in r.stdout.splitlines() if '"ran"' in line}
-    assert ran == set(STAGES), ran
-    return store
+def store(tiny_build, tmp_path_factory) -> Path:
+    """A copy of the session's tiny build (tests/conftest.py), which ran every stage once."""
+    assert sorted(tiny_build.ran) == sorted(STAGES), tiny_build.ran
+    return tiny_build.copy(tmp_path_factory.mktemp("pipeline") / "store")
 
 
 def test_demo_logs_a_flight_that_tracks(store):
@@ -53,6 +50,7 @@ def test_colmap_registers_the_tiny_frames_and_align_is_metric(store):
     assert a["ate_gt_rmse_m"] < 0.15 and 0.05 < a["scale"] < 20
 
 
+@pytest.mark.xdist_group("textureless-demo")  # the two build one demo: on one worker
 def test_the_world_without_textures_stops_colmap_with_one_message_and_exit_2(store):
     before = {s: show(store, s)["output_digest"] for s in ("demo", "colmap")}
     r = cli(store, "run", "colmap", "--profile", "tiny", "-s", "demo.textured=false")
@@ -62,6 +60,7 @@ def test_the_world_without_textures_stops_colmap_with_one_message_and_exit_2(sto
     assert {s: show(store, s)["output_digest"] for s in ("demo", "colmap")} == before
 
 
+@pytest.mark.xdist_group("textureless-demo")  # the two build one demo: on one worker
 def test_the_world_without_textures_let_through_colmap_is_refused_by_align_and_exit_1(store):
     """Its floors lowered, colmap keeps the textureless room's model (22 of 24 frames, about 360 points,
     169 SIFT keypoints a frame: a warning); 4 of its cameras disagree with the estimator (the others

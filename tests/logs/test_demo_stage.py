@@ -86,12 +86,12 @@ def test_show_never_passes_off_another_selections_manifest(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_the_builtin_demo_gives_the_same_bytes_in_two_stores(tmp_path: Path) -> None:
+def test_the_builtin_demo_gives_the_same_bytes_in_two_stores(tiny_build, tmp_path: Path) -> None:
+    """The session's tiny build (tests/conftest.py) and a run of demo alone into an empty store."""
+    r = cli(tmp_path / "two", "run", "demo", "--profile", "tiny")
+    assert r.returncode == 0, r.stderr
     digests, files = [], []
-    for name in ("one", "two"):
-        store = tmp_path / name
-        r = cli(store, "run", "demo", "--profile", "tiny")
-        assert r.returncode == 0, r.stderr
+    for store in (tiny_build.store, tmp_path / "two"):
         m = show(store)
         digests.append(m["output_digest"])
         files.append(Path(m["output_path"]) / "demo.mcap")

@@ -20,10 +20,8 @@ def _show(store: Path, stage: str, *sel: str) -> dict:
 
 
 @pytest.mark.slow
-def test_a_ros2_bag_of_the_tiny_flight_runs_through_colmap_and_align(tmp_path):
-    store = tmp_path / "store"
-    r = cli(store, "run", "demo", "--profile", "tiny")  # the flight a robot would have recorded
-    assert r.returncode == 0, r.stderr[-2000:]
+def test_a_ros2_bag_of_the_tiny_flight_runs_through_colmap_and_align(tiny_build, tmp_path):
+    store = tiny_build.copy(tmp_path / "store")  # its demo: the flight a robot would have recorded
     log = read_demo_mcap(Path(_show(store, "demo")["output_path"]) / "demo.mcap")
     # raw rgb8 images, as a camera driver's image_raw, on a topic named by -s; the camera 3 links below base_link
     bag = write_ros2_bag(tmp_path / "flight.mcap", log, image="raw")

@@ -1,0 +1,74 @@
+"""The session's one build of the tiny profile's whole graph, shared read-only by the modules that
+need built stages; a module that writes into a store takes a private copy (``tiny_build.copy``).
+
+Built once per test run: under pytest-xdist the workers share it, the first to ask builds it under a
+file lock and the others wait for it, so no test depends on which module or worker came first."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class TinyBuild:
+    store: Path
+    """The shared store: read it, never write into it (copy it for that)."""
+    ran: list[str]
+    """The stages that ``run evaluate --profile tiny --json`` ran, from an empty store."""
+
+    def copy(self, dest: Path) -> Path:
+        """A private copy of the store at ``dest``, whose manifests name the copy's own objects and logs."""
+        shutil.copytree(self.store, dest, ignore=shutil.ignore_patterns("staging", "locks"))
+        old, new = json.dumps(str(self.store))[:-1] + "/", json.dumps(str(dest))[:-1] + "/"
+        for m in (dest / "manifests").glob("*/*.json"):
+            m.write_text(m.read_text().replace(old, new))
+        return dest
+
+
+@pytest.fixture(scope="session")
+def tiny_build(tmp_path_factory) -> TinyBuild:
+    """``run evaluate --profile tiny`` into an empty store, once for the whole run: every xdist worker
+    finds the same one; a failed build is retried by the next one to ask, and fails it the same way.
+    ``TUBENERF_TEST_TINY_BUILD=DIR`` keeps it in DIR for the next runs (while the code is unchanged)."""
+    if os.environ.get("TUBENERF_TEST_TINY_BUILD"):
+        folder = Path(os.environ["TUBENERF_TEST_TINY_BUILD"]).resolve()
+    else:
+        base = tmp_path_factory.getbasetemp()
+        folder = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "tiny-session"  # the run's, above each worker's
+    folder.mkdir(parents=True, exist_ok=True)
+    store, done = folder / "store", folder / "ran.json"
+    with open(folder / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(store, ignore_errors=True)
+            env = dict(os.environ, PYTHONPATH=str(REPO), TUBENERF_STORE=str(store))
+            r = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "evaluate", "--profile", "tiny", "--json"],
+                               capture_output=True, text=True, timeout=3600, cwd=REPO, env=env)
+            assert r.returncode == 0, r.stderr[-3000:]
+            done.write_text(json.dumps([json.loads(line)["stage"] for line in r.stdout.splitlines() if '"ran"' in line]))
+    return TinyBuild(store, json.loads(done.read_text()))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The order and the units of work of ``make test`` (``-n 2 --dist loadgroup``), for a short wall time:
+    the first test that reads the tiny build runs first, so that one worker builds it while the other runs
+    the tests that need no build; the other readers run last, each a unit of its own (readers that share
+    a costly selection say so with their own ``xdist_group``); every other file is one unit, its module
+    fixtures built once."""
+    readers = [i for i in items if "tiny_build" in i.fixturenames]
+    ids = {id(i) for i in readers}
+    items[:] = readers[:1] + [i for i in items if id(i) not in ids] + readers[1:]
+    for item in items:
+        if id(item) not in ids and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.path.relative_to(REPO).as_posix()))
