@@ -110,3 +110,18 @@ def _gone(pid: int, within_s: float) -> bool:
             return True
         time.sleep(0.1)
     return False
+
+
+def test_a_moved_store_reads_its_own_objects(complete, tmp_path):
+    """A store moved (or copied) elsewhere serves its artifacts from where it is now, never from the
+    folder it was built in: the manifests' paths are the store's, not the ones written at build time."""
+    old = complete.store
+    moved = complete.store.with_name("moved")
+    old.rename(moved)
+    complete.store = moved
+    r = complete.cli("run", "i", "--json")
+    assert r.rc == 0 and r.ran() == set(), r.stderr
+    m = json.loads(complete.cli("show", "i", "--json").stdout)
+    assert Path(m["output_path"]).parent == moved / "objects" and Path(m["output_path"]).is_dir()
+    assert Path(m["log_path"]).parent == moved / "logs" / "i"
+    assert not old.exists()

@@ -170,7 +170,15 @@ class LocalStore:
     def manifest(self, stage: str, key: str) -> dict | None:
         """The manifest of (stage, key), or None when there is none or it is not a valid one
         (the key then builds again, and its new manifest replaces the bad file)."""
-        return _read_manifest(self.manifest_path(stage, key))[0]
+        m = _read_manifest(self.manifest_path(stage, key))[0]
+        return m and self._here(m)
+
+    def _here(self, m: dict) -> dict:
+        """A manifest's paths as this store has them: a store that was moved or copied reads its own
+        objects and logs, never those of the folder it was built in."""
+        m["output_path"] = str(self.object_path(m["output_digest"]))
+        m["log_path"] = str(self.root / "logs" / m["stage"] / f"{m['key']}.log") if m.get("log_path") else ""
+        return m
 
     def put_manifest(self, m: dict) -> None:
         atomic_write_json(self.manifest_path(m["stage"], m["key"]), m)
@@ -184,7 +192,7 @@ class LocalStore:
         for p in sorted((self.root / "manifests").glob("*/*.json")):
             m, _ = _read_manifest(p)
             if m is not None:
-                yield m
+                yield self._here(m)
 
     # --- objects --------------------------------------------------------------------------
     def object_path(self, digest: str) -> Path:
