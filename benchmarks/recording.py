@@ -35,8 +35,14 @@ class _Tee(io.TextIOBase):
         self.out.flush()
 
 
+def public(args: list[str]) -> list[str]:
+    """The command line as the results file shows it: a path of this machine (``--store /tmp/x``) is ``DIR``."""
+    return ["DIR" if a.startswith(("/", "~")) or os.sep + "tmp" in a else a for a in args]
+
+
 def path_for(name: str, args: list[str]) -> Path:
-    """``<name>.md``, or ``<name>--<the arguments>.md`` when the command line has any."""
+    """``<name>.md``, or ``<name>--<the arguments>.md`` when the command line has any (paths left out)."""
+    args = [a for a in public(args) if a != "DIR"]
     slug = re.sub(r"[^A-Za-z0-9.=,-]+", "_", "_".join(a.lstrip("-") for a in args)).strip("_")[:80]
     return DIR / (f"{name}--{slug}.md" if slug else f"{name}.md")
 
@@ -61,7 +67,7 @@ def header(name: str, args: list[str], started: float, load0: tuple[float, ...])
     dirty = [ln[3:] for ln in _git("status", "--porcelain", "--untracked-files=no").splitlines()]
     load1 = os.getloadavg()
     return "\n".join([
-        f"# `python benchmarks/{name}.py{''.join(' ' + a for a in args)}`", "",
+        f"# `python benchmarks/{name}.py{''.join(' ' + a for a in public(args))}`", "",
         f"- commit: `{commit}`" + (f" with {len(dirty)} files changed since ({', '.join(dirty[:5])}"
                                    f"{', …' if len(dirty) > 5 else ''})" if dirty else ""),
         f"- date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime(started))}, {time.time() - started:.0f} s",
