@@ -28,11 +28,9 @@ class TinyBuild:
     """The stages that ``run evaluate --profile tiny --json`` ran, from an empty store."""
 
     def copy(self, dest: Path) -> Path:
-        """A private copy of the store at ``dest``, whose manifests name the copy's own objects and logs."""
+        """A private copy of the store at ``dest`` (the store reads a manifest's paths as its own, so the
+        copy serves its own objects and logs)."""
         shutil.copytree(self.store, dest, ignore=shutil.ignore_patterns("staging", "locks"))
-        old, new = json.dumps(str(self.store))[:-1] + "/", json.dumps(str(dest))[:-1] + "/"
-        for m in (dest / "manifests").glob("*/*.json"):
-            m.write_text(m.read_text().replace(old, new))
         return dest
 
 
