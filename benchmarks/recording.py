@@ -37,7 +37,7 @@ class _Tee(io.TextIOBase):
 
 def public(args: list[str]) -> list[str]:
     """The command line as the results file shows it: a path of this machine (``--store /tmp/x``) is ``DIR``."""
-    return ["DIR" if a.startswith(("/", "~")) or os.sep + "tmp" in a else a for a in args]
+    return ["DIR" if a.startswith(("/", "~")) else a for a in args]
 
 
 def path_for(name: str, args: list[str]) -> Path:
