@@ -77,8 +77,11 @@ def cli(args: list[str], env: dict) -> tuple[int, list[dict], float, str]:
 
 
 def show(stage: str, sel: list[str], env: dict) -> dict:
+    """The stage's manifest; of a sweep's variants (``-s evaluate.camera=world,nerf``: one JSON line
+    each), the first."""
     p = subprocess.run(CLI + ["show", stage, "--json", *sel], capture_output=True, text=True, env=env, cwd=REPO)
-    return json.loads(p.stdout) if p.returncode == 0 else {}
+    lines = [x for x in p.stdout.splitlines() if x.startswith("{")] if p.returncode == 0 else []
+    return json.loads(lines[0]) if lines else {}
 
 
 def fps_metric(policy_width: int | None) -> str:
