@@ -113,9 +113,11 @@ def test_stage_functions_import_by_name_in_a_pool_worker(wheel_env, tmp_path):
     py = bin_ / "python"
     dump = ("import pathlib, pickle, sys, tubenerf_flow; from tubenerf_flow.flow.graph import discover; "
             "specs = discover(pathlib.Path(tubenerf_flow.__file__).parent); sys.stdout.buffer.write(pickle.dumps(specs['render'].run))")
-    data = subprocess.run([py, "-c", dump], capture_output=True, cwd=tmp_path, check=True).stdout
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "TUBENERF_STORE")}  # as _run: the wheel's own
+    dumped = subprocess.run([py, "-c", dump], capture_output=True, cwd=tmp_path, env=env)
+    assert dumped.returncode == 0, dumped.stderr.decode()
     load = "import pickle, sys; f = pickle.loads(sys.stdin.buffer.read()); print(f.__module__, f.__code__.co_filename)"
-    p = subprocess.run([py, "-c", load], input=data, capture_output=True, cwd=tmp_path)
+    p = subprocess.run([py, "-c", load], input=dumped.stdout, capture_output=True, cwd=tmp_path, env=env)
     assert p.returncode == 0, p.stderr
     assert p.stdout.decode().split() == ["tubenerf_flow.stages.render", str(site / "tubenerf_flow" / "stages" / "render.py")]
     assert _run([py, "-c", "import stages"], tmp_path).returncode != 0
