@@ -12,12 +12,31 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def _keep_bytecode_outside_the_tree() -> None:
+    """Where the environment says PYTHONDONTWRITEBYTECODE, every process of the run (this one, the
+    CLI runs and stage workers the tests start, xdist's workers) compiles the project's modules anew:
+    0.2 s a CLI call and more a stage worker, over a thousand of them. Compile them once instead, as a
+    user's Python does, into one folder outside the tree (PYTHONPYCACHEPREFIX; a pyc is checked
+    against its source's mtime and size, so the folder is safe to keep between runs), so nothing is
+    written into the checkout and no project folder changes under the code index."""
+    if not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX"):
+        return
+    prefix = Path(tempfile.gettempdir()) / f"tubenerf-tests-pycache-{os.getuid()}"
+    os.environ.pop("PYTHONDONTWRITEBYTECODE")
+    os.environ["PYTHONPYCACHEPREFIX"] = str(prefix)
+    sys.dont_write_bytecode, sys.pycache_prefix = False, str(prefix)
+
+
+_keep_bytecode_outside_the_tree()
 
 
 @dataclass(frozen=True)
