@@ -49,6 +49,9 @@ def cluster(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("RAY_TMPDIR", os.path.dirname(_ray_tmp()))  # Ray's sockets want a short path
     mp.setenv("TMPDIR", str(scratch))  # the nodes' processes inherit it
+    # a killed node is found dead after 3 refused health checks a second apart (Ray's default: 5, 3 s apart)
+    mp.setenv("RAY_health_check_period_ms", "1000")
+    mp.setenv("RAY_health_check_failure_threshold", "3")
     c = Cluster()
     try:
         try:
