@@ -24,8 +24,13 @@ REPO = Path(__file__).resolve().parents[1]
 NOT_SOURCE = (".git", ".venv", "artifacts", "build", "*.egg-info", "__pycache__", ".pytest_cache", "tests", "benchmarks")
 
 
+def _clean_env() -> dict:
+    """This environment without what points a process at the checkout or its store."""
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "TUBENERF_STORE")}
+
+
 def _run(cmd: list, cwd: Path, **kw) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "TUBENERF_STORE")}
+    env = _clean_env()
     env.update(kw.pop("env", {}))
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, cwd=cwd, env=env, timeout=300, **kw)
 
@@ -113,7 +118,7 @@ def test_stage_functions_import_by_name_in_a_pool_worker(wheel_env, tmp_path):
     py = bin_ / "python"
     dump = ("import pathlib, pickle, sys, tubenerf_flow; from tubenerf_flow.flow.graph import discover; "
             "specs = discover(pathlib.Path(tubenerf_flow.__file__).parent); sys.stdout.buffer.write(pickle.dumps(specs['render'].run))")
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "TUBENERF_STORE")}  # as _run: the wheel's own
+    env = _clean_env()  # the wheel's own package, as in _run (bytes on stdin, so not _run itself)
     dumped = subprocess.run([py, "-c", dump], capture_output=True, cwd=tmp_path, env=env)
     assert dumped.returncode == 0, dumped.stderr.decode()
     load = "import pickle, sys; f = pickle.loads(sys.stdin.buffer.read()); print(f.__module__, f.__code__.co_filename)"

@@ -177,7 +177,7 @@ class LocalStore:
         """A manifest's paths as this store has them: a store that was moved or copied reads its own
         objects and logs, never those of the folder it was built in."""
         m["output_path"] = str(self.object_path(m["output_digest"]))
-        m["log_path"] = str(self.root / "logs" / m["stage"] / f"{m['key']}.log") if m.get("log_path") else ""
+        m["log_path"] = str(self._log_file(m["stage"], m["key"])) if m.get("log_path") else ""
         return m
 
     def put_manifest(self, m: dict) -> None:
@@ -284,8 +284,12 @@ class LocalStore:
                 yield p.parent.name, p.stem, keys
 
     # --- logs -----------------------------------------------------------------------------
+    def _log_file(self, stage: str, key: str) -> Path:
+        return self.root / "logs" / stage / f"{key}.log"
+
     def log_path(self, stage: str, key: str) -> Path:
-        path = self.root / "logs" / stage / f"{key}.log"
+        """The stage log's path, its folder made (for writing it)."""
+        path = self._log_file(stage, key)
         path.parent.mkdir(parents=True, exist_ok=True)
         return path
 
