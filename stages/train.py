@@ -141,7 +141,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
     if nerf is not None:  # more rounds, or a single Tube-NeRF round to score (inputs())
         sim = SimInputs(realdb.path, TubeDesign.from_json(tube.json("tube.json")), nerf.path,
                         RenderSettings.of(render.params), randomize.params)
-    hooks = Hooks(progress=lambda it, desc: ctx.progress(it, desc=desc), log=ctx.log,
+    hooks = Hooks(log=ctx.log,
                   on_epoch=lambda r, epoch, total, tl, vl: ctx.emit({"event": "task", "stage": ctx.stage, "done": epoch,
                                                                       "desc": f"round {r}/{params.rounds} epochs",
                                                                       "total": total}))

@@ -256,6 +256,7 @@ def test_the_round_score_gives_the_expert_gap_on_the_same_episodes(env, sim, stu
     episodes (same x0, noise and wind), once: a second round reuses its flights."""
     from tubenerf_flow.imitation.collect import student_controller
     from tubenerf_flow.imitation.evaluation import env_wind, expert_gap, score_policy
+    from tubenerf_flow.imitation.lockstep import fly_lockstep
     from tubenerf_flow.policy.controller import StudentController
 
     policy, experts = StudentController(student[1], "cpu"), {}
@@ -263,14 +264,75 @@ def test_the_round_score_gives_the_expert_gap_on_the_same_episodes(env, sim, stu
                          experts=experts)
     assert sorted(experts) == [("noise", 0), ("noise", 1), ("noise+wind", 0), ("noise+wind", 1)]
     assert score["noise"]["expert_success_rate"] == 1.0 and score["noise"]["episodes"] == 2
-    gaps = []
-    for k in range(2):  # episode k of noise + wind (e = 1), flown again by hand
-        wind = env_wind("noise+wind", np.random.default_rng([5, 1, k, 1]), sim.world.params.weight_n)
-        r = sim.fly(student_controller(policy, env["x_des"]), env["x_des"], STEPS, np.random.default_rng([5, 1, k, 0]),
-                    env["design"], 1.0, wind)
-        gaps.append(expert_gap(r, experts[("noise+wind", k)], env["x_des"], env["design"]))
+    def episode(e: int, k: int):  # episode k of environment e, flown again by hand (side by side, as the score)
+        wind = env_wind(("noise", "noise+wind")[e], np.random.default_rng([5, e, k, 1]), sim.world.params.weight_n)
+        return lambda own: own.fly(student_controller(policy, env["x_des"]), env["x_des"], STEPS,
+                                   np.random.default_rng([5, e, k, 0]), env["design"], 1.0, wind)
+
+    flown = fly_lockstep(sim, [episode(e, k) for e in (0, 1) for k in (0, 1)])
+    gaps = [expert_gap(r, experts[("noise+wind", k)], env["x_des"], env["design"]) for k, r in enumerate(flown[2:])]
     assert score["noise+wind"]["expert_gap"] == pytest.approx(np.mean(gaps), abs=1e-5) and np.isfinite(gaps).all()
+    assert score["noise"]["episode_length_mean"] == np.mean([r.episode_length for r in flown[:2]])
     flights = dict(experts)
     assert score_policy(sim, env["design"], policy, env["x_des"], ("noise", "noise+wind"), 2, STEPS, seed=5,
                         experts=experts) == score
     assert all(experts[k] is flights[k] for k in flights)  # not flown again
+
+
+def _expert_flight(env, k: int, bounds=None):
+    """Episode k flown by the expert with the camera rendered (a BC demonstration's flight)."""
+    from tubenerf_flow.world.rollout import expert_controller
+
+    def flight(own):
+        design = env["design"] if bounds is None else _with_x_bounds(env["design"], *bounds)
+        return own.fly(expert_controller(Expert(env["design"], env["x_des"])), env["x_des"], STEPS,
+                       np.random.default_rng([9, k]), design)
+    return flight
+
+
+def _with_x_bounds(design, lo, hi):
+    import dataclasses
+
+    return dataclasses.replace(design, x=dataclasses.replace(design.x, lo=lo, hi=hi))
+
+
+def test_flights_side_by_side_fly_as_alone_with_one_batched_render_a_step(env, sim):
+    """fly_lockstep: each flight has its own vehicle (the same states as flown alone: the expert
+    ignores the images), the frames of the flights still flying are rendered in one call a step,
+    and a flight that ends early (here: a state bound it leaves at once) stops being waited for."""
+    from tubenerf_flow.imitation.lockstep import fly_lockstep
+
+    alone = [_expert_flight(env, k)(sim) for k in range(3)]
+    x0 = alone[2].xs[0]
+    tight = (x0 - 1e-3, x0 + 1e-3)  # flight 2 leaves this box within a step or two
+    batches = []
+    counted = type(sim)(sim.field, sim.camera, sim.T_BC, sim.client, sim.world, sim.supersample)
+    counted.render_batch = lambda T_ICs: batches.append(len(T_ICs)) or sim.render_batch(T_ICs)
+    side = fly_lockstep(counted, [_expert_flight(env, 0), _expert_flight(env, 1), _expert_flight(env, 2, tight)])
+    assert [np.array_equal(a.xs, b.xs) for a, b in zip(alone[:2], side[:2])] == [True, True]
+    assert side[2].violation is not None and side[2].episode_length < 3
+    ends = len(side[2].images)  # the frames flight 2 asked for before it left the box
+    assert batches == [3] * ends + [2] * (STEPS - ends)
+    for a, b in zip(alone[:2], side[:2]):  # the same frames, up to the render's rounding across batch sizes
+        assert np.abs(np.asarray(a.images, int) - np.asarray(b.images, int)).mean() < 0.05
+    again = fly_lockstep(sim, [_expert_flight(env, k) for k in range(3)])
+    assert all(np.array_equal(np.asarray(a.images), np.asarray(b.images)) for a, b in zip(side[:2], again[:2]))
+
+
+def test_a_flight_that_raises_side_by_side_is_raised_after_the_others_land(env, sim):
+    from tubenerf_flow.imitation.lockstep import fly_lockstep
+
+    landed = []
+
+    def broken(own):
+        own.render(np.eye(4))
+        raise ValueError("flight 1 broke")
+
+    def fine(own):
+        landed.append(_expert_flight(env, 0)(own))
+        return landed[-1]
+
+    with pytest.raises(ValueError, match="flight 1 broke"):
+        fly_lockstep(sim, [fine, broken, fine])
+    assert len(landed) == 2 and all(r.episode_length == STEPS for r in landed)
+    assert fly_lockstep(sim, []) == []

@@ -216,32 +216,40 @@ def score_policy(sim, design, student, x_des: np.ndarray, envs: tuple[str, ...],
     """Closed-loop score of a student in the NeRF-camera simulator ``sim``, per environment: success
     rate, mean episode length and mean expert gap over ``episodes`` episodes of ``steps`` steps
     (episode k of environment e uses generators ``[seed, e, k, 0]`` for x0 and noise, ``[seed, e, k, 1]``
-    for the wind), the expert flying the same episodes (no images). ``experts`` caches the expert's
-    flights by (env, k) across calls with the same episodes (every round of the train stage)."""
+    for the wind), the expert flying the same episodes (no images). The student's episodes of every
+    environment are flown side by side (:func:`~tubenerf_flow.imitation.lockstep.fly_lockstep`: one
+    batched render a step). ``experts`` caches the expert's flights by (env, k) across calls with the
+    same episodes (every round of the train stage)."""
     from tubenerf_flow.control.errors import InfeasibleMPCError
     from tubenerf_flow.control.expert import Expert
     from tubenerf_flow.imitation.collect import student_controller
+    from tubenerf_flow.imitation.lockstep import fly_lockstep
     from tubenerf_flow.world.rollout import expert_controller, fly
 
     experts = {} if experts is None else experts
+    plan = [(e, env, k, env_wind(env, np.random.default_rng([seed, e, k, 1]), sim.world.params.weight_n,
+                                 wind_weight_frac))
+            for e, env in enumerate(envs) for k in range(episodes)]
+
+    def student_flight(e: int, k: int, wind):
+        return lambda own: own.fly(student_controller(student, x_des), x_des, steps,
+                                   np.random.default_rng([seed, e, k, 0]), design, noise_scale, wind)
+
+    flown = fly_lockstep(sim, [student_flight(e, k, wind) for e, _, k, wind in plan])
+    rows = {env: [] for env in envs}
+    for (e, env, k, wind), r in zip(plan, flown):
+        if (env, k) not in experts:
+            experts[(env, k)] = fly(sim.world, expert_controller(Expert(design, x_des)), x_des, steps,
+                                    np.random.default_rng([seed, e, k, 0]), noise_scale=noise_scale, wind_force_n=wind,
+                                    T_BC=sim.T_BC, state_lo=design.x.lo, state_hi=design.x.hi,
+                                    stop_on=(InfeasibleMPCError,))
+        rows[env].append((r, experts[(env, k)]))
     out = {}
-    for e, env in enumerate(envs):
-        lengths, succ, gaps, expert_succ = [], [], [], []
-        for k in range(episodes):
-            wind = env_wind(env, np.random.default_rng([seed, e, k, 1]), sim.world.params.weight_n, wind_weight_frac)
-            r = sim.fly(student_controller(student, x_des), x_des, steps, np.random.default_rng([seed, e, k, 0]), design,
-                        noise_scale, wind)
-            if (env, k) not in experts:
-                experts[(env, k)] = fly(sim.world, expert_controller(Expert(design, x_des)), x_des, steps,
-                                        np.random.default_rng([seed, e, k, 0]), noise_scale=noise_scale, wind_force_n=wind,
-                                        T_BC=sim.T_BC, state_lo=design.x.lo, state_hi=design.x.hi,
-                                        stop_on=(InfeasibleMPCError,))
-            lengths.append(r.episode_length)
-            succ.append(r.success)
-            expert_succ.append(experts[(env, k)].success)
-            gaps.append(expert_gap(r, experts[(env, k)], x_des, design))
-        gaps = [g for g in gaps if np.isfinite(g)]
-        out[env] = {"success_rate": float(np.mean(succ)), "episode_length_mean": float(np.mean(lengths)),
+    for env, pairs in rows.items():
+        gaps = [g for g in (expert_gap(r, x, x_des, design) for r, x in pairs) if np.isfinite(g)]
+        out[env] = {"success_rate": float(np.mean([r.success for r, _ in pairs])),
+                    "episode_length_mean": float(np.mean([r.episode_length for r, _ in pairs])),
                     "expert_gap": round(float(np.mean(gaps)), 5) if gaps else float("nan"),
-                    "expert_success_rate": float(np.mean(expert_succ)), "episodes": episodes, "steps": steps}
+                    "expert_success_rate": float(np.mean([x.success for _, x in pairs])), "episodes": episodes,
+                    "steps": steps}
     return out

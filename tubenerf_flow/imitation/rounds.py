@@ -18,12 +18,13 @@ rate, episode length and expert gap over ``score_episodes`` episodes, 10 in the 
 
 from __future__ import annotations
 
+import functools
 import logging
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable
 
 import numpy as np
 
@@ -89,9 +90,8 @@ class SimInputs:
 
 @dataclass
 class Hooks:
-    """How the loop reports: progress over an iterable, every epoch, and log lines."""
+    """How the loop reports: every epoch, and log lines."""
 
-    progress: Callable[[Iterable, str], Iterable] = lambda it, desc: it
     on_epoch: Callable[[int, int, int, float, float], None] = lambda round_no, epoch, total, tl, vl: None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger(__name__))
 
@@ -159,7 +159,8 @@ def _round_entry(round_no: int, demos: int, result, fit_s: float, collect_s: flo
 
 def _more_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, si: SimInputs, result, rounds_log: list,
                  curves: dict, device: str, hooks: Hooks):
-    from tubenerf_flow.imitation.collect import CollectConfig, collect
+    from tubenerf_flow.imitation.collect import CollectConfig
+    from tubenerf_flow.imitation.lockstep import fly_lockstep
     from tubenerf_flow.imitation.nerf_sim import load_field, open_nerf_sim, reference_from_windows
     from tubenerf_flow.imitation.trainset import combine_trainsets, write_round
     from tubenerf_flow.nerf.io import load_camera
@@ -185,8 +186,9 @@ def _more_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, si: SimI
         for r in range(2, cfg.rounds + 1):
             t0, c0 = time.perf_counter(), time.process_time()
             policy = StudentController(result.model, device) if method.student_flies else None
-            rollouts = [collect(sim, si.design, x_ref, method, collect_cfg, (cfg.seed, r, k), student=policy)
-                        for k in hooks.progress(range(cfg.demos_per_round), f"round {r}/{cfg.rounds} demos")]
+            rollouts = fly_lockstep(sim, [functools.partial(_collect_one, si.design, x_ref, method, collect_cfg,
+                                                            (cfg.seed, r, k), policy)
+                                          for k in range(cfg.demos_per_round)])
             folder = Path(tmp) / f"round{r:03d}"
             counts = write_round(folder, sim, si.design, rollouts, demos, int(db["x_des"].shape[1]), augment,
                                  rs.n_shards, (cfg.seed, r), image_cfg)
@@ -209,6 +211,14 @@ def _more_rounds(trainset: Path, student, train_cfg, cfg: RoundsConfig, si: SimI
             rounds_log.append(entry)
             hooks.log.info("round %d: %d demos, %s, wall %.1f s, score %s", r, demos, counts, wall, entry["score"])
     return result
+
+
+def _collect_one(design, x_ref, method, collect_cfg, seed: tuple[int, ...], policy, sim):
+    """One demonstration of a round (:func:`~tubenerf_flow.imitation.collect.collect`), in ``sim``:
+    the round's demonstrations are collected side by side (one batched render a step)."""
+    from tubenerf_flow.imitation.collect import collect
+
+    return collect(sim, design, x_ref, method, collect_cfg, seed, student=policy)
 
 
 def _score(sim, design, result, x_ref, cfg: RoundsConfig, steps_demo: int, device: str,
