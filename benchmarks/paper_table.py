@@ -90,22 +90,30 @@ def selection(profile: str, name: str, seeds: list[int], rounds: int, extra: tup
     return ["--profile", profile] + [a for kv in keys for a in ("-s", kv)]
 
 
+NOT_BUILT = "not built yet"
+
+
 def build_method(method: str, name: str, profile: str, seeds: list[int], rounds: int, store: str | None,
-                 run_args: list[str], timeout_s: float, extra: tuple[str, ...] = ()) -> list[dict]:
+                 run_args: list[str], timeout_s: float, extra: tuple[str, ...] = (), built_only: bool = False) -> list[dict]:
     """Build (or find built) the method's variants, one per seed; returns one record per seed
-    (:func:`record`, or ``{"method", "seed", "error"}``)."""
-    r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds, extra), "--json", *run_args], store, timeout_s,
-            stream=True)
-    events = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
-    failed = [e for e in events if e.get("status") == "failed"]
-    print(f"paper_table: {method}: built {sum(e.get('status') == 'ran' for e in events)} stages", file=sys.stderr, flush=True)
+    (:func:`record`, or ``{"method", "seed", "error"}``). ``built_only``: build nothing, read the
+    variants already built (the others' error is :data:`NOT_BUILT`)."""
+    failed = []
+    if not built_only:
+        r = cli(["run", "evaluate", *selection(profile, name, seeds, rounds, extra), "--json", *run_args], store,
+                timeout_s, stream=True)
+        events = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+        failed = [e for e in events if e.get("status") == "failed"]
+        print(f"paper_table: {method}: built {sum(e.get('status') == 'ran' for e in events)} stages", file=sys.stderr,
+              flush=True)
     out = []
     for s in seeds:
         sel = selection(profile, name, [s], rounds, extra)
         shown = {st: cli(["show", st, "--json", *sel], store, 300) for st in ("train", "evaluate", *UPSTREAM)}
         if shown["train"].returncode or shown["evaluate"].returncode:
-            why = "; ".join(f"{f['stage']} failed" for f in failed) or shown["train"].stderr.strip() or shown["evaluate"].stderr.strip()
-            out.append({"method": method, "as": name, "seed": s, "error": why or f"run exited {r.returncode}"})
+            why = NOT_BUILT if built_only else "; ".join(f"{f['stage']} failed" for f in failed) or \
+                shown["train"].stderr.strip() or shown["evaluate"].stderr.strip() or f"run exited {r.returncode}"
+            out.append({"method": method, "as": name, "seed": s, "error": why})
             continue
         ms = {st: json.loads(x.stdout.splitlines()[0]) for st, x in shown.items() if not x.returncode}
         out.append(record(method, name, s, ms))
@@ -240,6 +248,8 @@ def protocol_lines(protocol: dict) -> list[str]:
                  "environment; the paper has no such column)")
     if p.get("set"):
         lines.append(f"settings of every variant: {', '.join(p['set'])}")
+    if p.get("not_built"):
+        lines.append(f"**a partial table** (`--built-only`, the study not finished): not built yet: {', '.join(p['not_built'])}")
     if p["sample_scale"] != 1 and p["run_as"]:
         lines.append(f"Tube-NeRF's N_samples × {p['sample_scale']:g} (run as {', '.join(p['run_as'])})")
     steps = f"episodes of {p['score_steps']} steps (the paper: 300), " if p["score_steps"] != 300 else ""
@@ -267,7 +277,8 @@ def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str
         p = PAPER.get(r["method"])
         name = r["method"] + (f" (as {r['as']})" if r["as"] != r["method"] else "")
         if not r.get("seeds"):
-            out.append(f"| {name} | failed: {'; '.join(r['errors'])[:300]} |" + " |" * (len(head) - 2))
+            why = NOT_BUILT if all(e.endswith(NOT_BUILT) for e in r["errors"]) else f"failed: {'; '.join(r['errors'])[:300]}"
+            out.append(f"| {name} | {why} |" + " |" * (len(head) - 2))
             continue
         cells = [name, f"{_yes(r['safe'])} ({_yes(p['safe']) if p else '-'})"]
         for what, key in (("success", "success"), ("gap", "gap")):
@@ -392,6 +403,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--parallel", type=int, default=1, help="methods built at once (their sweeps share the store's "
                                                              "locks; more than 1 pays on a cluster)")
     ap.add_argument("--timeout-s", type=float, default=24 * 3600, help="per method")
+    ap.add_argument("--built-only", action="store_true", help="build nothing: the table of the variants already built "
+                                                               "(a study that is still running, or was stopped)")
     args = ap.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     try:
@@ -418,7 +431,8 @@ def main(argv: list[str] | None = None) -> int:
         name, r = run_name(m, scale), rounds[1] if tn else rounds[0]
         group = seeds["tube-nerf" if tn else "baselines"]
         print(f"paper_table: {m}{f' (as {name})' if name != m else ''}, seeds {group}, {r} rounds …", file=sys.stderr, flush=True)
-        return build_method(m, name, args.profile, group, r, args.store, run_args, args.timeout_s, tuple(args.set))
+        return build_method(m, name, args.profile, group, r, args.store, run_args, args.timeout_s, tuple(args.set),
+                            args.built_only)
 
     from concurrent.futures import ThreadPoolExecutor
 
@@ -435,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
                                      if e in x["rounds"][0]["score"]), None),
                 "evaluate_camera": ok[0]["evaluate_camera"] if ok else None,
                 "evaluate_episodes": ok[0]["evaluate"][ENVS[0]]["episodes"] if ok and ENVS[0] in ok[0]["evaluate"] else None,
+                "not_built": [f"{x['method']} seed {x['seed']}" for rs in recs.values() for x in rs
+                              if x.get("error") == NOT_BUILT],
                 "sample_scale": scale, "set": list(args.set), "run_as": sorted({x["as"] for x in ok if x["as"] != x["method"]}),
                 "commit": _commit(), "machine": recording.machine(),
                 "load": [round(load0, 2), round(os.getloadavg()[0], 2)], "date": time.strftime("%Y-%m-%d", time.gmtime()),
@@ -443,7 +459,8 @@ def main(argv: list[str] | None = None) -> int:
                 "seconds": round(time.perf_counter() - t0, 1)}
     doc = write_results(recs, protocol, Path(args.out))
     print(Path(args.out, f"paper_table-{args.profile}.md").read_text())
-    return 0 if all(r.get("seeds") for r in doc["rows"]) else 1
+    failed = [e for r in doc["rows"] for e in r.get("errors", []) if not e.endswith(NOT_BUILT)]
+    return 0 if not failed and (args.built_only or all(r.get("seeds") for r in doc["rows"])) else 1
 
 
 if __name__ == "__main__":

@@ -90,3 +90,18 @@ def test_results_are_markdown_json_and_a_png_with_the_paper_beside_ours(tmp_path
 
     img = matplotlib.image.imread(tmp_path / "paper_fig4-unit.png")
     assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 0.05  # two rows of two panels, drawn
+
+
+def test_a_partial_table_names_what_is_not_built_and_reads_the_rest(tmp_path):
+    """``--built-only`` (a study still running): the variants not built are listed in the header, a method
+    with none built says so (not "failed"), and a method with some seeds built is read from those."""
+    recs = {"tn50-bc": [RECS["tn50-bc"][0], {"method": "tn50-bc", "as": "tn50-bc", "seed": 1, "error": pt.NOT_BUILT}],
+            "dr-bc": RECS["dr-bc"],
+            "dagger": [{"method": "dagger", "as": "dagger", "seed": 0, "error": pt.NOT_BUILT}]}
+    protocol = dict(PROTOCOL, not_built=["tn50-bc seed 1", "dagger seed 0"])
+    doc = pt.write_results(recs, protocol, tmp_path)
+    md = (tmp_path / "paper_table-unit.md").read_text()
+    assert "**a partial table** (`--built-only`, the study not finished): not built yet: tn50-bc seed 1, dagger seed 0" in md
+    assert "| dagger | not built yet |" in md and "failed" not in md
+    (tn,) = [r for r in doc["rows"] if r["method"] == "tn50-bc"]
+    assert tn["seeds"] == [0] and tn["errors"] == ["seed 1: not built yet"]

@@ -14,7 +14,7 @@ from tubenerf_flow.nerf.train import fit
 
 from .conftest import TINY
 
-SMALL = replace(TINY, steps=(60, 60), occ_every=30)
+SMALL = replace(TINY, steps=(30, 30), occ_every=15)  # two levels, with occupancy updates in each
 
 
 def _busy(n: int) -> list[subprocess.Popen]:

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from tubenerf_flow.nerf.evaluate import evaluate_holdout, holdout_mask, side_by_side
+
+pytestmark = pytest.mark.xdist_group("tests/nerf: tiny_field")  # the field is fitted once, on one worker
 
 
 def test_holdout_mask_takes_every_kth_frame_from_the_middle():

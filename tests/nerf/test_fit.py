@@ -1,6 +1,7 @@
 """Fitting and rendering the small room: quality, alignment, skipping, determinism, save/load."""
 
 import numpy as np
+import pytest
 import torch
 
 from tubenerf_flow.frames import perturb_pose
@@ -13,6 +14,8 @@ from tubenerf_flow.nerf.render import psnr, render, settings_of
 from tubenerf_flow.nerf.train import NerfConfig, fit
 
 from .conftest import TINY
+
+pytestmark = pytest.mark.xdist_group("tests/nerf: tiny_field")  # the field is fitted once, on one worker
 
 
 def test_tiny_fit_reaches_18_db_on_held_out_frames(flight, tiny_field):
