@@ -336,3 +336,21 @@ def test_a_flight_that_raises_side_by_side_is_raised_after_the_others_land(env, 
         fly_lockstep(sim, [fine, broken, fine])
     assert len(landed) == 2 and all(r.episode_length == STEPS for r in landed)
     assert fly_lockstep(sim, []) == []
+
+
+def test_a_batched_render_that_fails_is_raised_and_no_flight_waits_forever(env, sim):
+    from tubenerf_flow.imitation.lockstep import fly_lockstep
+
+    calls = []
+
+    def render_batch(T_ICs):
+        calls.append(len(T_ICs))
+        if len(calls) == 3:
+            raise MemoryError("no memory for the batch")
+        return sim.render_batch(T_ICs)
+
+    failing = type(sim)(sim.field, sim.camera, sim.T_BC, sim.client, sim.world, sim.supersample)
+    failing.render_batch = render_batch
+    with pytest.raises(MemoryError, match="no memory for the batch"):
+        fly_lockstep(failing, [_expert_flight(env, k) for k in range(3)])
+    assert calls == [3, 3, 3]

@@ -40,7 +40,8 @@ class _Meeting:
         self._flying = n
         self._asked: dict[int, np.ndarray] = {}
         self._answers: dict[int, np.ndarray] = {}
-        self._failed: BaseException | None = None
+        self.failed: BaseException | None = None
+        """The exception of a batched render, if one failed."""
         self._cv = threading.Condition()
 
     def render(self, i: int, T_IC: np.ndarray) -> np.ndarray:
@@ -48,8 +49,8 @@ class _Meeting:
             self._asked[i] = np.asarray(T_IC)
             self._answer_if_all_asked()
             while i not in self._answers:
-                if self._failed is not None:
-                    raise _Grounded("the batched render of the flights side by side failed") from self._failed
+                if self.failed is not None:
+                    raise _Grounded("the batched render of the flights side by side failed") from self.failed
                 self._cv.wait()
             return self._answers.pop(i)
 
@@ -57,16 +58,19 @@ class _Meeting:
         """A flight ended (or raised): the others no longer wait for it."""
         with self._cv:
             self._flying -= 1
-            self._answer_if_all_asked()
+            try:
+                self._answer_if_all_asked()
+            except BaseException:  # noqa: S110 - kept in self.failed; the flights waiting raise _Grounded
+                pass
 
     def _answer_if_all_asked(self) -> None:
-        if not self._asked or len(self._asked) < self._flying or self._failed is not None:
+        if not self._asked or len(self._asked) < self._flying or self.failed is not None:
             return
         ids = sorted(self._asked)
         try:
             images = self._render_batch(np.stack([self._asked[i] for i in ids]))
         except BaseException as exc:  # every waiting flight raises; the caller re-raises the first
-            self._failed = exc
+            self.failed = exc
             raise
         finally:
             self._asked.clear()
@@ -116,7 +120,7 @@ def fly_lockstep(sim: NerfCameraSim, flights: Sequence[Callable[[NerfCameraSim],
     finally:
         for c in clients:
             p.disconnect(physicsClientId=c)
-    first = next((e for e in errors if e is not None and not isinstance(e, _Grounded)), None)
+    first = next((e for e in errors if e is not None and not isinstance(e, _Grounded)), None) or meeting.failed
     if first is not None:
         raise first
     return results
