@@ -96,3 +96,32 @@ def test_verify_repair_names_what_another_selection_built(complete):
     v = complete.cli("verify", "--repair", *other)
     assert v.rc == 0 and "repaired: a" in v.stdout, v.stdout + v.stderr
     assert complete.cli("verify").rc == 0
+
+
+def test_a_store_copied_without_its_mtimes_is_reused_after_one_rehash(complete, tmp_path):
+    """``cp -r`` (or rsync without -t) keeps the bytes and not the mtimes: the next run rehashes what it
+    would reuse, finds the recorded bytes, builds nothing and records the new mtimes; damage that the
+    copy carried (the same size, other bytes) is still rebuilt."""
+    import shutil
+
+    from tests.flow.toykit import Toy
+
+    copied = Toy(complete.root, tmp_path / "copied")
+    shutil.copytree(complete.store, copied.store, copy_function=shutil.copyfile)  # bytes only: new mtimes
+    st = {e["stage"]: e for e in copied.cli("status", "--json").events}
+    assert {s for s, e in st.items() if e["state"] == "fresh"} == set("abcdefghi"), st
+    r = copied.cli("run", "i", "--json")
+    assert r.rc == 0 and r.ran() == set(), r.stderr
+    m = json.loads(copied.cli("show", "e", "--json").stdout)
+    out = Path(m["output_path"])
+    now = [[p.relative_to(out).as_posix(), p.stat().st_size, p.stat().st_mtime_ns] for p in sorted(out.rglob("*"))
+           if p.is_file()]
+    assert now == m["files"]  # the copy's mtimes: the next check is the cheap one
+    f = out / "out.txt"
+    os.utime(f, ns=(1, 1))  # a new mtime, with damage behind it
+    f.chmod(0o644)
+    f.write_text("X" * f.stat().st_size)
+    os.utime(f, ns=(1, 1))
+    r = copied.cli("run", "i", "--json")
+    assert r.rc == 0 and r.ran() == {"e"}, r.stderr
+    assert copied.output("e").startswith("e+d") and copied.cli("verify").rc == 0

@@ -225,9 +225,11 @@ class Pipeline:
 
     def _reusable(self, m: dict) -> bool:
         """The output ``m`` names is there as recorded (size and mtime of every file; with
-        ``rehash``, every byte)."""
+        ``rehash``, every byte), or with other mtimes only and its bytes intact (a copied store)."""
         path = self.store.object_path(m["output_digest"])
-        return self.store.intact(path, m["files"]) and (not self.rehash or self.store.rehash_ok(path, m["output_digest"]))
+        if self.store.intact(path, m["files"]):
+            return not self.rehash or self.store.rehash_ok(path, m["output_digest"])
+        return self.store.restamped(m)
 
     def _last_manifest(self, node: Node) -> dict | None:
         for scope in node.scopes:

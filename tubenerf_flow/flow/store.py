@@ -235,6 +235,23 @@ class LocalStore:
         except FileNotFoundError:
             return False
 
+    def restamped(self, m: dict) -> bool:
+        """A copy that kept the bytes but not the mtimes (``cp -r``, ``rsync`` without ``-t``, an
+        unpacked archive): when every recorded file of ``m``'s output is there with its size, the
+        bytes are rehashed; if they still hash to the output's digest, the manifest records the new
+        mtimes (a writable store), so that the next check is the cheap one again."""
+        path, files = self.object_path(m["output_digest"]), m.get("files")
+        try:
+            now = list_tree(path)
+        except FileNotFoundError:
+            return False
+        if files is None or [list(f[:2]) for f in now] != [list(f[:2]) for f in files] or \
+                not self.rehash_ok(path, m["output_digest"]):
+            return False
+        if self.writable:
+            self.put_manifest({**m, "files": [list(f) for f in now]})
+        return True
+
     @staticmethod
     def rehash_ok(path: Path, digest: str) -> bool:
         """Full check: the folder's bytes hash to ``digest`` (reads every byte)."""
