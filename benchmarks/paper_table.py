@@ -131,9 +131,17 @@ def record(method: str, name: str, seed: int, ms: dict[str, dict]) -> dict:
     tp = train["params"]
     return {"method": method, "as": name, "seed": seed, "rounds": rounds,
             "data_s": sum(ms[st]["seconds"] for st in ("render", "randomize") if st in ms),
+            "data_cpu_s": _cpu_sum([ms[st] for st in ("render", "randomize") if st in ms]),
             "nerf_s": ms["nerf"]["seconds"] if "nerf" in ms else None, "evaluate": results,
             "evaluate_camera": next((x.get("camera") for x in ev["metrics"]["results"]), None) or ev["params"].get("camera"), "k": train["metrics"].get("demos_per_round"),
             "score_episodes": tp["score_episodes"], "score_steps": tp["score_steps"]}
+
+
+def _cpu_sum(manifests: list[dict]) -> float | None:
+    """The stages' CPU seconds (their manifests' ``cpu_seconds``), None if one has none (built before
+    the runner recorded them)."""
+    cpu = [m.get("cpu_seconds") for m in manifests]
+    return None if any(c is None for c in cpu) else sum(cpu)
 
 
 # ---------------------------------------------------------------- the study's figures (pure)
@@ -162,11 +170,14 @@ def curve(recs: list[dict], env: str) -> list[dict]:
             continue
         length, length_ci = mean_ci([s["episode_length_mean"] for s in scores])
         time_s, time_ci_s = mean_ci([r["data_s"] + r["rounds"][i]["wall_s"] for r in recs])
+        cpu = [r["data_cpu_s"] + r["rounds"][i]["cpu_s"] for r in recs
+               if r.get("data_cpu_s") is not None and r["rounds"][i].get("cpu_s") is not None]
         out.append({"round": i + 1, "demos": recs[0]["rounds"][i]["demos"], "length": length, "length_ci": length_ci,
                     "success": mean_ci([s["success_rate"] for s in scores])[0],
                     "gap": mean_ci([s.get("expert_gap", float("nan")) for s in scores])[0],
                     "steps": scores[0]["steps"],
                     "time_s": time_s, "time_ci_s": time_ci_s,
+                    "cpu_time_s": mean_ci(cpu)[0] if len(cpu) == len(recs) else None,
                     "train_cpu_s": mean_ci([r["rounds"][i]["cpu_s"] for r in recs])[0]})
     return out
 
@@ -183,6 +194,7 @@ def summarize(method: str, recs: list[dict]) -> dict:
     row["safe"] = all(e["collect_violations"] == 0 for r in ok for e in r["rounds"]) if row["collected"] else None
     row["nerf_s"] = mean_ci([r["nerf_s"] for r in ok])[0]
     row["time_s"] = mean_ci([r["data_s"] + r["rounds"][-1]["wall_s"] for r in ok])[0]
+    row["cpu_time_s"] = curve(ok, ENVS[0])[-1]["cpu_time_s"] if curve(ok, ENVS[0]) else None
     row["curves"] = {}
     for env in ENVS:
         c = row["curves"][env] = curve(ok, env)
@@ -194,31 +206,35 @@ def summarize(method: str, recs: list[dict]) -> dict:
         row[f"gap_eval_{env}"] = 100 * mean_ci([e["expert_gap"] for e in ev])[0] if ev else None
         row[f"demos70_{env}"] = next((p["demos"] for p in c if p["success"] >= 0.7 - 1e-9), None)
         full = next((p for p in c if p["length"] >= p["steps"] - 1e-6), None)
-        row[f"full_{env}"] = {"time_s": full["time_s"], "demos": full["demos"]} if full else None
+        row[f"full_{env}"] = {"time_s": full["time_s"], "cpu_time_s": full["cpu_time_s"], "demos": full["demos"]} \
+            if full else None
     return row
 
 
-def time_ratios(rows: list[dict]) -> list[dict]:
+def time_ratios(rows: list[dict], basis: str = "time_s") -> list[dict]:
     """Per Tube-NeRF method and environment: its time to a full-length episode over the best DR
-    method's (an upper bound where no DR method got there: its whole time so far)."""
+    method's (an upper bound where no DR method got there: its whole time so far). ``basis``:
+    ``time_s``, wall seconds (the paper's), or ``cpu_time_s``, the stages' CPU seconds (what a
+    shared or paused machine leaves unchanged); a method without that figure gives no ratio."""
     ok = [r for r in rows if r.get("seeds")]
-    dr = [r for r in ok if parse_method(r["method"]).wind]
+    dr = [r for r in ok if parse_method(r["method"]).wind and r.get(basis) is not None]
     out = []
     for t in (r for r in ok if parse_method(r["method"]).augments):
         for env in ENVS:
             if not dr:
                 continue
-            if not t[f"full_{env}"]:
+            if not t[f"full_{env}"] or t[f"full_{env}"].get(basis) is None:
                 out.append({"method": t["method"], "env": env, "ratio": None, "vs": None, "bound": False})
                 continue
-            reached = [(d[f"full_{env}"]["time_s"], d["method"]) for d in dr if d[f"full_{env}"]]
+            reached = [(d[f"full_{env}"][basis], d["method"]) for d in dr
+                       if d[f"full_{env}"] and d[f"full_{env}"].get(basis) is not None]
             if reached:
                 best, who = min(reached)
-                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"]["time_s"] / best, "vs": who,
+                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"][basis] / best, "vs": who,
                             "bound": False})
             else:
-                longest, who = max((d["time_s"], d["method"]) for d in dr)
-                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"]["time_s"] / longest, "vs": who,
+                longest, who = max((d[basis], d["method"]) for d in dr)
+                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"][basis] / longest, "vs": who,
                             "bound": True})
     return out
 
@@ -257,11 +273,13 @@ def protocol_lines(protocol: dict) -> list[str]:
                  "SqueezeNet 1.1 at 128×96, batch 32, lr 1e-3, <= 50 epochs: the paper profile)")
     load = f", load average (1 min) {p['load'][0]} at the start and {p['load'][1]} at the end" if p.get("load") else ""
     lines.append(f"times: wall seconds on {p['machine']}{load} (the paper: an RTX 3090); the NeRF, "
-                 f"{_f(p['nerf_s'], '{:.0f}')} s, is left out as in the paper")
+                 f"{_f(p['nerf_s'], '{:.0f}')} s, is left out as in the paper; the ratios also in CPU seconds "
+                 "(the stages' processes: what other work beside the study, or a pause of it, leaves unchanged), "
+                 "where the manifests have them")
     return lines
 
 
-def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str) -> str:
+def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str, ratios_cpu: list[dict] = ()) -> str:
     env_names = {"noise": "noise", "noise+wind": "noise + wind"}
     out = [f"# Table II (Tube-NeRF, Sec. VI-A): analysis at convergence, ours beside the paper's",
            "", f"Commit {protocol['commit']}, {protocol['date']}, {protocol['machine']}; "
@@ -299,6 +317,9 @@ def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str
                    + " (the paper: < 0.5)" if x["ratio"] is not None else
                    f"- {x['method']}, {env_names[x['env']]}: no full-length episode within the rounds run, so no ratio"
                    for x in ratios]
+    out += [f"- {x['method']} / best DR ({x['vs']}), {env_names[x['env']]}, in CPU seconds (the stages' processes, "
+            f"which a shared or paused machine does not inflate): {'< ' if x['bound'] else ''}{x['ratio']:.3f}"
+            for x in ratios_cpu if x["ratio"] is not None]
     out += ["", f"Fig. 4: [{fig_name}]({fig_name}) (episode length against demonstrations and against training time, "
             "95 % confidence intervals over seeds)."]
     return "\n".join(out) + "\n"
@@ -341,15 +362,15 @@ def figure(rows: list[dict], path: Path) -> None:
 def write_results(recs: dict[str, list[dict]], protocol: dict, out: Path) -> dict:
     """Table II (Markdown and JSON) and Fig. 4 (PNG) of the records, into ``out``; returns the JSON."""
     rows = [summarize(m, rs) for m, rs in recs.items()]
-    ratios = time_ratios(rows)
+    ratios, ratios_cpu = time_ratios(rows), time_ratios(rows, "cpu_time_s")
     nerf = [r["nerf_s"] for r in rows if r.get("seeds") and r["nerf_s"] is not None and math.isfinite(r["nerf_s"])]
     protocol = dict(protocol, nerf_s=max(nerf) if nerf else None)
     out.mkdir(parents=True, exist_ok=True)
     fig_name = f"paper_fig4-{protocol['profile']}.png"
     figure(rows, out / fig_name)
-    (out / f"paper_table-{protocol['profile']}.md").write_text(markdown(rows, ratios, protocol, fig_name))
+    (out / f"paper_table-{protocol['profile']}.md").write_text(markdown(rows, ratios, protocol, fig_name, ratios_cpu))
     doc = {"protocol": protocol, "paper": PAPER, "paper_protocol": PAPER_PROTOCOL, "rows": rows, "ratios": ratios,
-           "records": recs}
+           "ratios_cpu": ratios_cpu, "records": recs}
     (out / f"paper_table-{protocol['profile']}.json").write_text(json.dumps(_clean(doc), indent=1, allow_nan=False))
     return doc
 

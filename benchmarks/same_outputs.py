@@ -43,7 +43,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 # The fields, by name, that time something (a key's every part is matched, so timings_s.mapping is one).
 # Named one by one: a pattern like "_s" would also take the tube's s.hi and the Sim(3)'s sim3.s.
-TIMED = re.compile(r"^(seconds|solve_ms|mpc_ms_mean|render_fps(_\d+x\d+)?|images_per_s"
+TIMED = re.compile(r"^(seconds|cpu_seconds|cpu_s|train_cpu_s|solve_ms|mpc_ms_mean|render_fps(_\d+x\d+)?|images_per_s"
                    r"|(timings|extraction|matching|mapping|level|render_cache|render|train|collect|fit|wall|score)_s)$")
 
 

@@ -15,7 +15,7 @@ pt = importlib.util.module_from_spec(SPEC)
 SPEC.loader.exec_module(pt)
 
 
-def _rec(method, seed, lengths, success, gaps, walls, data_s=10.0, k=10, violations=0, steps=300):
+def _rec(method, seed, lengths, success, gaps, walls, data_s=10.0, k=10, violations=0, steps=300, data_cpu_s=None):
     """One variant's record: per round, the score in both environments (the same in each)."""
     rounds = []
     for i, (n, s, g, w) in enumerate(zip(lengths, success, gaps, walls)):
@@ -25,16 +25,18 @@ def _rec(method, seed, lengths, success, gaps, walls, data_s=10.0, k=10, violati
                        "collect_violations": violations if i else 0, "score": score})
     ev = {env: {"success_rate": 0.5, "expert_gap": 0.25, "episode_length_mean": 200.0, "episodes": 10, "steps": steps}
           for env in ("noise", "noise+wind")}
-    return {"method": method, "as": method, "seed": seed, "rounds": rounds, "data_s": data_s, "nerf_s": 300.0,
+    return {"method": method, "as": method, "seed": seed, "rounds": rounds, "data_s": data_s, "data_cpu_s": data_cpu_s,
+            "nerf_s": 300.0,
             "evaluate": ev, "evaluate_camera": "world", "k": k, "score_episodes": 10, "score_steps": 0}
 
 
 RECS = {
     "bc": [_rec("bc", 0, [100, 250, 300], [0.2, 0.6, 0.9], [1.0, 0.5, 0.2], [5, 50, 100]),
            _rec("bc", 1, [120, 300, 300], [0.4, 0.8, 1.0], [1.0, 0.5, 0.4], [5, 60, 120])],
-    "dr-bc": [_rec("dr-bc", 0, [50, 300, 300], [0.0, 1.0, 1.0], [2.0, 0.3, 0.1], [5, 40, 90], violations=1)],
-    "tn50-bc": [_rec("tn50-bc", 0, [300, 300], [1.0, 1.0], [0.1, 0.08], [20, 30], data_s=8.0, k=1),
-                _rec("tn50-bc", 1, [300, 300], [1.0, 1.0], [0.3, 0.1], [22, 34], data_s=6.0, k=1)],
+    "dr-bc": [_rec("dr-bc", 0, [50, 300, 300], [0.0, 1.0, 1.0], [2.0, 0.3, 0.1], [5, 40, 90], violations=1,
+                   data_cpu_s=12.0)],
+    "tn50-bc": [_rec("tn50-bc", 0, [300, 300], [1.0, 1.0], [0.1, 0.08], [20, 30], data_s=8.0, k=1, data_cpu_s=9.0),
+                _rec("tn50-bc", 1, [300, 300], [1.0, 1.0], [0.3, 0.1], [22, 34], data_s=6.0, k=1, data_cpu_s=7.0)],
     "dagger": [{"method": "dagger", "as": "dagger", "seed": 0, "error": "train failed"}],
 }
 PROTOCOL = {"profile": "unit", "seeds": {"baselines": [0, 1], "tube-nerf": [0, 1]}, "rounds": [3, 2],
@@ -53,10 +55,14 @@ def test_table_rows_read_the_rounds_as_the_paper_does():
     assert bc["demos70_noise"] == 11  # seed-averaged success 0.3, 0.7, 0.95: 70 % first at 11 demonstrations
     assert bc["success_nerf_noise"] == pytest.approx(95.0) and bc["gap_nerf_noise+wind"] == pytest.approx(30.0)
     assert bc["success_eval_noise"] == pytest.approx(50.0) and bc["gap_eval_noise"] == pytest.approx(25.0)
-    assert bc["full_noise"] == {"time_s": pytest.approx(10 + 110), "demos": 21}  # lengths 110, 275, 300
+    assert bc["full_noise"] == {"time_s": pytest.approx(10 + 110), "cpu_time_s": None, "demos": 21}  # lengths 110, 275, 300
     assert bc["safe"] is True and dr["safe"] is False and tn["safe"] is True
-    assert dr["full_noise+wind"] == {"time_s": 50.0, "demos": 11}
-    assert tn["full_noise+wind"] == {"time_s": pytest.approx(28.0), "demos": 1}  # (8 + 20 + 6 + 22) / 2
+    assert dr["full_noise+wind"] == {"time_s": 50.0, "cpu_time_s": 92.0, "demos": 11}  # CPU: 12 + 2 x 40
+    assert tn["full_noise+wind"] == {"time_s": pytest.approx(28.0), "cpu_time_s": pytest.approx(50.0), "demos": 1}
+    # wall (8 + 20 + 6 + 22) / 2, CPU (9 + 40 + 7 + 44) / 2
+    assert [(r["env"], r["ratio"]) for r in pt.time_ratios([bc, dr, tn], "cpu_time_s")] == \
+        [("noise", pytest.approx(50 / 92)), ("noise+wind", pytest.approx(50 / 92))]
+    assert pt.time_ratios([bc, tn], "cpu_time_s") == []  # no DR method with CPU seconds: no CPU ratio
     assert [p["length_ci"] for p in bc["curves"]["noise"]] == pytest.approx([127.062, 317.655, 0.0], abs=1e-3)
     assert dagger["errors"] == ["seed 0: train failed"] and not dagger["seeds"]
     (ratio, _) = pt.time_ratios([bc, dr, tn, dagger])
@@ -83,6 +89,8 @@ def test_results_are_markdown_json_and_a_png_with_the_paper_beside_ours(tmp_path
     assert "seeds (baselines): 2 (0, 1); the paper: 10" in md and "evaluated the baselines after 21 demonstrations (the paper: 150) and Tube-NeRF after 2" in md
     assert "the NeRF, 300 s, is left out" in md
     assert "- tn50-bc / best DR (dr-bc), noise + wind: 0.560 (the paper: < 0.5)" in md
+    assert "- tn50-bc / best DR (dr-bc), noise + wind, in CPU seconds (the stages' processes, which a shared or " \
+           "paused machine does not inflate): 0.543" in md
     stored = json.loads((tmp_path / "paper_table-unit.json").read_text())
     assert stored["rows"][0]["demos70_noise"] == 11 and stored["paper"]["bc"]["success"] == [95.5, 13.0]
     assert stored["ratios"] == json.loads(json.dumps(doc["ratios"]))

@@ -6,6 +6,7 @@ Graph: a -> b, c -> d -> e -> f, g -> h -> i.
 from __future__ import annotations
 
 import json
+import os
 
 ALL = set("abcdefghi")
 
@@ -101,8 +102,10 @@ def test_profiles_select_params(toy):
     m = json.loads(toy.cli("show", "a", "--json", "--profile", "tiny").stdout)
     assert m["params"]["size"] == 1
     for k in ("stage", "key", "params", "inputs", "output_digest", "output_path", "metrics", "seconds",
-              "versions", "log_path"):
+              "cpu_seconds", "versions", "log_path"):
         assert k in m
+    # the stage process's CPU (its interpreter's start at least), no more than the machine could give it
+    assert 0 < m["cpu_seconds"] <= m["seconds"] * (os.cpu_count() or 1) + 0.5, m
     assert toy.cli("show", "a", "--json").rc == 2  # quick profile: not built
 
 

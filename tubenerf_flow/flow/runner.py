@@ -437,6 +437,7 @@ class Pipeline:
                 "files": files,
                 "metrics": result.get("metrics", {}),
                 "seconds": round(seconds, 3),
+                "cpu_seconds": result.get("cpu_s"),
                 "versions": {**node.parts["versions"], "python": sys.version.split()[0]},
                 "device": self.device if node.spec.uses_device else None,
                 "log_path": str(log_path),

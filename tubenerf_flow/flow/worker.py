@@ -91,6 +91,7 @@ def main(spec_path: str, fd: int) -> int:
             import shutil
 
             shutil.rmtree(spec["tmp"], ignore_errors=True)
+    result["cpu_s"] = _cpu_seconds()
     emit({"event": "result", "result": result})  # the runner's copy where result.json cannot be written (a full disk)
     try:
         Path(spec["result"]).write_text(json.dumps(result))
@@ -98,6 +99,15 @@ def main(spec_path: str, fd: int) -> int:
     except OSError:
         pass
     return 0 if result["status"] == "ok" else 1
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds (user + system) of this stage process and of the children it waited for (its pool
+    workers): beside the wall seconds, a stage's cost that does not grow with the machine's load."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return round(own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime, 3)
 
 
 def spawn(spec_path: Path, env: dict, on_progress=lambda event: None, track=None) -> tuple[int, dict]:
