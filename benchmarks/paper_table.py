@@ -194,7 +194,6 @@ def summarize(method: str, recs: list[dict]) -> dict:
     row["safe"] = all(e["collect_violations"] == 0 for r in ok for e in r["rounds"]) if row["collected"] else None
     row["nerf_s"] = mean_ci([r["nerf_s"] for r in ok])[0]
     row["time_s"] = mean_ci([r["data_s"] + r["rounds"][-1]["wall_s"] for r in ok])[0]
-    row["cpu_time_s"] = curve(ok, ENVS[0])[-1]["cpu_time_s"] if curve(ok, ENVS[0]) else None
     row["curves"] = {}
     for env in ENVS:
         c = row["curves"][env] = curve(ok, env)
@@ -208,6 +207,8 @@ def summarize(method: str, recs: list[dict]) -> dict:
         full = next((p for p in c if p["length"] >= p["steps"] - 1e-6), None)
         row[f"full_{env}"] = {"time_s": full["time_s"], "cpu_time_s": full["cpu_time_s"], "demos": full["demos"]} \
             if full else None
+    first = row["curves"][ENVS[0]]
+    row["cpu_time_s"] = first[-1]["cpu_time_s"] if first else None
     return row
 
 
