@@ -37,6 +37,9 @@ def _keep_bytecode_outside_the_tree() -> None:
 
 
 _keep_bytecode_outside_the_tree()
+# The user's cache of parsed sources (flow/codedeps.py), for every process of the run and kept between
+# runs (an entry is keyed by its file's content): in the temporary folder, not in the user's home.
+os.environ.setdefault("TUBENERF_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"tubenerf-tests-cache-{os.getuid()}"))
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ import os
 import shutil
 from pathlib import Path
 
-from tubenerf_flow.flow.codedeps import CodeIndex
+from tubenerf_flow.flow import codedeps
+from tubenerf_flow.flow.codedeps import CodeIndex, SourceCache
 
 TOY = Path(__file__).parent / "toy"
 
@@ -97,3 +98,49 @@ def test_a_syntax_error_in_an_imported_helper_is_one_line_and_exit_2(toy):
     r = toy.cli("status")
     assert r.rc == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.startswith("error: helpers/util.py:1: ") and "fix the syntax" in r.stderr
+
+
+def test_a_new_store_finds_each_file_by_its_content_in_the_users_cache(tmp_path, monkeypatch):
+    """An index with an empty store cache parses nothing the user's cache has seen; an edit is a new
+    content, so it is parsed; an entry that is not well formed is parsed again, never trusted."""
+    root = tmp_path / "proj"
+    shutil.copytree(TOY, root, ignore=shutil.ignore_patterns("__pycache__"))
+    c, shared = root / "stages" / "c.py", SourceCache(tmp_path / "user-cache")
+    want = CodeIndex(root, {}, shared).digest(c)
+    assert want == CodeIndex(root, {}).digest(c)
+    parsed: list[str] = []
+    real = codedeps._digest_source
+    monkeypatch.setattr(codedeps, "_digest_source", lambda src, rel, stage: parsed.append(rel) or real(src, rel, stage))
+    assert CodeIndex(root, {}, shared).digest(c) == want and parsed == []
+    util = root / "helpers" / "util.py"
+    util.write_text(util.read_text().replace('"+".join', '"-".join'))
+    edited = CodeIndex(root, {}, shared).digest(c)
+    assert parsed == ["helpers/util.py"] and edited["helpers/util.py"] != want["helpers/util.py"]
+    assert edited == CodeIndex(root, {}).digest(c)
+    entries = sorted(shared.folder.rglob("*.json"))
+    assert len(entries) == len(want) + 1
+    bad = ['{"sha": "0", "imports": []}', "not json", '{"sha": 1, "imports": []}', "[]", ""]
+    for entry, text in zip(entries, bad):
+        entry.write_text(text)
+    parsed.clear()
+    assert CodeIndex(root, {}, shared).digest(c) == edited and sorted(parsed) == sorted(edited)
+    parsed.clear()
+    assert CodeIndex(root, {}, shared).digest(c) == edited and parsed == []  # written anew
+
+
+def test_a_users_cache_in_the_way_of_a_file_only_costs_the_parse(tmp_path):
+    root = tmp_path / "proj"
+    shutil.copytree(TOY, root, ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp_path / "a-file").write_text("")
+    c = root / "stages" / "c.py"
+    shared = SourceCache(tmp_path / "a-file" / "code")
+    assert CodeIndex(root, {}, shared).digest(c) == CodeIndex(root, {}).digest(c)
+    assert CodeIndex(root, {}, shared).digest(c) == CodeIndex(root, {}).digest(c)
+
+
+def test_the_users_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("TUBENERF_CACHE_DIR", str(tmp_path / "mine"))
+    assert SourceCache.default().folder == tmp_path / "mine" / "code"
+    monkeypatch.delenv("TUBENERF_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert SourceCache.default().folder == tmp_path / "xdg" / "tubenerf-flow" / "code"

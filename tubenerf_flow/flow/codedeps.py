@@ -19,15 +19,23 @@ Everything is cached in the store (``cache/code.json``): per file, its digest an
 mtimes of the folders that resolution looked in. A no-op run stats each project file and
 folder it depends on once and reads no source. Only a name whose top-level package or module
 is under the project root is looked up at all (``numpy.linalg`` costs a set lookup).
+
+A file the store's cache does not know is looked up by its content in the user's cache
+(:class:`SourceCache`: ``$TUBENERF_CACHE_DIR``, else ``$XDG_CACHE_HOME/tubenerf-flow``, else
+``~/.cache/tubenerf-flow``), shared by every store, so that a new store does not parse the
+project again (1.2 s of a 1.5 s ``status`` on the 2-core machine). Its key is the file's bytes,
+its path and whether it is a stage, so an entry can only ever be the value it stands for.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 from pathlib import Path
 
 from tubenerf_flow.flow.graph import GraphError
-from tubenerf_flow.flow.hashing import hash_bytes
+from tubenerf_flow.flow.hashing import hash_bytes, hash_struct
 from tubenerf_flow.flow.paths import entry_kind
 
 PRESENTATION_HOOKS = ("view", "sweep_report", "summary", "preflight")
@@ -38,10 +46,11 @@ class CodeIndex:
     """Resolves project modules under ``root`` and caches per-file digests and imports.
 
     ``cache`` is the JSON-able dict this index keeps its entries in (the caller saves it when
-    ``dirty``); one written by another format is started afresh.
+    ``dirty``); one written by another format is started afresh. ``shared``: where a file the
+    cache does not know is looked up by its content before it is parsed.
     """
 
-    def __init__(self, root: Path, cache: dict | None = None):
+    def __init__(self, root: Path, cache: dict | None = None, shared: SourceCache | None = None):
         self._installed = (root / "__init__.py").is_file()
         """``root`` is an installed package's own folder (the wheel's ``tubenerf_flow/``, with the
         stages inside it as ``tubenerf_flow/stages/``): only that package is the project's code, and
@@ -51,6 +60,7 @@ class CodeIndex:
         self._package = root.name
         self._root = str(self.root)
         self.cache: dict = cache if cache is not None else {}
+        self.shared = shared
         self.dirty = False
         if self.cache.get("format") != CACHE_FORMAT:
             self.cache.clear()
@@ -126,7 +136,12 @@ class CodeIndex:
         if hit and hit["sig"] == sig:
             return hit
         try:
-            sha, imports = _digest_source((self.root / rel).read_bytes(), rel, stage)
+            src = (self.root / rel).read_bytes()
+            key = hash_struct([CACHE_FORMAT, rel, stage, hash_bytes(src)])
+            known = self.shared.get(key) if self.shared else None
+            sha, imports = known or _digest_source(src, rel, stage)
+            if self.shared and not known:
+                self.shared.put(key, sha, imports)
         except SyntaxError as e:
             raise GraphError(f"{rel}{f':{e.lineno}' if e.lineno else ''}: {e.msg}; fix the syntax (every module a "
                              "stage imports is parsed)") from None
@@ -164,6 +179,45 @@ class CodeIndex:
         installed package's ``<package>/stages/`` named ``stages/`` as in the checkout."""
         inside = f"{self._package}/stages/"
         return "stages/" + rel[len(inside):] if self._installed and rel.startswith(inside) else rel
+
+
+class SourceCache:
+    """(digest, imports) of a source file by its content, one small JSON file an entry, shared by
+    every store and process of this user. Only a cache: what cannot be read or written is worked
+    out again, and a file that is not a well-formed entry is ignored."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+
+    @classmethod
+    def default(cls) -> SourceCache:
+        base = os.environ.get("TUBENERF_CACHE_DIR") or os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "tubenerf-flow")
+        return cls(Path(base) / "code")
+
+    def _path(self, key: str) -> Path:
+        return self.folder / key[:2] / f"{key}.json"
+
+    def get(self, key: str) -> tuple[str, list[str]] | None:
+        try:
+            data = json.loads(self._path(key).read_bytes())
+            sha, imports = data["sha"], data["imports"]
+        except (OSError, ValueError, TypeError, KeyError):
+            return None
+        if isinstance(sha, str) and len(sha) == 64 and isinstance(imports, list) and all(isinstance(i, str) for i in imports):
+            return sha, imports
+        return None
+
+    def put(self, key: str, sha: str, imports: list[str]) -> None:
+        path = self._path(key)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps({"sha": sha, "imports": imports}))
+            os.replace(tmp, path)
+        except OSError:  # a read-only home, a full disk: the next process parses the file again
+            with contextlib.suppress(OSError):
+                tmp.unlink()
 
 
 def _resolve(root: Path, dotted: str) -> tuple[list[str], list[str], dict[str, str]]:

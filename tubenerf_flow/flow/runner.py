@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from tubenerf_flow.flow.api import InputFile
-from tubenerf_flow.flow.codedeps import CodeIndex
+from tubenerf_flow.flow.codedeps import CodeIndex, SourceCache
 from tubenerf_flow.flow.config import ConfigError, PipelineConfig, Resolver, Variant, params_dict
 from tubenerf_flow.flow.graph import StageSpec, import_path, topo_order
 from tubenerf_flow.flow.hashing import hash_struct
@@ -123,7 +123,7 @@ class Pipeline:
         env_sig = [sys.prefix, _site_mtime()]
         self._versions_cache = cache["versions"] if cache["env"] == env_sig else {}
         self._env_sig = env_sig
-        self.code = CodeIndex(root, cache["files"])
+        self.code = CodeIndex(root, cache["files"], SourceCache.default())
         self._files = FileDigests(store.root)
         self._procs: set = set()  # the running stage processes (subprocess.Popen), stopped on an interrupt
         self._procs_lock = threading.Lock()
