@@ -6,7 +6,9 @@ Medians over --repeats runs, printed beside `python -c pass` measured in the sam
 * toy: a first (cold) run, a no-op rerun, a rerun after changing a param of stage 5 (e),
   `status`, and `--help`;
 * tiny: a no-op `run train --profile tiny` and `status --profile tiny` on a store where
-  everything up to train is built. The store is built first if it is not (several minutes,
+  everything up to train is built, and `status --profile tiny` on a new (empty) store: with the
+  user's cache of parsed sources warm, and, the baseline, with an empty one (every project file
+  parsed, as before that cache existed). The store is built first if it is not (several minutes,
   once): by default in ``<temp dir>/tubenerf-flow-engine-bench``, kept for the next
   invocation; ``--store DIR`` picks another.
 
@@ -71,6 +73,10 @@ def tiny_round(rows: dict[str, list[float]], env: dict, store: Path) -> None:
     sel = ["--profile", "tiny", "--store", str(store)]
     rows["tiny_noop_run"].append(timed(CLI + ["run", "train", *sel], env))
     rows["tiny_status"].append(timed(CLI + ["status", *sel], env))
+    with tempfile.TemporaryDirectory() as tmp:
+        new = CLI + ["status", "--profile", "tiny", "--store", str(Path(tmp) / "new-store")]
+        rows["tiny_status_new_store_no_user_cache"].append(timed(new, {**env, "TUBENERF_CACHE_DIR": tmp}))
+        rows["tiny_status_new_store"].append(timed(new, env))
 
 
 def report(rows: dict[str, list[float]], repeats: int, as_json: bool) -> None:
@@ -88,6 +94,10 @@ def report(rows: dict[str, list[float]], repeats: int, as_json: bool) -> None:
         result[k] = {"median_s": round(med, 4), "min_s": round(min(v), 4), "max_s": round(max(v), 4),
                      "ratio_to_python": round(med / base, 2), "target_s": target}
     result["repeats"] = repeats
+    if rows.get("tiny_status_new_store"):
+        cold, warm = (statistics.median(rows[k]) for k in ("tiny_status_new_store_no_user_cache", "tiny_status_new_store"))
+        print(f"a new store's status: {warm:.3f} s with the user's cache of parsed sources, {cold:.3f} s without "
+              f"(the baseline): {cold / warm:.2f}x")
     if as_json:
         print(json.dumps(result))
 
@@ -102,8 +112,9 @@ def main() -> None:
     args = ap.parse_args()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    env["TUBENERF_CACHE_DIR"] = str(args.store.resolve().parent / "tubenerf-flow-engine-bench-cache")  # the user's cache, its own
     names = ["python_c_pass", "toy_first_run", "toy_noop_run", "toy_param_change_run", "toy_status", "help",
-             "tiny_noop_run", "tiny_status"]
+             "tiny_noop_run", "tiny_status", "tiny_status_new_store_no_user_cache", "tiny_status_new_store"]
     rows: dict[str, list[float]] = {k: [] for k in names}
     if args.only != "toy":
         tiny_store(args.store.resolve(), env)

@@ -60,6 +60,11 @@ class TinyBuild:
 def tiny_build(tmp_path_factory) -> TinyBuild:
     """``run evaluate --profile tiny`` into an empty store, once for the whole run: every xdist worker
     finds the same one; a failed build is retried by the next one to ask, and fails it the same way.
+    Its stages fan out in their own process (``--executor serial``: no key depends on the executor):
+    the other xdist worker has the second core, and a pool's workers would each import torch and
+    open the world again (44 of the build's 275 CPU seconds). The process pool runs end to end in
+    the variants built on copies of it (the user's flight, both cameras, the DR round) and in
+    tests/test_integrity_tiny.py; Ray's, in test_ray_executor_builds_identical_artifacts.
     ``TUBENERF_TEST_TINY_BUILD=DIR`` keeps it in DIR for the next runs (while the code is unchanged)."""
     if os.environ.get("TUBENERF_TEST_TINY_BUILD"):
         folder = Path(os.environ["TUBENERF_TEST_TINY_BUILD"]).resolve()
@@ -73,7 +78,8 @@ def tiny_build(tmp_path_factory) -> TinyBuild:
         if not done.exists():
             shutil.rmtree(store, ignore_errors=True)
             env = dict(os.environ, PYTHONPATH=str(REPO), TUBENERF_STORE=str(store))
-            r = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "evaluate", "--profile", "tiny", "--json"],
+            r = subprocess.run([sys.executable, "-m", "tubenerf_flow.cli", "run", "evaluate", "--profile", "tiny", "--json",
+                                "--executor", "serial"],
                                capture_output=True, text=True, timeout=3600, cwd=REPO, env=env)
             assert r.returncode == 0, r.stderr[-3000:]
             done.write_text(json.dumps([json.loads(line)["stage"] for line in r.stdout.splitlines() if '"ran"' in line]))

@@ -24,7 +24,8 @@ def _busy(n: int) -> list[subprocess.Popen]:
 def test_a_step_budget_fit_gives_the_same_bytes_beside_a_busy_process(flight):
     f = flight
     quiet = fit(f.images[~f.test], f.poses[~f.test], f.camera, f.box, SMALL)
-    hogs = _busy(2)  # both cores of the test machine spin beside the fit
+    hogs = _busy(1)  # a core of the 2-core test machine spins beside the fit's two threads (the other
+    # xdist worker is the second load: two hogs more only burned 20 CPU seconds of the suite)
     try:
         loaded = fit(f.images[~f.test], f.poses[~f.test], f.camera, f.box, SMALL)
         spun = [sum(psutil.Process(h.pid).cpu_times()[:2]) for h in hogs]
