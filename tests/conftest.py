@@ -63,7 +63,7 @@ def tiny_build(tmp_path_factory) -> TinyBuild:
     Its stages fan out in their own process (``--executor serial``: no key depends on the executor):
     the other xdist worker has the second core, and a pool's workers would each import torch and
     open the world again (44 of the build's 275 CPU seconds). The process pool runs end to end in
-    the variants built on copies of it (the user's flight, both cameras, the DR round) and in
+    the variants built on copies of it (the user's flight, both cameras) and in
     tests/test_integrity_tiny.py; Ray's, in test_ray_executor_builds_identical_artifacts.
     ``TUBENERF_TEST_TINY_BUILD=DIR`` keeps it in DIR for the next runs (while the code is unchanged)."""
     if os.environ.get("TUBENERF_TEST_TINY_BUILD"):

@@ -209,15 +209,12 @@ class SourceCache:
         return None
 
     def put(self, key: str, sha: str, imports: list[str]) -> None:
+        from tubenerf_flow.flow.store import write_cache_text
+
         path = self._path(key)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
+        with contextlib.suppress(OSError):  # a read-only home, a file in the way: the next process parses again
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp.write_text(json.dumps({"sha": sha, "imports": imports}))
-            os.replace(tmp, path)
-        except OSError:  # a read-only home, a full disk: the next process parses the file again
-            with contextlib.suppress(OSError):
-                tmp.unlink()
+        write_cache_text(path, json.dumps({"sha": sha, "imports": imports}))
 
 
 def _resolve(root: Path, dotted: str) -> tuple[list[str], list[str], dict[str, str]]:

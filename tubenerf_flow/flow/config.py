@@ -48,16 +48,16 @@ class PipelineConfig:
         """Write the parsed file to the store's cache, so that the next no-op imports no TOML parser.
         Call it only on a checked, writable store (``Pipeline.save_caches``)."""
         import json
-        import os
+
+        from tubenerf_flow.flow.store import write_cache_text
 
         if self.cache_path is None or self.cache_entry is None or not self.cache_path.parent.is_dir():
             return
-        tmp = self.cache_path.with_name(f".{self.cache_path.name}.{os.getpid()}.0.tmp")  # the store's temporary-name pattern
         try:
-            tmp.write_text(json.dumps(self.cache_entry))
-            os.replace(tmp, self.cache_path)
-        except (OSError, TypeError, ValueError):  # TOML dates are not JSON: no cache
-            tmp.unlink(missing_ok=True)
+            text = json.dumps(self.cache_entry)
+        except (TypeError, ValueError):  # TOML dates are not JSON: no cache
+            return
+        write_cache_text(self.cache_path, text)
 
     def where(self, *path: str, key: str | None = None) -> str:
         """``pipeline.toml:12 [profiles.tiny.nerf] steps``: the file, the line of the longest

@@ -73,6 +73,21 @@ def atomic_write_text(path: Path, text: str) -> None:
     _fsync_dir(path.parent)
 
 
+def write_cache_text(path: Path, text: str) -> bool:
+    """Write a cache file (a store's or the user's) so that readers see the old file or the whole new
+    one, without fsync: a cache only saves time. A write that fails (a read-only folder, a full disk,
+    a file in the way) leaves nothing behind and returns False; the next run works the value out again."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{next(_counter)}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+        return True
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        return False
+
+
 def atomic_write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=1, sort_keys=True))
 
