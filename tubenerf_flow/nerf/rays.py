@@ -120,8 +120,13 @@ def world_rays(dirs_c: torch.Tensor, c2w: torch.Tensor) -> Rays:
 
     dirs_c: (P, 3) unit directions in the camera frame (from :func:`camera_directions`);
     c2w: (B, 4, 4) camera-to-world poses T_IC (OpenCV camera). Returns B*P rays, pose-major.
+
+    A ray's direction does not depend on B: each is three products summed in one order, where an
+    einsum (a batched GEMM) rounds by the GEMM's blocking, which changes with B and the CPU (with
+    AVX-512, one camera's rays differed by 1 ulp between a batch of 3 and one alone), so a frame
+    rendered alone would not equal the same frame in a batch.
     """
     rot = c2w[:, :3, :3].to(dirs_c)
-    d = torch.einsum("bij,pj->bpi", rot, dirs_c).reshape(-1, 3)
+    d = (rot[:, None, :, :] * dirs_c[None, :, None, :]).sum(-1).reshape(-1, 3)
     o = c2w[:, None, :3, 3].to(dirs_c).expand(-1, dirs_c.shape[0], -1).reshape(-1, 3)
     return Rays(o.contiguous(), d.contiguous())
