@@ -86,16 +86,23 @@ def tiny_build(tmp_path_factory) -> TinyBuild:
     return TinyBuild(store, json.loads(done.read_text()))
 
 
+def _cost(item: pytest.Item) -> float:
+    """A reader's CPU seconds as its ``long`` marker gives them (``@pytest.mark.long(cpu_s=…)``), else 0."""
+    mark = item.get_closest_marker("long")
+    return float(mark.kwargs.get("cpu_s", 60)) if mark else 0.0
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The order and the units of work of ``make test`` (``-n 2 --dist loadgroup``), for a short wall time:
     the first test that reads the tiny build runs first, so that one worker builds it while the other runs
     the tests that need no build; the other readers run last, each a unit of its own (readers that share
     a costly selection say so with their own ``xdist_group``), the ``long`` ones (a minute or more each)
-    before the others, so that the run does not end with one worker on a long test and the other idle;
+    before the others and the costliest first (each worker holds two units ahead, so two long ones in a
+    row on one worker would end the run with the other idle);
     every other file is one unit, its module fixtures built once."""
     readers = [i for i in items if "tiny_build" in i.fixturenames]
     ids = {id(i) for i in readers}
-    tail = sorted(readers[1:], key=lambda i: i.get_closest_marker("long") is None)  # stable: file order otherwise
+    tail = sorted(readers[1:], key=_cost, reverse=True)  # stable: file order among the short ones
     items[:] = readers[:1] + [i for i in items if id(i) not in ids] + tail
     for item in items:
         if id(item) not in ids and item.get_closest_marker("xdist_group") is None:

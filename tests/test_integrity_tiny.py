@@ -59,7 +59,8 @@ def _mid_stage(p: subprocess.Popen, stage: str, timeout_s: float = 300) -> list[
         cmds = [_cmdline(c) for c in tree]
         if any(WORKER in c for c in cmds):
             started = started or time.monotonic()
-            pool = [c for c in cmds if "multiprocessing" in c and "resource_tracker" not in c]
+            # spawned workers, or a fork server and its forks (whose preload list names resource_tracker too)
+            pool = [c for c in cmds if "multiprocessing" in c and "resource_tracker import main" not in c]
             if (stage == "render" and len(pool) >= 2) or (stage != "render" and time.monotonic() - started > 3):
                 return psutil.Process(p.pid).children(recursive=True)
         time.sleep(0.05)

@@ -163,7 +163,7 @@ def test_the_trained_student_flies_the_tiny_episode_further_than_an_untrained_on
     assert evaluate_loss(trained, val) < 0.5 * evaluate_loss(untrained, val)
 
 
-@pytest.mark.long
+@pytest.mark.long(cpu_s=30)
 def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     """train.rounds = 2 for dr-bc: round 2 flies one expert demonstration in the NeRF-camera simulator
     under a wind force from W_T, aggregates it with round 1's set, refits the normalization on the
@@ -292,7 +292,7 @@ def test_view_names_what_is_not_built(tmp_path):
     assert r.returncode == 2 and "not built: demo" in r.stderr and "tubenerf-flow run demo --profile tiny" in r.stderr
 
 
-@pytest.mark.long
+@pytest.mark.long(cpu_s=110)  # Ray's processes are not the test's children: 110 s of wall time, alone on a core
 def test_ray_executor_builds_identical_artifacts(store):
     """A local Ray (2 CPUs) fans out render shards and evaluation rollouts; digests must match."""
     import ray  # noqa: F401 - installed by `make test` (requirements-dev.txt); a missing Ray is a failure
@@ -312,12 +312,13 @@ def _summary(stdout: str) -> dict:
     return s
 
 
-@pytest.mark.long
+@pytest.mark.long(cpu_s=70)
 def test_evaluate_in_both_cameras_prints_one_table_with_their_difference(store):
     """`-s evaluate.camera=world,nerf`: the same episodes flown seeing the world's camera and the
     NeRF's, one table on stdout with both rows and their difference; --json carries the same rows."""
     sel = ("-s", "evaluate.camera=world,nerf")
-    r = cli(store, "run", "evaluate", "--profile", "tiny", *sel)
+    # in the stage's own process: the pool runs end to end in the user's-flight test below (no key depends on it)
+    r = cli(store, "run", "evaluate", "--profile", "tiny", "--executor", "serial", *sel)
     assert r.returncode == 0, r.stderr[-3000:]
     header, rule, *body = [line for line in r.stdout.splitlines() if line and not line.startswith("report: ")]
     assert header.split()[:4] == ["variant", "method", "env", "camera"] and set(rule) <= {"-", " "}
@@ -349,7 +350,7 @@ def test_evaluate_in_both_cameras_prints_one_table_with_their_difference(store):
 
 
 @pytest.mark.slow
-@pytest.mark.long
+@pytest.mark.long(cpu_s=150)
 def test_a_users_flight_written_with_mcap_is_evaluated_in_the_nerf_camera(store, tmp_path):
     """A user's own flight (an MCAP written with the mcap library, no built-in world in it) runs
     through `run evaluate` to a results table in the NeRF camera; the world camera is refused."""

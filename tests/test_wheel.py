@@ -112,8 +112,9 @@ def test_a_new_user_runs_the_tiny_tube_from_an_empty_folder(wheel_env, tmp_path)
 
 
 def test_stage_functions_import_by_name_in_a_pool_worker(wheel_env, tmp_path):
-    """A process pool (spawn) unpickles a stage's function by its module's name: the wheel has no
-    top-level ``stages``, so the module is ``tubenerf_flow.stages.<name>`` there."""
+    """A process pool's worker (forked by the fork server, or spawned) unpickles a stage's function by
+    its module's name: the wheel has no top-level ``stages``, so the module is
+    ``tubenerf_flow.stages.<name>`` there."""
     bin_, site = wheel_env
     py = bin_ / "python"
     dump = ("import pathlib, pickle, sys, tubenerf_flow; from tubenerf_flow.flow.graph import discover; "

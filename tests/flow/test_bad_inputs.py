@@ -178,6 +178,7 @@ TOML = {
     "an unknown executor kind": (b'[executor]\nkind = "sereal"\n', ("pipeline.toml:2", "kind = 'sereal'", "did you mean `serial`")),
     "an unknown executor key": (b'[executor]\nworker = 2\n', ("pipeline.toml:2", "did you mean `workers`")),
     "executor workers of zero": (b'[executor]\nworkers = 0\n', ("pipeline.toml:2", "int >= 1")),
+    "an unknown pool start": (b'[executor]\nstart = "fork"\n', ("pipeline.toml:2", "start = 'fork'", "forkserver, spawn")),
     "an executor that is not a table": (b'executor = "ray"\n', ("pipeline.toml:1", "expected a table")),
     "a profile value outside its range": (b'[profiles.quick.e]\nn = -1\n', ("pipeline.toml:1", "[profiles.quick.e]", "n must be >= 0")),
     "a bad value in a profile not chosen": (b'[profiles.quick.a]\n[profiles.other.e]\nsleep_s = "long"\n', ("pipeline.toml:3", "expected float")),

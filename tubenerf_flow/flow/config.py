@@ -84,7 +84,8 @@ _PROFILE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
 MAX_VARIANTS = 1000
 """Most variants one sweep (``-s`` comma lists, their product) may make."""
 EXECUTOR_KINDS = ("local", "serial", "ray")
-EXECUTOR_KEYS = ("kind", "workers", "address", "resources")
+EXECUTOR_KEYS = ("kind", "workers", "start", "address", "resources")
+POOL_STARTS = ("forkserver", "spawn")
 
 
 def load_config(path: Path, cache: Path | None = None) -> PipelineConfig:
@@ -225,6 +226,9 @@ def _check_executor(config: PipelineConfig, ex: Any) -> None:
             raise ConfigError(f"{where} = {v!r}: allowed values are {', '.join(EXECUTOR_KINDS)}{_nearest(str(v), EXECUTOR_KINDS)}")
         if k == "workers" and (type(v) is not int or v < 1):
             raise ConfigError(f"{where} = {v!r}: expected an int >= 1 (processes of the fan-out)")
+        if k == "start" and v not in POOL_STARTS:
+            raise ConfigError(f"{where} = {v!r}: allowed values are {', '.join(POOL_STARTS)} (how the local pool's "
+                              f"workers start){_nearest(str(v), POOL_STARTS)}")
         if k == "address" and not isinstance(v, str):
             raise ConfigError(f"{where} = {v!r}: expected a string such as \"auto\" or \"HEAD:6379\"")
         if k == "resources" and not (isinstance(v, dict) and all(

@@ -11,7 +11,16 @@ back in item order, so output is identical whatever the executor and the chunkin
 
 No pool worker outlives the map that started it: an exception or an interrupt (KeyboardInterrupt,
 which the stage worker raises on SIGTERM) in ``map`` terminates the workers instead of waiting for
-their tasks, and a worker whose parent dies (SIGKILL, nobody to shut the pool down) exits too.
+their tasks, and a worker whose stage process dies (SIGKILL, nobody to shut the pool down) exits too.
+
+The pool's workers start as forks of a fork server (multiprocessing's ``forkserver``) that has
+imported what the stage process had imported when its first map began (torch, the world, the NeRF's
+modules): a worker then begins with its imports done instead of repeating them (2.6 s of CPU for
+torch alone on a 2-core machine), once per worker and map. The server is a fresh interpreter that
+has only imported, never run, those modules (no threads, no OpenMP state to fork), and it exits with
+the stage process. Where the platform has no fork server, or ``[executor] start = "spawn"`` says so,
+or TMPDIR (a stage's is in the store) is too long a folder for the server's socket, the workers are
+spawned (each a new interpreter that imports what its task needs).
 """
 
 from __future__ import annotations
@@ -28,15 +37,26 @@ PR_SET_PDEATHSIG = 1
 """Linux prctl option: the kernel signals this process when the thread that started it exits."""
 
 
-def _init(setup, setup_args, parent: int) -> None:
+def _init(setup, setup_args, stage: int) -> None:
     global _STATE
-    _die_with_parent(parent)
+    _die_with_parent(os.getppid(), stage)
     _STATE = setup(*setup_args) if setup else None
 
 
-def _die_with_parent(parent: int, poll_s: float = 0.5) -> None:
-    """Exit once ``parent`` is gone: SIGKILL from the kernel on Linux (prctl PR_SET_PDEATHSIG), and,
-    portably, a thread that polls the parent pid (the process is then adopted by another)."""
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def _die_with_parent(parent: int, stage: int, poll_s: float = 0.5) -> None:
+    """Exit once ``parent`` (the stage process, or the fork server it started) or the ``stage``
+    process is gone: SIGKILL from the kernel on Linux when the parent goes (prctl PR_SET_PDEATHSIG), and,
+    portably, a thread that polls both (an orphan is adopted by another process)."""
     import signal
 
     if sys.platform.startswith("linux"):
@@ -48,11 +68,11 @@ def _die_with_parent(parent: int, poll_s: float = 0.5) -> None:
             pass
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while os.getppid() == parent and _alive(stage):
             time.sleep(poll_s)
         os._exit(1)
 
-    if os.getppid() != parent:  # the parent died before the watch began
+    if os.getppid() != parent or not _alive(stage):  # gone before the watch began
         os._exit(1)
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
@@ -79,27 +99,73 @@ class LocalExecutor:
 
     kind = "local"
 
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, start: str = "forkserver"):
         self.workers = workers or os.cpu_count() or 1
+        self.start = start
 
     def map(self, task: Callable, items: Iterable, setup: Callable | None = None, setup_args: tuple = ()) -> list:
         items = list(items)
         if self.workers <= 1 or len(items) <= 1:
             return SerialExecutor().map(task, items, setup, setup_args)
-        import multiprocessing as mp
-
-        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(items)), mp_context=mp.get_context("spawn"),
+        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(items)), mp_context=_context(self.start),
                                    initializer=_init, initargs=(setup, setup_args, os.getpid()))
         try:
             results = list(pool.map(_call, [task] * len(items), items))
+            pool.shutdown(wait=True)  # the workers joined: the fork server has reaped them
         except BaseException:
             _terminate(pool)
             raise
-        pool.shutdown(wait=True)
+        finally:
+            _stop_fork_server()
         return results
 
     def close(self) -> None:
         pass
+
+
+def _context(start: str):
+    """The fork server's context, told to import what this process has imported (effective when the
+    server starts: at each map), or spawn's where that is asked for or there is no fork server."""
+    import multiprocessing as mp
+
+    if start == "spawn" or "forkserver" not in mp.get_all_start_methods() or not _socket_fits():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(_imported())
+    return ctx
+
+
+SOCKET_PATH_MAX = 107
+"""Bytes an AF_UNIX socket path may have on Linux (``sun_path``, less its NUL)."""
+
+
+def _socket_fits() -> bool:
+    """Whether the fork server's socket (``listener-XXXXXXXX`` in multiprocessing's folder, made under
+    TMPDIR) fits a socket path. A stage's TMPDIR is in the store (the runner keeps its names short), so
+    a store path over about 55 characters gets spawned workers: the socket stays out of /tmp, where a
+    killed stage would leave it (Python 3.13 falls back to /tmp by itself)."""
+    import tempfile
+
+    return len(tempfile.gettempdir()) + len("/pymp-xxxxxxxx/listener-xxxxxxxx") <= SOCKET_PATH_MAX
+
+
+def _stop_fork_server() -> None:
+    """End this process's fork server once its workers are gone, and reap it: its CPU time, and its
+    workers', then counts as this process's (the stage's ``cpu_seconds``); the next map starts another,
+    preloaded with what is imported by then. ``_stop`` is multiprocessing's own (private, since 3.4)."""
+    import multiprocessing.forkserver as fs
+
+    stop = getattr(getattr(fs, "_forkserver", None), "_stop", None)
+    if stop is not None:
+        stop()
+
+
+def _imported() -> list[str]:
+    """The public modules and packages this process has imported, two levels deep (the server's
+    ``import a.b`` imports what ``a.b`` imports): a few hundred names for a stage with torch."""
+    return sorted(name for name, mod in list(sys.modules.items())
+                  if name != "__main__" and name.count(".") <= 1 and getattr(mod, "__file__", None)
+                  and not any(part.startswith("_") for part in name.split(".")))
 
 
 def _terminate(pool: ProcessPoolExecutor, grace_s: float = 2.0) -> None:
@@ -122,7 +188,7 @@ def make_executor(spec: dict) -> Any:
     if kind == "serial":
         return SerialExecutor()
     if kind == "local":
-        return LocalExecutor(spec.get("workers"))
+        return LocalExecutor(spec.get("workers"), spec.get("start", "forkserver"))
     if kind == "ray":
         from tubenerf_flow.flow.ray_executor import RayExecutor
 

@@ -510,8 +510,10 @@ class Pipeline:
         # The spec, the result and the stage's TMPDIR live beside its staging folder, in the store:
         # whatever kills whom, nothing is left in the system temp directory (gc removes the folder
         # of a runner that died; its name carries the runner's pid as the staging folder's does).
-        run_dir = staging.with_name(staging.name + ".run")
-        spec_path, result_path, tmp = run_dir / "spec.json", run_dir / "result.json", run_dir / "tmp"
+        # Short names (r.PID.N/t): a process pool's fork server puts its socket in TMPDIR, and a
+        # socket's path has at most 107 bytes (flow/executors.py).
+        run_dir = staging.with_name("r." + staging.name.split(".", 1)[1])
+        spec_path, result_path, tmp = run_dir / "spec.json", run_dir / "result.json", run_dir / "t"
         spec.update(result=str(result_path), tmp=str(tmp))
         if self.cluster is not None:  # built on a Ray node, its inputs and output sent as bytes
             result, rc = self.cluster.build(dict(spec, versions=node.parts["versions"]), staging, log_path, stop)
