@@ -31,8 +31,10 @@ def _interleaved(design, spec: WorldSpec, per_step: int):
 def test_frames_rendered_after_the_flight_are_those_it_rendered_before(design, per_step, workers):
     spec = WorldSpec(map_width=96)
     before = _interleaved(design, spec, per_step)
+    # spawned: a fork server would preload all that pytest's process has imported for other tests
+    # (cvxpy, Rerun, pycolmap…): 22 CPU-s against 14 for this test; a stage process imports what it uses
     after = fly_demonstration(design, spec, "lemniscate", STEPS, 0, 0.05, 0.0, per_step, 90,
-                              LocalExecutor(workers) if workers > 1 else None)
+                              LocalExecutor(workers, start="spawn") if workers > 1 else None)
     assert after.n_images == before.n_images == (STEPS - 1) * per_step + 1  # none after the last step's pose
     assert after.images_jpeg == before.images_jpeg
     np.testing.assert_array_equal(after.image_t_s, before.image_t_s)
