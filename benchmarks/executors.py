@@ -61,8 +61,8 @@ def main() -> None:
         cpu_ratio = f"{row['cpu_s'] / pool['cpu_s']:.2f}" if row["cpu_s"] and pool["cpu_s"] else "-"
         print(f"{row['stage']:<9} {row['executor']:<11} {row['wall_s']:7.1f} {row['cpu_s'] or 0:7.1f} {row['items']:6d} "
               f"{row['items_per_s']:8.2f} {base['wall_s'] / row['wall_s']:9.2f} {cpu_ratio:>12}  {row['digest']}")
-    print(f"items: synthetic images (render), rollouts of student and expert (evaluate); "
-          f"load average {os.getloadavg()[0]:.1f}")
+    print(f"items: synthetic images (render), rollouts of student and expert (evaluate); CPU s: the stage's process "
+          f"and the children it reaped (Ray's workers are not its children); load average {os.getloadavg()[0]:.1f}")
     if args.json:
         print(json.dumps({"profile": args.profile, "rows": rows}))
 
