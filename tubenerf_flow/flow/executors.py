@@ -142,7 +142,7 @@ SOCKET_PATH_MAX = 107
 def _socket_fits() -> bool:
     """Whether the fork server's socket (``listener-XXXXXXXX`` in multiprocessing's folder, made under
     TMPDIR) fits a socket path. A stage's TMPDIR is in the store (the runner keeps its names short), so
-    a store path over about 55 characters gets spawned workers: the socket stays out of /tmp, where a
+    a store path over about 50 characters gets spawned workers: the socket stays out of /tmp, where a
     killed stage would leave it (Python 3.13 falls back to /tmp by itself)."""
     import tempfile
 
