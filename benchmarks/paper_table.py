@@ -214,9 +214,12 @@ def summarize(method: str, recs: list[dict]) -> dict:
 
 def time_ratios(rows: list[dict], basis: str = "time_s") -> list[dict]:
     """Per Tube-NeRF method and environment: its time to a full-length episode over the best DR
-    method's (an upper bound where no DR method got there: its whole time so far). ``basis``:
-    ``time_s``, wall seconds (the paper's), or ``cpu_time_s``, the stages' CPU seconds (what a
-    shared or paused machine leaves unchanged); a method without that figure gives no ratio."""
+    method's. ``basis``: ``time_s``, wall seconds (the paper's), or ``cpu_time_s``, the stages' CPU
+    seconds (what a shared or paused machine leaves unchanged); a method without that figure gives no
+    ratio. A DR method that has not flown full length would take longer than its whole time so far,
+    so ``bound`` says what the ratio is: None, exact; ``"<"``, an upper bound (no DR method got there:
+    the best DR time is above the shortest whole time); ``">"``, a lower bound (one got there, but
+    another whose whole time is shorter still might, sooner)."""
     ok = [r for r in rows if r.get("seeds")]
     dr = [r for r in ok if parse_method(r["method"]).wind and r.get(basis) is not None]
     out = []
@@ -225,19 +228,23 @@ def time_ratios(rows: list[dict], basis: str = "time_s") -> list[dict]:
             if not dr:
                 continue
             if not t[f"full_{env}"] or t[f"full_{env}"].get(basis) is None:
-                out.append({"method": t["method"], "env": env, "ratio": None, "vs": None, "bound": False})
+                out.append({"method": t["method"], "env": env, "ratio": None, "vs": None, "bound": None})
                 continue
+            mine = t[f"full_{env}"][basis]
             reached = [(d[f"full_{env}"][basis], d["method"]) for d in dr
                        if d[f"full_{env}"] and d[f"full_{env}"].get(basis) is not None]
+            short = [(d[basis], d["method"]) for d in dr if not (d[f"full_{env}"] and d[f"full_{env}"].get(basis) is not None)]
             if reached:
                 best, who = min(reached)
-                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"][basis] / best, "vs": who,
-                            "bound": False})
+                bound = ">" if any(total < best for total, _ in short) else None
             else:
-                longest, who = max((d[basis], d["method"]) for d in dr)
-                out.append({"method": t["method"], "env": env, "ratio": t[f"full_{env}"][basis] / longest, "vs": who,
-                            "bound": True})
+                (best, who), bound = min(short), "<"
+            out.append({"method": t["method"], "env": env, "ratio": mine / best, "vs": who, "bound": bound})
     return out
+
+
+_BOUND_NOTE = {"<": " (no DR method reached full length: the shortest whole time of theirs bounds it)",
+               ">": " (a DR method short of full length, its whole time shorter still, might yet get there first)"}
 
 
 def _f(x, fmt: str = "{:.1f}") -> str:
@@ -313,13 +320,13 @@ def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str
     for r in (r for r in rows if r.get("seeds")):
         out.append(f"| {r['method']} | " + " | ".join(
             f"{r[f'full_{e}']['time_s']:.0f} ({r[f'full_{e}']['demos']})" if r[f"full_{e}"] else "-" for e in ENVS) + " |")
-    out += [""] + [f"- {x['method']} / best DR ({x['vs']}), {env_names[x['env']]}: {'< ' if x['bound'] else ''}{x['ratio']:.3f}"
-                   + (" (no DR method reached full length: its whole time bounds it)" if x["bound"] else "")
+    out += [""] + [f"- {x['method']} / best DR ({x['vs']}), {env_names[x['env']]}: {x['bound'] + ' ' if x['bound'] else ''}"
+                   f"{x['ratio']:.3f}{_BOUND_NOTE.get(x['bound'], '')}"
                    + " (the paper: < 0.5)" if x["ratio"] is not None else
                    f"- {x['method']}, {env_names[x['env']]}: no full-length episode within the rounds run, so no ratio"
                    for x in ratios]
     out += [f"- {x['method']} / best DR ({x['vs']}), {env_names[x['env']]}, in CPU seconds (the stages' processes, "
-            f"which a shared or paused machine does not inflate): {'< ' if x['bound'] else ''}{x['ratio']:.3f}"
+            f"which a shared or paused machine does not inflate): {x['bound'] + ' ' if x['bound'] else ''}{x['ratio']:.3f}"
             for x in ratios_cpu if x["ratio"] is not None]
     out += ["", f"Fig. 4: [{fig_name}]({fig_name}) (episode length against demonstrations and against training time, "
             "95 % confidence intervals over seeds)."]

@@ -68,7 +68,7 @@ def test_table_rows_read_the_rounds_as_the_paper_does():
     (ratio, _) = pt.time_ratios([bc, dr, tn, dagger])
     short = pt.summarize("tn50-bc", [_rec("tn50-bc", 0, [200, 250], [0.0, 0.0], [0.1, 0.1], [20, 30], k=1)])
     assert [r["ratio"] for r in pt.time_ratios([dr, short])] == [None, None]  # Tube-NeRF short of full length: no ratio
-    assert ratio == {"method": "tn50-bc", "env": "noise", "ratio": pytest.approx(28 / 50), "vs": "dr-bc", "bound": False}
+    assert ratio == {"method": "tn50-bc", "env": "noise", "ratio": pytest.approx(28 / 50), "vs": "dr-bc", "bound": None}
 
 
 def test_a_dr_method_that_never_flies_full_length_bounds_the_ratio():
@@ -76,8 +76,21 @@ def test_a_dr_method_that_never_flies_full_length_bounds_the_ratio():
     tn = pt.summarize("tn50-bc", RECS["tn50-bc"])
     assert dr["full_noise"] is None
     ratios = pt.time_ratios([dr, tn])
-    assert [(r["env"], r["ratio"], r["bound"]) for r in ratios] == [("noise", pytest.approx(28 / 50), True),
-                                                                     ("noise+wind", pytest.approx(28 / 50), True)]
+    assert [(r["env"], r["ratio"], r["bound"]) for r in ratios] == [("noise", pytest.approx(28 / 50), "<"),
+                                                                     ("noise+wind", pytest.approx(28 / 50), "<")]
+    # two DR methods short of full length: the best one's time is above the shorter whole time (20 s), not the longer
+    quick = pt.summarize("dr-dagger", [_rec("dr-dagger", 0, [50, 200], [0.0, 0.5], [2.0, 0.3], [5, 10])])
+    assert [(r["ratio"], r["vs"], r["bound"]) for r in pt.time_ratios([dr, quick, tn])] == \
+        [(pytest.approx(28 / 20), "dr-dagger", "<")] * 2
+
+
+def test_a_dr_method_at_full_length_gives_only_a_floor_while_a_faster_one_may_still_get_there():
+    tn = pt.summarize("tn50-bc", RECS["tn50-bc"])
+    reached = pt.summarize("dr-bc", RECS["dr-bc"])  # full length after 50 s
+    quick = pt.summarize("dr-dagger", [_rec("dr-dagger", 0, [50, 200], [0.0, 0.5], [2.0, 0.3], [5, 10])])  # 20 s so far
+    slow = pt.summarize("dr-dagger", [_rec("dr-dagger", 0, [50, 200], [0.0, 0.5], [2.0, 0.3], [5, 90])])  # 100 s so far
+    assert [(r["ratio"], r["bound"]) for r in pt.time_ratios([reached, quick, tn])] == [(pytest.approx(28 / 50), ">")] * 2
+    assert [(r["ratio"], r["bound"]) for r in pt.time_ratios([reached, slow, tn])] == [(pytest.approx(28 / 50), None)] * 2
 
 
 def test_results_are_markdown_json_and_a_png_with_the_paper_beside_ours(tmp_path):
