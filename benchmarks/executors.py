@@ -38,7 +38,10 @@ def main() -> None:
     if r.returncode:
         sys.exit(f"building the {args.profile} pipeline failed:\n{r.stderr[-2000:]}")
     spawn = Path(tempfile.mkdtemp(prefix="tubenerf-bench-spawn-")) / "pipeline.toml"
-    spawn.write_text((REPO / "pipeline.toml").read_text().replace('[executor]\n', '[executor]\nstart = "spawn"\n', 1))
+    config = (REPO / "pipeline.toml").read_text()
+    if "[executor]\n" not in config:
+        sys.exit("pipeline.toml has no [executor] table to add start = \"spawn\" to")
+    spawn.write_text(config.replace("[executor]\n", '[executor]\nstart = "spawn"\n', 1))
     runs = {"serial": ["--executor", "serial"], "local": ["--executor", "local"],
             "local-spawn": ["--executor", "local", "--config", str(spawn)], "ray": ["--executor", "ray"]}
     rows = []

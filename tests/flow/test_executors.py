@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tubenerf_flow.flow.executors import LocalExecutor, SerialExecutor, make_executor
+from tubenerf_flow.flow.executors import SOCKET_IN_TMPDIR, SOCKET_PATH_MAX, LocalExecutor, SerialExecutor, make_executor
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -100,7 +100,7 @@ def test_the_fork_server_runs_where_its_socket_fits_in_tmpdir(name, forked):
     with tempfile.TemporaryDirectory() as base:  # the system's, short (pytest's tmp_path is up to 70 bytes)
         tmpdir = Path(base) / name
         tmpdir.mkdir()
-        assert (len(str(tmpdir)) + 32 <= 107) is forked  # the test's own premise
+        assert (len(str(tmpdir)) + len(SOCKET_IN_TMPDIR) <= SOCKET_PATH_MAX) is forked  # the test's own premise
         _parents_under(tmpdir, forked)
 
 

@@ -137,6 +137,8 @@ def _context(start: str):
 
 SOCKET_PATH_MAX = 107
 """Bytes an AF_UNIX socket path may have on Linux (``sun_path``, less its NUL)."""
+SOCKET_IN_TMPDIR = "/pymp-xxxxxxxx/listener-xxxxxxxx"
+"""What multiprocessing adds to TMPDIR for the fork server's socket (its folder, the socket's name)."""
 
 
 def _socket_fits() -> bool:
@@ -146,7 +148,7 @@ def _socket_fits() -> bool:
     killed stage would leave it (Python 3.13 falls back to /tmp by itself)."""
     import tempfile
 
-    return len(tempfile.gettempdir()) + len("/pymp-xxxxxxxx/listener-xxxxxxxx") <= SOCKET_PATH_MAX
+    return len(tempfile.gettempdir()) + len(SOCKET_IN_TMPDIR) <= SOCKET_PATH_MAX
 
 
 def _stop_fork_server() -> None:
