@@ -74,6 +74,10 @@ def _cmdline(proc: psutil.Process) -> str:
         return ""
 
 
+def _staged(tiny: Tiny) -> list[str]:
+    return sorted(os.listdir(tiny.store / "staging"))
+
+
 def _left(procs: list[psutil.Process], within_s: float) -> list[str]:
     _, alive = psutil.wait_procs(procs, timeout=within_s)
     out = []
@@ -89,7 +93,7 @@ def _left(procs: list[psutil.Process], within_s: float) -> list[str]:
 @pytest.mark.parametrize("stage", ["demo", "nerf", "render"])
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_to_the_runner_pid_alone_stops_the_whole_run(tiny, stage, sig, code):
-    before = sorted(os.listdir(tiny.tmp))
+    before, staged = sorted(os.listdir(tiny.tmp)), _staged(tiny)  # a SIGKILL test before may have left its own
     p = tiny.popen("run", stage, "--force", stage, "--json")  # events on stdout: stderr holds only the message
     tree = _mid_stage(p, stage)
     t0 = time.monotonic()
@@ -101,7 +105,7 @@ def test_a_signal_to_the_runner_pid_alone_stops_the_whole_run(tiny, stage, sig, 
     assert len(lines) == 1 and lines[0].startswith("interrupted"), err
     assert not _left(tree, within_s=1.0)  # the stage process, its pool and the resource tracker
     assert sorted(os.listdir(tiny.tmp)) == before
-    assert not list((tiny.store / "staging").iterdir())
+    assert _staged(tiny) == staged  # this run dropped its staging and scratch folders
     assert tiny.cli("status", stage, "--json").returncode == 0
 
 
