@@ -64,6 +64,7 @@ ROUNDS = {  # (baselines, Tube-NeRF): round 1 is 1 demonstration, then K a round
 }
 SAMPLE_SCALE = {"tiny": 0.32}  # tn100 -> tn32 (the tiny profile's own), tn50 -> tn16; 1 elsewhere
 UPSTREAM = ("render", "randomize", "nerf")
+NODES = 8  # the cluster the full protocol's cost is projected on (each node a machine like this one)
 
 
 # ---------------------------------------------------------------- building (the pipeline's CLI)
@@ -109,7 +110,7 @@ def build_method(method: str, name: str, profile: str, seeds: list[int], rounds:
     out = []
     for s in seeds:
         sel = selection(profile, name, [s], rounds, extra)
-        shown = {st: cli(["show", st, "--json", *sel], store, 300) for st in ("train", "evaluate", *UPSTREAM)}
+        shown = {st: cli(["show", st, "--json", *sel], store, 300) for st in _graph()}
         if shown["train"].returncode or shown["evaluate"].returncode:
             why = NOT_BUILT if built_only else "; ".join(f"{f['stage']} failed" for f in failed) or \
                 shown["train"].stderr.strip() or shown["evaluate"].stderr.strip() or f"run exited {r.returncode}"
@@ -120,8 +121,16 @@ def build_method(method: str, name: str, profile: str, seeds: list[int], rounds:
     return out
 
 
+def _graph() -> list[str]:
+    """The stages a variant is built of: evaluate and its upstream, dependencies first."""
+    from tubenerf_flow.flow.graph import discover, topo_order
+
+    return topo_order(discover(REPO), ["evaluate"])
+
+
 def record(method: str, name: str, seed: int, ms: dict[str, dict]) -> dict:
-    """What the study reads of one variant's manifests (train, evaluate, and render, randomize, nerf)."""
+    """What the study reads of one variant's manifests (train, evaluate, and render, randomize, nerf;
+    every stage's key, wall and CPU seconds for the cost)."""
     train, ev = ms["train"], ms["evaluate"]
     rounds = [{"round": e["round"], "demos": e["demos"], "wall_s": e["wall_s"], "cpu_s": e.get("cpu_s"),
                "collect_violations": e.get("collect_violations", 0), "score": e.get("score", {})}
@@ -134,7 +143,9 @@ def record(method: str, name: str, seed: int, ms: dict[str, dict]) -> dict:
             "data_cpu_s": _cpu_sum([ms[st] for st in ("render", "randomize") if st in ms]),
             "nerf_s": ms["nerf"]["seconds"] if "nerf" in ms else None, "evaluate": results,
             "evaluate_camera": next((x.get("camera") for x in ev["metrics"]["results"]), None) or ev["params"].get("camera"), "k": train["metrics"].get("demos_per_round"),
-            "score_episodes": tp["score_episodes"], "score_steps": tp["score_steps"]}
+            "score_episodes": tp["score_episodes"], "score_steps": tp["score_steps"],
+            "stages": {st: {"key": m["key"], "seconds": m["seconds"], "cpu_seconds": m.get("cpu_seconds")}
+                       for st, m in ms.items()}}
 
 
 def _cpu_sum(manifests: list[dict]) -> float | None:
@@ -243,6 +254,79 @@ def time_ratios(rows: list[dict], basis: str = "time_s") -> list[dict]:
     return out
 
 
+BASES = {"wall_s": ("seconds", "wall_s"), "cpu_s": ("cpu_seconds", "cpu_s")}  # manifest field, rounds_log field
+
+
+def cost(recs: dict[str, list[dict]], seeds: int = PAPER_PROTOCOL["seeds"], rounds: int = ROUNDS["paper"][0],
+         nodes: int = NODES) -> dict:
+    """What the study's stages cost, each (stage, key) once (variants share what they have in common),
+    and the cost projected for the paper's protocol: ``seeds`` seeds a method, the baselines to
+    ``rounds`` rounds. The model: the stages every variant shares (the flight, COLMAP, the NeRF; none
+    when there is one variant) once;
+    each method's own stages (a stage two methods share counted for the first) the mean of its seeds,
+    times ``seeds``; a train stage run for fewer rounds grows by its per-round increments of collection
+    and training, a + b × demonstrations (least squares over rounds 2…R: training on the aggregate grows
+    with it), plus its per-round rest (the score, the start) as measured. On ``nodes`` machines like
+    this one the variants are spread longest first after the shared stages. Both in wall seconds (the
+    manifests', stages one after another) and in CPU seconds (the stages' processes)."""
+    ok = [r for rs in recs.values() for r in rs if "error" not in r and r.get("stages")]
+    if not ok:
+        return {}
+    seen: dict[tuple[str, str], dict] = {}
+    owner: dict[tuple[str, str], tuple[str, int]] = {}
+    for r in ok:
+        for st, m in r["stages"].items():
+            seen.setdefault((st, m["key"]), m)
+            owner.setdefault((st, m["key"]), (r["method"], r["seed"]))
+    shared = {k for k in seen if all(r["stages"].get(k[0], {}).get("key") == k[1] for r in ok)} if len(ok) > 1 else set()
+    out = {"stages": {}, "builds": len(seen), "measured": {}, "projected": {}, "rounds": rounds, "seeds": seeds,
+           "nodes": nodes, "shared": sorted({st for st, _ in shared})}
+    for (st, _), m in seen.items():
+        row = out["stages"].setdefault(st, {"builds": 0, "wall_s": 0.0, "cpu_s": 0.0})
+        row["builds"] += 1
+        for basis, (field, _) in BASES.items():
+            row[basis] += m.get(field) or 0.0
+    for basis, (field, log_field) in BASES.items():
+        if any(m.get(field) is None for m in seen.values()):
+            continue  # built before the runner recorded CPU seconds: no figure on this basis
+        out["measured"][basis] = sum(m[field] for m in seen.values())
+        head = sum(seen[k][field] for k in shared)
+        per_method: dict[str, list[float]] = {}
+        for r in ok:
+            own = [(st, m) for st, m in r["stages"].items() if owner[st, m["key"]] == (r["method"], r["seed"])
+                   and (st, m["key"]) not in shared]
+            total = sum(_projected_train(m[field], r["rounds"], log_field, rounds) if st == "train"
+                        and not parse_method(r["method"]).augments else m[field] for st, m in own)
+            per_method.setdefault(r["method"], []).append(total)
+        variants = sorted((sum(v) / len(v) for v in per_method.values() for _ in range(seeds)), reverse=True)
+        loads = [0.0] * nodes
+        for v in variants:  # longest first, each onto the least loaded node
+            loads[loads.index(min(loads))] += v
+        out["projected"][basis] = {"one_machine": head + sum(variants), "nodes": head + max(loads),
+                                   "shared": head, "per_method": {m: sum(v) / len(v) for m, v in per_method.items()}}
+    return out
+
+
+def _projected_train(manifest_s: float, log: list[dict], field: str, rounds: int) -> float:
+    """A baseline's train stage run for ``len(log)`` rounds, grown to ``rounds`` (see :func:`cost`)."""
+    done = len(log)
+    if done >= rounds or log[-1].get(field) is None:
+        return manifest_s
+    cum = [e[field] for e in log]
+    inc = [(e["demos"], cum[i] - cum[i - 1]) for i, e in enumerate(log) if i]
+    if len(inc) >= 2:
+        n, mx, my = len(inc), sum(d for d, _ in inc) / len(inc), sum(v for _, v in inc) / len(inc)
+        sxx = sum((d - mx) ** 2 for d, _ in inc)
+        b = sum((d - mx) * (v - my) for d, v in inc) / sxx if sxx else 0.0
+        a = my - b * mx
+    else:
+        a, b = (inc[0][1] if inc else cum[0]), 0.0
+    k = (log[-1]["demos"] - log[0]["demos"]) / (done - 1) if done > 1 else 10
+    more = sum(max(0.0, a + b * (log[-1]["demos"] + k * j)) for j in range(1, rounds - done + 1))
+    rest = (manifest_s - cum[-1]) / done  # the score and the stage's start, per round
+    return manifest_s + more + (rounds - done) * max(0.0, rest)
+
+
 _BOUND_NOTE = {"<": " (no DR method reached full length: the shortest whole time of theirs bounds it)",
                ">": " (a DR method short of full length, its whole time shorter still, might yet get there first)"}
 
@@ -330,7 +414,44 @@ def markdown(rows: list[dict], ratios: list[dict], protocol: dict, fig_name: str
             for x in ratios_cpu if x["ratio"] is not None]
     out += ["", f"Fig. 4: [{fig_name}]({fig_name}) (episode length against demonstrations and against training time, "
             "95 % confidence intervals over seeds)."]
+    out += cost_lines(protocol.get("cost") or {})
     return "\n".join(out) + "\n"
+
+
+def _h(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h"
+
+
+def cost_lines(c: dict) -> list[str]:
+    """The cost section of the Markdown: measured per stage, then projected (:func:`cost`)."""
+    if not c:
+        return []
+    out = ["", "## What it cost", "", f"{c['builds']} stage builds, each once (the variants share the rest); "
+           f"shared by every variant: {', '.join(c['shared']) or 'none'}. Wall seconds are the manifests' (the stages "
+           "one after another; work beside the study inflates them), CPU seconds the stages' processes.", "",
+           "| stage | builds | wall s | CPU s |", "|---|---|---|---|"]
+    out += [f"| {st} | {x['builds']} | {x['wall_s']:.0f} | {x['cpu_s']:.0f} |" for st, x in c["stages"].items()]
+    m = c["measured"]
+    out.append(f"| all | {c['builds']} | {m.get('wall_s', 0):.0f} ({_h(m.get('wall_s', 0))}) | "
+               + (f"{m['cpu_s']:.0f} ({_h(m['cpu_s'])}) |" if "cpu_s" in m else "- |"))
+    p = c["projected"]
+    if not p:
+        return out
+    out += ["", f"Projected for the paper's protocol ({c['seeds']} seeds a method, the baselines to {c['rounds']} "
+            f"rounds, {1 + 10 * (c['rounds'] - 1)} demonstrations, Tube-NeRF as run): the shared stages once; each "
+            "method's own stages the mean of its seeds, times the seeds; a baseline's train stage grown by its "
+            "per-round collection and training, fitted as a + b × demonstrations over the rounds run, plus its "
+            f"per-round score; on {c['nodes']} nodes like this machine the variants spread longest first after "
+            "the shared stages (the cluster sweep of README \"At scale\"). Methods not run are not in it.", "",
+            "| basis | shared stages | one machine | " + f"{c['nodes']} nodes |", "|---|---|---|---|"]
+    for basis, name in (("wall_s", "wall"), ("cpu_s", "CPU")):
+        if basis in p:
+            x = p[basis]
+            out.append(f"| {name} | {_h(x['shared'])} | {_h(x['one_machine'])} | {_h(x['nodes'])} |")
+    per = p.get("cpu_s") or p.get("wall_s")
+    out += ["", "Per variant (one seed, the paper's rounds), " + ("CPU" if "cpu_s" in p else "wall") + ": "
+            + ", ".join(f"{meth} {_h(v)}" for meth, v in per["per_method"].items()) + "."]
+    return out
 
 
 def figure(rows: list[dict], path: Path) -> None:
@@ -372,7 +493,7 @@ def write_results(recs: dict[str, list[dict]], protocol: dict, out: Path) -> dic
     rows = [summarize(m, rs) for m, rs in recs.items()]
     ratios, ratios_cpu = time_ratios(rows), time_ratios(rows, "cpu_time_s")
     nerf = [r["nerf_s"] for r in rows if r.get("seeds") and r["nerf_s"] is not None and math.isfinite(r["nerf_s"])]
-    protocol = dict(protocol, nerf_s=max(nerf) if nerf else None)
+    protocol = dict(protocol, nerf_s=max(nerf) if nerf else None, cost=cost(recs))
     out.mkdir(parents=True, exist_ok=True)
     fig_name = f"paper_fig4-{protocol['profile']}.png"
     figure(rows, out / fig_name)

@@ -126,3 +126,42 @@ def test_a_partial_table_names_what_is_not_built_and_reads_the_rest(tmp_path):
     assert "| dagger | not built yet |" in md and "failed" not in md
     (tn,) = [r for r in doc["rows"] if r["method"] == "tn50-bc"]
     assert tn["seeds"] == [0] and tn["errors"] == ["seed 1: not built yet"]
+
+
+def _staged(rec, train_s, **own):
+    """``rec`` with its stages: a shared NeRF, its own train (``train_s`` wall, 2× CPU) and ``own``."""
+    stages = {"nerf": {"key": "n0", "seconds": 100.0, "cpu_seconds": 150.0},
+              "train": {"key": f"t-{rec['method']}-{rec['seed']}", "seconds": train_s, "cpu_seconds": 2 * train_s}}
+    stages.update({st: {"key": k, "seconds": s, "cpu_seconds": s} for st, (k, s) in own.items()})
+    return dict(rec, stages=stages)
+
+
+def test_the_cost_counts_each_build_once_and_projects_the_papers_protocol():
+    """Shared stages once; a baseline's train grown by its per-round increments, linear in the
+    demonstrations (here 45 and 55 s for 11 and 21 demonstrations: 34 + 1 × demos), plus its per-round
+    rest; Tube-NeRF as run; the variants spread longest first over the nodes."""
+    bc = _staged(_rec("bc", 0, [100, 250, 300], [0.2, 0.6, 0.9], [1.0, 0.5, 0.2], [5, 50, 105]), 120.0,
+                 render=("r-none", 4.0))
+    tn0 = _staged(RECS["tn50-bc"][0], 40.0, render=("r-tn", 60.0))
+    tn1 = _staged(RECS["tn50-bc"][1], 44.0, render=("r-tn", 60.0))  # the same render: built once
+    c = pt.cost({"bc": [bc], "tn50-bc": [tn0, tn1], "dagger": RECS["dagger"]}, seeds=10, rounds=5, nodes=4)
+    assert c["builds"] == 6 and c["shared"] == ["nerf"]
+    assert c["stages"]["render"] == {"builds": 2, "wall_s": 64.0, "cpu_s": 64.0}
+    assert c["measured"] == {"wall_s": pytest.approx(100 + 120 + 4 + 40 + 60 + 44), "cpu_s": pytest.approx(150 + 240 + 4 + 80 + 60 + 88)}
+    # bc, wall: rounds at 1, 11, 21 demos, cumulative 5, 50, 105 -> increments 45 (11), 55 (21): 34 + 1 x demos;
+    # rounds 4, 5 at 31, 41 demos: 65 + 75; the rest per round (120 - 105) / 3 = 5, two more rounds: 10
+    bc_wall = 120 + 65 + 75 + 10 + 4
+    assert pt._projected_train(120.0, bc["rounds"], "wall_s", 5) == pytest.approx(120 + 65 + 75 + 10)
+    tn_wall = (40 + 60 + 44) / 2  # the seed that rendered owns the render; the mean of the two seeds
+    p = c["projected"]["wall_s"]
+    assert p["per_method"] == {"bc": pytest.approx(bc_wall), "tn50-bc": pytest.approx(tn_wall)}
+    assert p["shared"] == 100 and p["one_machine"] == pytest.approx(100 + 10 * bc_wall + 10 * tn_wall)
+    # 4 nodes, 10 of 274 and 10 of 72 longest first: the bc variants 3, 3, 2, 2 a node, the tn variants fill
+    loads = [0.0] * 4
+    for v in [bc_wall] * 10 + [tn_wall] * 10:
+        loads[loads.index(min(loads))] += v
+    assert p["nodes"] == pytest.approx(100 + max(loads)) and p["nodes"] < p["one_machine"] / 3
+    md = "\n".join(pt.cost_lines(c))
+    assert "| render | 2 | 64 | 64 |" in md and "| wall | 0.0 h |" in md and "10 seeds a method, the baselines to 5 rounds, 41 demonstrations" in md
+    assert pt._projected_train(120.0, bc["rounds"], "wall_s", 3) == 120.0  # run to the paper's rounds: as measured
+    assert pt.cost({"dagger": RECS["dagger"]}) == {}

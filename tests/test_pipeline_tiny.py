@@ -391,5 +391,9 @@ def test_paper_table_reads_table_ii_and_fig_4_from_the_store(store, tmp_path):
         assert row[f"gap_nerf_{env}"] == pytest.approx(100 * score[env]["expert_gap"])
         assert row[f"success_eval_{env}"] == pytest.approx(100 * results[env]["success_rate"])
     md = (tmp_path / "paper_table-tiny.md").read_text()
+    cost = doc["protocol"]["cost"]  # every stage of the variant, from its manifests
+    assert set(cost["stages"]) >= {"tube", "demo", "colmap", "nerf", "render", "train", "evaluate"}
+    assert cost["measured"]["cpu_s"] == pytest.approx(sum(show(store, s)["cpu_seconds"] for s in cost["stages"]))
+    assert "## What it cost" in md and "| CPU |" in md
     assert f"| tn100-bc (as tn32-bc) | - (yes) | 100.0 / {100 * score['noise']['success_rate']:.1f} / " in md
     assert "seeds (tube-nerf): 1 (0); the paper: 10" in md and (tmp_path / "paper_fig4-tiny.png").stat().st_size > 10_000
