@@ -350,7 +350,7 @@ def test_evaluate_in_both_cameras_prints_one_table_with_their_difference(store):
 
 
 @pytest.mark.slow
-@pytest.mark.long(cpu_s=150)
+@pytest.mark.long(cpu_s=90)  # 56 s alone: 66 CPU-s in its stages
 def test_a_users_flight_written_with_mcap_is_evaluated_in_the_nerf_camera(store, tmp_path):
     """A user's own flight (an MCAP written with the mcap library, no built-in world in it) runs
     through `run evaluate` to a results table in the NeRF camera; the world camera is refused."""
@@ -360,8 +360,11 @@ def test_a_users_flight_written_with_mcap_is_evaluated_in_the_nerf_camera(store,
 
     log = read_demo_mcap(Path(show(store, "demo")["output_path"]) / "demo.mcap")
     flight = write_foreign(tmp_path / "flight.mcap", log, drop=("/ground_truth/pose",))
-    # a shorter training and one episode per environment: this test is about the way through, not the student
-    sel = ("-s", f"demo.source={flight}", "-s", "train.max_epochs=5", "-s", "evaluate.episodes=1")
+    # a coarser field, 8 samples a step, a shorter training, one episode per environment and no untrained
+    # baseline: this test is about the way through, not the student (the NeRF's floors still judge it)
+    sel = ("-s", f"demo.source={flight}", "-s", "nerf.steps=[100]", "-s", "train.method=tn8-bc",
+           "-s", "train.max_epochs=3", "-s", "train.score_single_round=false", "-s", "evaluate.episodes=1",
+           "-s", "evaluate.untrained_baseline=false")
     r = cli(store, "run", "evaluate", "--profile", "tiny", "--json", *sel)
     assert r.returncode == 0, r.stderr[-3000:]
     s = _summary(r.stdout)
