@@ -75,7 +75,9 @@ def _cmdline(proc: psutil.Process) -> str:
 
 
 def _staged(tiny: Tiny) -> list[str]:
-    return sorted(os.listdir(tiny.store / "staging"))
+    """What is in the store's staging area (a copied store has none until its first build)."""
+    folder = tiny.store / "staging"
+    return sorted(os.listdir(folder)) if folder.is_dir() else []
 
 
 def _left(procs: list[psutil.Process], within_s: float) -> list[str]:
