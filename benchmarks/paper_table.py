@@ -32,6 +32,7 @@ into ``--out``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -63,7 +64,6 @@ ROUNDS = {  # (baselines, Tube-NeRF): round 1 is 1 demonstration, then K a round
     "paper": (16, 2),   # 151: the paper evaluates the baselines after 150
 }
 SAMPLE_SCALE = {"tiny": 0.32}  # tn100 -> tn32 (the tiny profile's own), tn50 -> tn16; 1 elsewhere
-UPSTREAM = ("render", "randomize", "nerf")
 NODES = 8  # the cluster the full protocol's cost is projected on (each node a machine like this one)
 
 
@@ -121,11 +121,12 @@ def build_method(method: str, name: str, profile: str, seeds: list[int], rounds:
     return out
 
 
-def _graph() -> list[str]:
+@functools.cache
+def _graph() -> tuple[str, ...]:
     """The stages a variant is built of: evaluate and its upstream, dependencies first."""
     from tubenerf_flow.flow.graph import discover, topo_order
 
-    return topo_order(discover(REPO), ["evaluate"])
+    return tuple(topo_order(discover(REPO), ["evaluate"]))
 
 
 def record(method: str, name: str, seed: int, ms: dict[str, dict]) -> dict:
@@ -312,15 +313,14 @@ def _projected_train(manifest_s: float, log: list[dict], field: str, rounds: int
     done = len(log)
     if done >= rounds or log[-1].get(field) is None:
         return manifest_s
+    import numpy as np
+
     cum = [e[field] for e in log]
-    inc = [(e["demos"], cum[i] - cum[i - 1]) for i, e in enumerate(log) if i]
+    demos, inc = [e["demos"] for e in log[1:]], [cum[i] - cum[i - 1] for i in range(1, done)]
     if len(inc) >= 2:
-        n, mx, my = len(inc), sum(d for d, _ in inc) / len(inc), sum(v for _, v in inc) / len(inc)
-        sxx = sum((d - mx) ** 2 for d, _ in inc)
-        b = sum((d - mx) * (v - my) for d, v in inc) / sxx if sxx else 0.0
-        a = my - b * mx
+        b, a = np.polyfit(demos, inc, 1)
     else:
-        a, b = (inc[0][1] if inc else cum[0]), 0.0
+        a, b = (inc[0] if inc else cum[0]), 0.0
     k = (log[-1]["demos"] - log[0]["demos"]) / (done - 1) if done > 1 else 10
     more = sum(max(0.0, a + b * (log[-1]["demos"] + k * j)) for j in range(1, rounds - done + 1))
     rest = (manifest_s - cum[-1]) / done  # the score and the stage's start, per round
