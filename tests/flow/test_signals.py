@@ -87,6 +87,18 @@ def test_a_killed_run_leaves_nothing_in_the_temp_dir(toy, tmp_path):
     assert list(tmp.iterdir()) == []
 
 
+def test_what_a_crashed_stage_leaves_running_is_stopped_and_its_folders_removed(toy):
+    """A stage that dies while a process it started still works in its TMPDIR (a pool worker
+    finishing a task): the runner kills what is left of the stage's process group before it drops
+    the stage's folders, so nothing keeps running and nothing stays in staging/."""
+    r = toy.cli("run", "c", "-s", "c.fail=orphan", "--json")
+    assert r.rc == 1, r.stderr
+    log = Path(r.stderr.split("log: ", 1)[1].split()[0]).read_text()
+    child = int(log.split("orphan ", 1)[1].split()[0])
+    assert not _alive([psutil.Process(child)] if psutil.pid_exists(child) else [], within_s=1.0)
+    assert not list((toy.store / "staging").glob("*"))
+
+
 def _pool(seconds: float) -> tuple[subprocess.Popen, list[psutil.Process]]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     p = subprocess.Popen([sys.executable, str(HERE / "pool_script.py"), str(seconds)], env=env,

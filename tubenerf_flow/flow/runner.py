@@ -420,7 +420,7 @@ class Pipeline:
                 digest, path, files = self.store.commit(staging)
             except BaseException as e:  # nothing half-built stays in staging/, whatever stopped the build
                 with contextlib.suppress(OSError):
-                    _rmtree(staging)
+                    _rmtree(staging, retry_s=2.0)
                 if isinstance(e, StageFailed) and e.event.no_space:
                     with contextlib.suppress(OSError):
                         log_path.unlink()  # cut short by the full disk; the one line says it all
@@ -527,7 +527,7 @@ class Pipeline:
             rc, piped = spawn(spec_path, env, on_progress, lambda proc: self._tracked(proc, stop))
             result = _read_json(result_path) or piped
         finally:
-            _rmtree(run_dir)
+            _rmtree(run_dir, retry_s=2.0)  # spawn killed what was left of the stage's processes
         if not result:
             from tubenerf_flow.flow.paths import nearly_full, no_space_message
 

@@ -24,6 +24,7 @@ write, so ``verify`` reports them and ``gc`` never deletes them.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import itertools
 import json
@@ -565,14 +566,24 @@ def _du(path: Path) -> int:
     return sum(f.lstat().st_size for f in path.rglob("*") if f.is_file())
 
 
-def _rmtree(path: Path) -> None:
-    """Remove a file or a folder whose files were made read-only."""
-    if path.is_dir() and not path.is_symlink():
-        for d, _, _ in os.walk(path):
-            os.chmod(d, 0o755)
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
+def _rmtree(path: Path, retry_s: float = 0.0) -> None:
+    """Remove a file or a folder whose files were made read-only. A folder that changes meanwhile
+    (a file appears or goes: the just-killed processes of a stage still leaving it) is tried again
+    for up to ``retry_s`` seconds."""
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            if path.is_dir() and not path.is_symlink():
+                for d, _, _ in os.walk(path):
+                    os.chmod(d, 0o755)
+                shutil.rmtree(path)
+            elif path.exists() or path.is_symlink():
+                path.unlink()
+            return
+        except OSError as e:
+            if e.errno not in (errno.ENOTEMPTY, errno.ENOENT) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)
 
 
 class FileDigests:

@@ -113,27 +113,37 @@ def _cpu_seconds() -> float:
 def spawn(spec_path: Path, env: dict, on_progress=lambda event: None, track=None) -> tuple[int, dict]:
     """Run ``python -m tubenerf_flow.flow.worker SPEC FD`` to its end, its progress events passed to
     ``on_progress``: (exit code, the result it sent down the pipe, ``{}`` if none). ``track(proc)``, a
-    context manager, holds while the process runs (the runner's, to stop it on an interrupt)."""
+    context manager, holds while the process runs (the runner's, to stop it on an interrupt).
+
+    The stage leads a process group of its own, and what is left of the group when it exits (the pool
+    workers of a stage that was stopped or crashed, still finishing a task in its TMPDIR) is killed
+    before this returns: the caller may then remove that folder."""
     import contextlib
+    import signal
     import subprocess
 
     r, w = os.pipe()
     proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
-                            pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
+                            pass_fds=(w,), env=env, stdin=subprocess.DEVNULL, process_group=0)
     os.close(w)
-    with (track or contextlib.nullcontext)(proc):
-        piped: dict = {}
-        with os.fdopen(r) as events:
-            for line in events:
-                try:
-                    event = json.loads(line)
-                except json.JSONDecodeError:
-                    continue
-                if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
-                    piped = event.get("result") or {}
-                else:
-                    on_progress(event)
-        return proc.wait(), piped
+    try:
+        with (track or contextlib.nullcontext)(proc):
+            piped: dict = {}
+            with os.fdopen(r) as events:
+                for line in events:
+                    try:
+                        event = json.loads(line)
+                    except json.JSONDecodeError:
+                        continue
+                    if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
+                        piped = event.get("result") or {}
+                    else:
+                        on_progress(event)
+            return proc.wait(), piped
+    finally:
+        if proc.poll() is not None:  # a group outlives its leader; its id is not reused while it lives
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, signal.SIGKILL)
 
 
 def _print_exc() -> None:

@@ -16,7 +16,8 @@ class Params:
     sleep_s: float = 0.0
     """Seconds to sleep while running (for kill and concurrency tests)."""
     fail: str = ""
-    """'bad' raises StageError, 'crash' raises RuntimeError."""
+    """'bad' raises StageError, 'crash' raises RuntimeError, 'orphan' crashes leaving a child that
+    keeps writing into the stage's TMPDIR (a pool worker still finishing a task)."""
 
     def __post_init__(self):
         if self.n < 0:
@@ -31,6 +32,9 @@ def run(ctx: Context, params: Params, a: Artifact) -> None:
         raise StageError("toy input is bad: fix it")
     if params.fail == "crash":
         raise RuntimeError("toy bug")
+    if params.fail == "orphan":
+        _orphan()
+        raise RuntimeError("toy bug, a child left behind")
     ups = [open(os.path.join(a.path, "out.txt")).read() for a in [a] if a is not None]
     for _ in ctx.progress(range(5), desc="steps"):
         time.sleep(params.sleep_s / 5)
@@ -39,3 +43,23 @@ def run(ctx: Context, params: Params, a: Artifact) -> None:
     (ctx.out / "sub" / "pid.txt").write_text("")
     ctx.metrics["n"] = params.n
     ctx.metrics["runs_marker"] = str(time.time())
+
+
+def _orphan() -> None:
+    pid = os.fork()
+    if pid == 0:  # the child (a pool worker's part): files in TMPDIR for up to 30 s, whatever removes them
+        os.closerange(3, 1024)  # not the progress pipe: the runner sees the stage's end as it is
+        try:
+            folder = os.path.join(os.environ["TMPDIR"], "orphan")
+            for i in range(30_000):
+                try:
+                    os.makedirs(folder, exist_ok=True)
+                    with open(os.path.join(folder, str(i % 10)), "w"):
+                        pass
+                except OSError:
+                    pass
+                time.sleep(0.001)
+        finally:
+            os._exit(0)
+    print(f"orphan {pid}", flush=True)  # into the stage log
+    time.sleep(0.2)
