@@ -88,9 +88,9 @@ def test_a_killed_run_leaves_nothing_in_the_temp_dir(toy, tmp_path):
 
 
 def test_what_a_crashed_stage_leaves_running_is_stopped_and_its_folders_removed(toy):
-    """A stage that dies while a process it started still works in its TMPDIR (a pool worker
-    finishing a task): the runner kills what is left of the stage's process group before it drops
-    the stage's folders, so nothing keeps running and nothing stays in staging/."""
+    """A stage that fails while a process it started still works in its TMPDIR (a pool worker the
+    fork server was still starting when the pool was stopped): the stage stops it before its TMPDIR
+    goes, so nothing keeps running and nothing stays in staging/."""
     r = toy.cli("run", "c", "-s", "c.fail=orphan", "--json")
     assert r.rc == 1, r.stderr
     log = Path(r.stderr.split("log: ", 1)[1].split()[0]).read_text()

@@ -87,6 +87,8 @@ def main(spec_path: str, fd: int) -> int:
     finally:
         if executor is not None:
             executor.close()
+        if result.get("status") != "ok":
+            _stop_children()
         if spec.get("tmp"):
             import shutil
 
@@ -113,37 +115,27 @@ def _cpu_seconds() -> float:
 def spawn(spec_path: Path, env: dict, on_progress=lambda event: None, track=None) -> tuple[int, dict]:
     """Run ``python -m tubenerf_flow.flow.worker SPEC FD`` to its end, its progress events passed to
     ``on_progress``: (exit code, the result it sent down the pipe, ``{}`` if none). ``track(proc)``, a
-    context manager, holds while the process runs (the runner's, to stop it on an interrupt).
-
-    The stage leads a process group of its own, and what is left of the group when it exits (the pool
-    workers of a stage that was stopped or crashed, still finishing a task in its TMPDIR) is killed
-    before this returns: the caller may then remove that folder."""
+    context manager, holds while the process runs (the runner's, to stop it on an interrupt)."""
     import contextlib
-    import signal
     import subprocess
 
     r, w = os.pipe()
     proc = subprocess.Popen([sys.executable, "-m", "tubenerf_flow.flow.worker", str(spec_path), str(w)],
-                            pass_fds=(w,), env=env, stdin=subprocess.DEVNULL, process_group=0)
+                            pass_fds=(w,), env=env, stdin=subprocess.DEVNULL)
     os.close(w)
-    try:
-        with (track or contextlib.nullcontext)(proc):
-            piped: dict = {}
-            with os.fdopen(r) as events:
-                for line in events:
-                    try:
-                        event = json.loads(line)
-                    except json.JSONDecodeError:
-                        continue
-                    if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
-                        piped = event.get("result") or {}
-                    else:
-                        on_progress(event)
-            return proc.wait(), piped
-    finally:
-        if proc.poll() is not None:  # a group outlives its leader; its id is not reused while it lives
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(proc.pid, signal.SIGKILL)
+    with (track or contextlib.nullcontext)(proc):
+        piped: dict = {}
+        with os.fdopen(r) as events:
+            for line in events:
+                try:
+                    event = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if event.get("event") == "result":  # also sent down the pipe: a full disk may lose the file
+                    piped = event.get("result") or {}
+                else:
+                    on_progress(event)
+        return proc.wait(), piped
 
 
 def _print_exc() -> None:
@@ -183,6 +175,25 @@ def _run_profiled(run, ctx, params, inputs: dict, profile: str | None, log_path:
         prof.runcall(run, ctx, params, **inputs)
     finally:
         prof.dump_stats(str(Path(log_path).with_suffix(".pstats")))
+
+
+def _stop_children(grace_s: float = 2.0) -> None:
+    """Stop every process this stage started that is still running (a pool worker the fork server was
+    still forking when the pool was stopped, a child of the stage's own), SIGTERM then SIGKILL after
+    ``grace_s``, before the stage's TMPDIR goes: none is left writing into it as it is removed."""
+    import contextlib
+
+    import psutil
+
+    kids = psutil.Process().children(recursive=True)
+    for k in kids:
+        with contextlib.suppress(psutil.Error):
+            k.terminate()
+    _, alive = psutil.wait_procs(kids, timeout=grace_s)
+    for k in alive:
+        with contextlib.suppress(psutil.Error):
+            k.kill()
+    psutil.wait_procs(alive, timeout=1.0)
 
 
 def _stop_with_runner(runner: int, poll_s: float = 0.5, grace_s: float = 10.0) -> None:
