@@ -12,8 +12,9 @@ PIP    := $(PY) -m pip install -q --disable-pip-version-check --no-compile
 setup: $(STAMP)
 
 # Idempotent: reinstalls only when the pins or the project metadata change. pip compiles no bytecode
-# (it does so one file at a time, 50 of its 80 s on 2 cores): `train` compiles it on every core, and
-# the tests compile what they import into a folder of their own (tests/conftest.py), never these files.
+# (it does so one file at a time, 50 of its 83 s on 2 cores): `train`, `evaluate` and `bench` compile
+# it on every core first, and the tests compile what they import into a folder of their own
+# (tests/conftest.py), never these files.
 $(STAMP): requirements.txt pyproject.toml setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) -r requirements.txt

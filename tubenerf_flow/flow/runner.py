@@ -527,7 +527,7 @@ class Pipeline:
             rc, piped = spawn(spec_path, env, on_progress, lambda proc: self._tracked(proc, stop))
             result = _read_json(result_path) or piped
         finally:
-            _rmtree(run_dir, retry_s=2.0)  # spawn killed what was left of the stage's processes
+            _rmtree(run_dir, retry_s=2.0)  # a stage SIGKILLed outright may leave pool workers still writing
         if not result:
             from tubenerf_flow.flow.paths import nearly_full, no_space_message
 

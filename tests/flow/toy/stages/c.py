@@ -17,7 +17,7 @@ class Params:
     """Seconds to sleep while running (for kill and concurrency tests)."""
     fail: str = ""
     """'bad' raises StageError, 'crash' raises RuntimeError, 'orphan' crashes leaving a child that
-    keeps writing into the stage's TMPDIR (a pool worker still finishing a task)."""
+    keeps writing into the stage's TMPDIR (a pool worker that stopping the pool missed)."""
 
     def __post_init__(self):
         if self.n < 0:
