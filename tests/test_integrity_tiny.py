@@ -121,7 +121,7 @@ def test_a_sigkill_to_the_runner_alone_during_render_leaves_no_pool_worker(tiny)
 
 @pytest.mark.parametrize("stage", ["demo", "nerf", "render"])
 def test_a_killed_stage_leaves_nothing_outside_the_store(tiny, stage):
-    """SIGKILL to the whole run (nobody can clean up): the scene textures, the spec folder and any
+    """SIGKILL to the whole run (nobody can clean up): the spec folder and any
     other temporary files were inside the store's staging area."""
     before = sorted(os.listdir(tiny.tmp))
     p = tiny.popen("run", stage, "--force", stage, "--json")  # events on stdout: stderr holds only the message

@@ -17,9 +17,10 @@ BASE = {"frames", "camera", "npz", "timing"}
 """The shared vocabulary (``tubenerf_flow/<name>.py``): every layer may import it; it imports no other layer."""
 LIBRARIES = {"control": set(), "world": set(), "vision": set(), "nerf": set(), "policy": set(), "logs": {"vision"}}
 """Each library and the libraries it may import (logs: inspect counts a flight's SIFT keypoints)."""
-SETTINGS = {"flow.ranges"}
-"""The engine's settings vocabulary (a field's ``Range``, standard library only): every layer may import it,
-so that a library's config declares its ranges once; it imports nothing of the package."""
+SETTINGS = {"flow.ranges", "flow.cachedir"}
+"""The engine's settings vocabulary (a field's ``Range``; where the user's caches live), standard library only:
+every layer may import it, so that a library's config declares its ranges once and every cache finds one
+folder; it imports nothing of the package."""
 PRESENTATION = {"logs.rerun_view"}
 """The Rerun views: they may import the engine (a stage module's ``view`` hook, its Artifact)."""
 ALLOWED = {

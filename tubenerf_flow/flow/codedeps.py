@@ -191,9 +191,9 @@ class SourceCache:
 
     @classmethod
     def default(cls) -> SourceCache:
-        base = os.environ.get("TUBENERF_CACHE_DIR") or os.path.join(
-            os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "tubenerf-flow")
-        return cls(Path(base) / "code")
+        from tubenerf_flow.flow.cachedir import user_cache_dir
+
+        return cls(user_cache_dir() / "code")
 
     def _path(self, key: str) -> Path:
         return self.folder / key[:2] / f"{key}.json"

@@ -9,8 +9,9 @@ the flight space (plus a margin) and the walls; only flat mats and low crates li
 flight space.
 
 Every surface is a mesh quad with explicit texture coordinates and its own texture
-(:func:`tubenerf_flow.world.textures.procedural_texture`), written as a BMP into a temporary
-folder, loaded with ``p.loadTexture`` and deleted. Surfaces seen from close range (the floor
+(:func:`tubenerf_flow.world.textures.procedural_texture`), written as a BMP file that ``p.loadTexture``
+loads; the files are kept in the user's cache for the next opening of the same room
+(:mod:`tubenerf_flow.world.texture_cache`). Surfaces seen from close range (the floor
 near the flight space, the objects) get finer textures. ``textured=False`` builds the same
 geometry with flat colours. Geometry, textures and colours draw from separate generators seeded
 by ``(seed, stream, index)``, so the two modes share the geometry exactly and one seed always
@@ -19,15 +20,16 @@ gives the same bytes.
 
 from __future__ import annotations
 
-import tempfile
+import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pybullet as p
 
+from tubenerf_flow.world import textures
 from tubenerf_flow.world.errors import WorldConfigError
+from tubenerf_flow.world.texture_cache import Textures, room_key, room_textures
 from tubenerf_flow.world.textures import flat_colour, procedural_texture
 
 # generator streams: (seed, stream, index)
@@ -224,8 +226,8 @@ def _cylinder_mesh(radius_m: float, height_m: float, segments: int = 20) -> _Mes
 class _Builder:
     """Creates bodies one by one, each with its own texture (or flat colour)."""
 
-    def __init__(self, client: int, config: SceneConfig, folder: Path):
-        self.client, self.config, self.folder = client, config, folder
+    def __init__(self, client: int, config: SceneConfig, textures: Textures | None):
+        self.client, self.config, self.textures = client, config, textures
         self.scene = Scene(config, client)
         self.count = 0
 
@@ -241,9 +243,8 @@ class _Builder:
                                  physicsClientId=cid)
         seed = self.config.seed
         if self.config.textured:
-            tex = procedural_texture(np.random.default_rng([seed, _TEXTURE, i]), texture_px)
-            path = self.folder / f"tex_{i:04d}.bmp"  # uncompressed: written and read 1 s sooner than a PNG
-            cv2.imwrite(str(path), tex[..., ::-1])
+            path = self.textures.file(i, texture_px, lambda: procedural_texture(
+                np.random.default_rng([seed, _TEXTURE, i]), texture_px))
             tid = p.loadTexture(str(path), physicsClientId=cid)
             p.changeVisualShape(body, -1, textureUniqueId=tid, physicsClientId=cid)
         else:
@@ -413,13 +414,14 @@ def build_scene(client: int, config: SceneConfig = SceneConfig()) -> Scene:
     """Build the scene of ``config`` into PyBullet ``client`` and return its bodies.
 
     Deterministic: the same config gives the same bodies in the same order and the same
-    texture bytes. Textures pass through a temporary folder that is deleted before returning.
+    texture bytes, whether this room's textures were generated now or read from the user's cache.
     """
     if not p.isConnected(physicsClientId=client):
         raise WorldConfigError(f"PyBullet client {client!r} is not connected; create it with "
                                "pybullet.connect(pybullet.DIRECT) and pass its id")
-    with tempfile.TemporaryDirectory(prefix="tubenerf_scene_") as tmp:
-        b = _Builder(client, config, Path(tmp))
+    key = room_key(repr(config), Path(__file__), Path(textures.__file__))
+    with room_textures(key) if config.textured else contextlib.nullcontext() as tex:
+        b = _Builder(client, config, tex)
         _room(b)
         _objects(b, np.random.default_rng([config.seed, _GEOMETRY]))
     return b.scene
