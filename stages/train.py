@@ -170,7 +170,7 @@ def run(ctx: Context, params: Params, randomize: Artifact, realdb: Artifact | No
 def _check_floor(ctx: Context, params: Params, model, folder, cfg) -> None:
     """The student's validation loss on round 1's set against an untrained student's (same data)."""
     from tubenerf_flow.flow import QualityError
-    from tubenerf_flow.policy.dataset import ShardDataset
+    from tubenerf_flow.policy.loader import ShardDataset
     from tubenerf_flow.policy.net import untrained_like
     from tubenerf_flow.policy.train import evaluate_loss
 

@@ -22,7 +22,8 @@ from tubenerf_flow.imitation.trainset import Demonstration, combine_trainsets, w
 from tubenerf_flow.nerf.field import scene_box
 from tubenerf_flow.nerf.render import render
 from tubenerf_flow.nerf.train import NerfConfig, fit
-from tubenerf_flow.policy.dataset import ShardDataset, load_shard, read_index
+from tubenerf_flow.policy.dataset import load_shard, read_index
+from tubenerf_flow.policy.loader import ShardDataset
 from tubenerf_flow.policy.net import StudentConfig
 from tubenerf_flow.policy.train import TrainConfig, train_student
 from tubenerf_flow.imitation.world_sim import WorldSpec, open_world, task_reference

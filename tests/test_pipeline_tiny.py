@@ -148,7 +148,7 @@ def test_the_trained_student_flies_the_tiny_episode_further_than_an_untrained_on
     under noise + wind against the untrained student's 21.5 to 22 (it hovers and the wind carries it
     out of X), 60 against 60 under noise. The tiny NeRF (16.5 dB) is too coarse for the student to
     track the reference (x RMSE about 2 m): that is the quick profile's job."""
-    from tubenerf_flow.policy.dataset import ShardDataset
+    from tubenerf_flow.policy.loader import ShardDataset
     from tubenerf_flow.policy.net import load_student, untrained_like
     from tubenerf_flow.policy.train import evaluate_loss
 
@@ -193,7 +193,7 @@ def test_a_dr_round_collects_under_wind_and_trains_on_the_aggregate(store):
     assert all(e["wall_s"] > 0 for e in m["rounds_log"])
     # The refit itself: round 1's statistics are those of the randomize set; the saved (round-2)
     # student's label statistics must be the aggregate's, which adds a wind flight, so they differ.
-    from tubenerf_flow.policy.dataset import ShardDataset
+    from tubenerf_flow.policy.loader import ShardDataset
     from tubenerf_flow.policy.net import Student, load_student
     from tubenerf_flow.policy.train import fit_norm_stats
 

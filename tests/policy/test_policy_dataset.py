@@ -6,8 +6,8 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from tubenerf_flow.policy.dataset import (FIELDS, ShardDataset, ShardWriter, TrainsetFormatError, load_shard,
-                                          read_index)
+from tubenerf_flow.policy.dataset import FIELDS, ShardWriter, TrainsetFormatError, load_shard, read_index
+from tubenerf_flow.policy.loader import ShardDataset
 
 from squares import HORIZON, HW, square_samples, write_square_set
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from tubenerf_flow.policy.controller import StudentController
-from tubenerf_flow.policy.dataset import ShardDataset
+from tubenerf_flow.policy.loader import ShardDataset
 from tubenerf_flow.policy.net import PolicyConfigError, StudentConfig
 from tubenerf_flow.policy.train import TrainConfig, fit_norm_stats, plot_curves, train_student
 

@@ -17,7 +17,9 @@ from tubenerf_flow.world import texture_cache
 from tubenerf_flow.world.renderer import default_camera, render
 from tubenerf_flow.world.scene import SceneConfig, build_scene
 
-SMALL = dict(texture_near_px=64, texture_far_px=64, texture_ceiling_px=32)
+SMALL = dict(texture_near_px=16, texture_far_px=16, texture_ceiling_px=16, floor_tile_m=11.0, wall_panel_m=(11.0, 6.0),
+             ceiling_tile_m=11.0, n_boxes=2, n_pillars=1, n_shelves=0, n_mats=1, n_low_crates=1)
+"""A room of 21 bodies with the smallest textures (a texture costs 4 ms whatever its size): the default code path."""
 POSE = np.array([-4.0, 1.0, 1.2, 0, 0, 0, 0.1, -0.1])
 
 
@@ -43,28 +45,19 @@ def _generated(monkeypatch) -> list[int]:
     return made
 
 
-def test_a_room_read_from_the_cache_renders_the_bytes_of_one_generated(cache, monkeypatch):
+def test_a_room_read_from_the_cache_renders_the_bytes_of_one_generated_and_a_damaged_file_is_made_again(cache, monkeypatch):
     config = SceneConfig(seed=3, **SMALL)
     made = _generated(monkeypatch)
     first = _image(config)
     (room,) = cache.iterdir()
-    assert len(made) == len(list(room.glob("tex_*.bmp"))) > 100 and not room.name.startswith(".")
+    assert len(made) == len(list(room.glob("tex_*.bmp"))) > 10 and not room.name.startswith(".")
     made.clear()
     assert _image(config) == first and made == []  # the second opening generated nothing
-    # another seed is another room; the first one's bytes do not change with it
-    assert _image(SceneConfig(seed=4, **SMALL)) != first and len(list(cache.iterdir())) == 2
-
-
-def test_a_damaged_file_is_generated_again_and_the_room_written_anew(cache, monkeypatch):
-    config = SceneConfig(seed=3, **SMALL)
-    first = _image(config)
-    (room,) = cache.iterdir()
     victim = sorted(room.glob("tex_*.bmp"))[7]
     victim.write_bytes(victim.read_bytes()[:100])  # a truncated file (a disk error, a hand edit)
-    made = _generated(monkeypatch)
-    assert _image(config) == first and made == [64]  # only the damaged texture was made again
-    assert not room.exists()  # dropped: the next opening writes it whole
-    assert _image(config) == first and room.is_dir() and len(made) > 100
+    assert _image(config) == first and made == [16]  # only the damaged texture was made again
+    assert not room.exists()  # dropped: the next opening writes the room whole
+    assert _image(config) == first and room.is_dir() and len(made) > 10
 
 
 def test_a_cache_that_cannot_be_written_costs_only_the_time(tmp_path, monkeypatch):
@@ -73,23 +66,22 @@ def test_a_cache_that_cannot_be_written_costs_only_the_time(tmp_path, monkeypatc
     blocked.write_text("")
     monkeypatch.setenv("TUBENERF_CACHE_DIR", str(blocked))  # a file where the cache folder would be
     made = _generated(monkeypatch)
-    assert _image(SceneConfig(seed=3, **SMALL)) == expected and len(made) > 100
+    assert _image(SceneConfig(seed=3, **SMALL)) == expected and len(made) > 10
     assert blocked.read_text() == ""
 
 
 def test_the_cache_keeps_the_most_recent_rooms_and_drops_what_a_dead_writer_left(cache, monkeypatch):
-    monkeypatch.setattr(texture_cache, "KEEP", 2)
+    monkeypatch.setattr(texture_cache, "KEEP", 1)
     dead = subprocess.Popen(["true"])
     dead.wait()
     cache.mkdir(parents=True)
     (cache / f".new-{dead.pid}-x").mkdir()  # a room killed while it was written
     (cache / f".new-{os.getpid()}-y").mkdir()  # one being written now, by a live process
-    for seed in (1, 2, 3):
-        _image(SceneConfig(seed=seed, **SMALL))
+    first = _image(SceneConfig(seed=1, **SMALL))
+    second = _image(SceneConfig(seed=2, **SMALL))  # another seed is another room, with other bytes
     rooms = sorted(e.name for e in cache.iterdir())
-    assert rooms == sorted([f".new-{os.getpid()}-y", *[r for r in rooms if not r.startswith(".")]]) and len(rooms) == 3
+    assert first != second and len(rooms) == 2 and rooms[0] == f".new-{os.getpid()}-y", rooms
     made = _generated(monkeypatch)
-    _image(SceneConfig(seed=3, **SMALL))
+    _image(SceneConfig(seed=2, **SMALL))
     assert made == []  # the most recent room is kept
-    _image(SceneConfig(seed=1, **SMALL))
-    assert made != []  # the oldest was dropped
+    assert _image(SceneConfig(seed=1, **SMALL)) == first and made != []  # the older one was dropped

@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cvxpy as cp
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -38,6 +38,9 @@ from tubenerf_flow.control.sets import Box
 from tubenerf_flow.control.tube import TubeDesign
 from tubenerf_flow.frames import INPUT_NAMES, NU, NX, STATE_NAMES
 from tubenerf_flow.timing import HORIZON
+
+if TYPE_CHECKING:  # CVXPY is imported by the oracle alone: 1.2 s of every process that flies the expert
+    import cvxpy as cp
 
 _UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "rad", "rad")
 _INPUT_UNITS = ("rad", "rad", "m/s²")
@@ -351,11 +354,15 @@ class CvxpyRTMPC:
         self.design, self.n, self.parametric, self.per_step = design, horizon, parametric, per_step
         self.solver, self.solver_options = solver, dict(solver_options or {})
         if parametric:
+            import cvxpy as cp
+
             self._x_hat = cp.Parameter(NX)
             self._x_des = cp.Parameter((horizon + 1, NX))
             self._prob, self._xs, self._us = self._build(self._x_hat, self._x_des)
 
     def _build(self, x_hat, x_des) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+        import cvxpy as cp
+
         if self.per_step:
             return self._build_per_step(x_hat, x_des)
         d, n = self.design, self.n
@@ -375,6 +382,8 @@ class CvxpyRTMPC:
         return cp.Problem(cp.Minimize(cost), cons), xs, us
 
     def _build_per_step(self, x_hat, x_des) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+        import cvxpy as cp
+
         d, n = self.design, self.n
         xs, us = cp.Variable((n + 1, NX)), cp.Variable((n, NU))
         cost = cp.quad_form(xs[n] - x_des[n], d.p)
@@ -388,6 +397,8 @@ class CvxpyRTMPC:
 
     def solve(self, x_hat: np.ndarray, x_des: np.ndarray, step: int = 0) -> MPCSolution:
         """Same contract as :meth:`RTMPC.solve`."""
+        import cvxpy as cp
+
         x_des = _as_horizon(x_des, self.n)
         x_hat = np.asarray(x_hat, dtype=float)
         t0 = time.perf_counter()

@@ -47,7 +47,6 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from tubenerf_flow.control.errors import ControlError, EmptySetError, UnstableDesignError
 from tubenerf_flow.control.model import MultirotorModel
@@ -198,6 +197,8 @@ def observer_gain(a: np.ndarray, c: np.ndarray, pole_rad_s: float, ts_s: float) 
     All eigenvalues of A − L C are placed at z = exp(−pole_rad_s · Ts) (the paper's 30 rad/s),
     by placing the poles of (Aᵀ, Cᵀ) and transposing.
     """
+    import scipy.signal  # here, not above: 0.55 s of every process that only reads a design (most stages)
+
     z = float(np.exp(-pole_rad_s * ts_s))
     poles = np.full(a.shape[0], z)
     l_gain = scipy.signal.place_poles(a.T, c.T, poles).gain_matrix.T

@@ -26,7 +26,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # Agg canvas direct
 from matplotlib.figure import Figure
 from torch.nn import functional as F
 
-from tubenerf_flow.policy.dataset import ShardDataset, TrainsetFormatError, to_torch
+from tubenerf_flow.policy.dataset import TrainsetFormatError
+from tubenerf_flow.policy.loader import ShardDataset, to_torch
 from tubenerf_flow.policy.net import NormStats, PolicyConfigError, Student, StudentConfig, images_to_tensor
 
 ProgressFn = Callable[[int, int, float, float], None]
