@@ -113,7 +113,8 @@ class LocalExecutor:
             results = list(pool.map(_call, [task] * len(items), items))
             pool.shutdown(wait=True)  # the workers joined: the fork server has reaped them
         except BaseException:
-            _terminate(pool)
+            _kill_fork_server()  # the server and every worker it forked, at once
+            _terminate(pool)  # spawned workers are this process's own
             raise
         finally:
             _stop_fork_server()
@@ -160,6 +161,29 @@ def _stop_fork_server() -> None:
     stop = getattr(getattr(fs, "_forkserver", None), "_stop", None)
     if stop is not None:
         stop()
+
+
+def _kill_fork_server() -> None:
+    """On an interrupt or a failure: this process's fork server stopped (SIGSTOP: it forks no worker
+    more), every process it forked killed, then the server. Asked politely instead, a server that is
+    still importing its preload list (a stage interrupted as a map begins) reads the request only once
+    its imports are done, seconds later: by then the runner has killed the stage, the server outlives
+    it, and so does what it forks meanwhile."""
+    import contextlib
+    import multiprocessing.forkserver as fs
+
+    import psutil
+
+    pid = getattr(getattr(fs, "_forkserver", None), "_forkserver_pid", None)
+    if pid is None:
+        return
+    with contextlib.suppress(psutil.Error):
+        server = psutil.Process(pid)
+        server.suspend()
+        for proc in server.children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                proc.kill()
+        server.kill()
 
 
 def _imported() -> list[str]:
