@@ -96,14 +96,20 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The order and the units of work of ``make test`` (``-n 2 --dist loadgroup``), for a short wall time:
     the first test that reads the tiny build runs first, so that one worker builds it while the other runs
     the tests that need no build; the other readers run last, each a unit of its own (readers that share
-    a costly selection say so with their own ``xdist_group``), the ``long`` ones (a minute or more each)
-    before the others and the costliest first (each worker holds two units ahead, so two long ones in a
-    row on one worker would end the run with the other idle);
+    a costly selection say so with their own ``xdist_group``), the ``long`` ones (half a minute or more
+    each) before the others, the costliest first, each followed by a short one (a worker holds the unit
+    after the one it runs: two long ones in a row went to one worker and ended the run with the other
+    idle for 18 s);
     every other file is one unit, its module fixtures built once."""
     readers = [i for i in items if "tiny_build" in i.fixturenames]
     ids = {id(i) for i in readers}
-    tail = sorted(readers[1:], key=_cost, reverse=True)  # stable: file order among the short ones
-    items[:] = readers[:1] + [i for i in items if id(i) not in ids] + tail
+    ranked = sorted(readers[1:], key=_cost, reverse=True)  # stable: file order among the short ones
+    long, short = [i for i in ranked if _cost(i) > 0], [i for i in ranked if _cost(i) == 0]
+    tail = []
+    for item in long:  # a short one after each long one: the worker that takes a long unit queues a short one
+        tail += [item, *short[:1]]
+        short = short[1:]
+    items[:] = readers[:1] + [i for i in items if id(i) not in ids] + tail + short
     for item in items:
         if id(item) not in ids and item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(item.path.relative_to(REPO).as_posix()))
