@@ -36,9 +36,10 @@ KEEP = 4
 
 
 def room_key(config_repr: str, *sources: Path) -> str:
-    """The cache key of a room: its config (as text), the bytes of ``sources``, numpy's and OpenCV's versions."""
+    """The cache key of a room: its config (as text), the bytes of ``sources`` and of this module (which
+    writes the files), numpy's and OpenCV's versions."""
     h = hashlib.sha256(f"{config_repr}\nnumpy {np.__version__}\nopencv {cv2.__version__}\n".encode())
-    for src in sources:
+    for src in (*sources, Path(__file__)):
         h.update(src.read_bytes())
     return h.hexdigest()[:32]
 
