@@ -48,24 +48,23 @@ class Textures:
     """Where a room's texture files are: :meth:`file` gives the file of texture ``i``, generating it
     (``make()``) only where the cache does not hold it."""
 
-    def __init__(self, folder: Path, cached: bool):
+    def __init__(self, folder: Path | None, cached: bool):
         self.folder, self.cached = folder, cached
-        self.published = not cached  # set False when a write into the new folder failed
+        self.published = folder is not None and not cached  # None: no cache; False also once a write failed
         self.damaged = False  # a cached file was missing or of the wrong size: the folder is written anew
         self._scratch: tempfile.TemporaryDirectory | None = None
 
     def file(self, i: int, size_px: int, make: Callable[[], np.ndarray]) -> Path:
         name = f"tex_{i:04d}.bmp"
-        path = self.folder / name
         if self.cached:
             with contextlib.suppress(OSError):
-                if path.stat().st_size == _bmp_bytes(size_px):
-                    return path
+                if (self.folder / name).stat().st_size == _bmp_bytes(size_px):
+                    return self.folder / name
             self.damaged = True  # damaged, or evicted by another process meanwhile
             return self._write(self._spare() / name, make())
         if self.published:
             try:
-                return self._write(path, make())
+                return self._write(self.folder / name, make())
             except OSError:  # the cache's disk is full or read-only: go on in a temporary folder
                 self.published = False
         return self._write(self._spare() / name, make())
@@ -97,40 +96,29 @@ def room_textures(key: str) -> Iterator[Textures]:
     """The texture files of the room ``key`` for the duration of its building (PyBullet reads a file
     when it loads it): the cache's folder when it holds the room, else a new one published on success."""
     root = user_cache_dir() / "textures"
-    done = root / key
+    done, new = root / key, None
     if done.is_dir():
         with contextlib.suppress(OSError):
             os.utime(done)  # most recently opened: the last to be evicted
         tex = Textures(done, cached=True)
-        try:
-            yield tex
-        finally:
-            tex.close()
-            if tex.damaged:  # the next opening writes the room again
-                shutil.rmtree(done, ignore_errors=True)
-        return
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        new = Path(tempfile.mkdtemp(prefix=f".new-{os.getpid()}-", dir=root))
-    except OSError:  # no cache here: the temporary folder alone
-        tex = Textures(Path(tempfile.mkdtemp(prefix="tubenerf_scene_")), cached=False)
-        tex.published = False
-        try:
-            yield tex
-        finally:
-            shutil.rmtree(tex.folder, ignore_errors=True)
-            tex.close()
-        return
-    tex = Textures(new, cached=False)
+    else:
+        with contextlib.suppress(OSError):  # no cache here: every file goes through the temporary folder
+            root.mkdir(parents=True, exist_ok=True)
+            new = Path(tempfile.mkdtemp(prefix=f".new-{os.getpid()}-", dir=root))
+        tex = Textures(new, cached=False)
     try:
         yield tex
         if tex.published:
             with contextlib.suppress(OSError):
                 new.rename(done)  # fails where another process published the room first: ours goes
     finally:
-        shutil.rmtree(new, ignore_errors=True)
         tex.close()
-    _tidy(root)
+        if new is not None:
+            shutil.rmtree(new, ignore_errors=True)
+        if tex.damaged:  # the next opening writes the room again
+            shutil.rmtree(done, ignore_errors=True)
+    if new is not None:
+        _tidy(root)
 
 
 def _tidy(root: Path) -> None:
@@ -140,7 +128,7 @@ def _tidy(root: Path) -> None:
         for entry in os.scandir(root):
             if entry.name.startswith(".new-"):
                 pid = entry.name.split("-")[1]
-                if pid.isdigit() and not _alive(int(pid)) or _age_s(entry) > 86400:
+                if (pid.isdigit() and not _alive(int(pid))) or _age_s(entry) > 86400:
                     shutil.rmtree(entry.path, ignore_errors=True)
             elif entry.is_dir(follow_symlinks=False):
                 rooms.append((_mtime(entry), entry.path))
